@@ -1,0 +1,38 @@
+# rowsight-ecu: `make demo` runs the main job, `make test` runs the whole test suite.
+# Both create .venv and install the project first.
+
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed-stamp
+
+.PHONY: demo test test-unit test-vcan firmware toolchain bench clean
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e '.[test,plot]'
+	touch $@
+
+demo: $(STAMP)
+	$(BIN)/ecu rows --demo
+
+# The AVR toolchain and simavr for the firmware tests (installed with apt when root).
+toolchain:
+	@if [ -x tools/install-avr-toolchain ]; then tools/install-avr-toolchain || \
+	  echo "make: AVR toolchain missing and not root: firmware tests will be skipped"; fi
+
+test: $(STAMP) toolchain
+	$(BIN)/python -m pytest
+
+test-unit: $(STAMP)
+	$(BIN)/python -m pytest tests/unit
+
+test-vcan: $(STAMP)
+	$(BIN)/python -m pytest tests/vcan
+
+firmware: toolchain
+	$(MAKE) -C firmware
+
+clean:
+	rm -rf build firmware/build .pytest_cache

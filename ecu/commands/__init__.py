@@ -1,0 +1,1 @@
+"""Sub-commands of `ecu`: each module has ``register(subparsers)``."""

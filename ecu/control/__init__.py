@@ -1,0 +1,1 @@
+"""Control: PID, volts/duty mapping, hitch outputs (PWM over serial, J1939, CANopen)."""

@@ -1,0 +1,81 @@
+"""Config sections of the hitch control path."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from ecu.configlib import Section, bounded, choice, section, sections, text
+
+
+@dataclass(frozen=True)
+class GainRow(Section):
+    """One row of the gain schedule: gains used from ``speed_mps`` upwards."""
+
+    speed_mps: float = bounded(0.0, 0.0, 20.0, "m/s")
+    kp: float = bounded(1.0, 0.0, 100.0)
+    ki: float = bounded(4.0, 0.0, 100.0)
+    kd: float = bounded(0.5, 0.0, 100.0)
+
+
+@dataclass(frozen=True)
+class PidConfig(Section):
+    """Thesis PID form: u = Kp e + Ki/N sum(last N e) + Kd/M sum(last M de)."""
+
+    kp: float = bounded(1.0, 0.0, 100.0)
+    ki: float = bounded(4.0, 0.0, 100.0)
+    kd: float = bounded(0.5, 0.0, 100.0)
+    n_integral: int = bounded(16, 1, 1000)
+    m_derivative: int = bounded(8, 1, 1000)
+    rate_hz: float = bounded(16.0, 1.0, 200.0, "Hz")
+    output_limit: float = bounded(100.0, 0.0, 1e6)
+    integral_limit: float = bounded(100.0, 0.0, 1e6)
+    schedule: tuple[GainRow, ...] = sections(GainRow)
+
+
+@dataclass(frozen=True)
+class PwmConfig(Section):
+    """Analog controller voltages (Sukup Auto-Guide: 0.10..8.0 V on a 9.7 V supply)."""
+
+    supply_voltage: float = bounded(9.7, 1.0, 30.0, "V")
+    min_voltage: float = bounded(0.10, 0.0, 30.0, "V")
+    max_voltage: float = bounded(8.0, 0.0, 30.0, "V")
+    centre_voltage: float = bounded(4.05, 0.0, 30.0, "V")
+    volts_per_unit: float = bounded(0.04, 0.0, 10.0, "V", "volts per unit of controller output")
+
+    def cross_check(self) -> list[str]:
+        out = []
+        if self.max_voltage > self.supply_voltage:
+            out.append(f"max_voltage: expected <= supply_voltage {self.supply_voltage:g} V, got {self.max_voltage:g}")
+        if self.min_voltage > self.max_voltage:
+            out.append(f"min_voltage: expected <= max_voltage {self.max_voltage:g} V, got {self.min_voltage:g}")
+        if not (self.min_voltage <= self.centre_voltage <= self.max_voltage):
+            out.append(f"centre_voltage: expected {self.min_voltage:g}..{self.max_voltage:g} V, "
+                       f"got {self.centre_voltage:g}")
+        return out
+
+
+@dataclass(frozen=True)
+class SerialConfig(Section):
+    """The USB serial link to the AVR firmware."""
+
+    port: str = text("loop://", "any pyserial URL: /dev/ttyUSB0, loop://, a pty path")
+    baudrate: int = bounded(115200, 1200, 2_000_000, "bit/s")
+    reply_timeout_s: float = bounded(0.05, 0.001, 5.0, "s")
+    reconnect_s: float = bounded(1.0, 0.05, 60.0, "s")
+    neutral_duty: int = bounded(128, 0, 255)
+    firmware_timeout_ms: int = bounded(250, 50, 2000, "ms")
+
+
+@dataclass(frozen=True)
+class HitchConfig(Section):
+    """Which output drives the hitch, and its settings."""
+
+    output: str = choice("pwm", ("pwm", "j1939", "canopen"))
+    pid: PidConfig = section(PidConfig)
+    pwm: PwmConfig = section(PwmConfig)
+    serial: SerialConfig = section(SerialConfig)
+    controller_name_function: int = bounded(130, 0, 255, "",
+                                            "NAME function code of the J1939 hitch controller")
+    canopen_node_id: int = bounded(16, 1, 127)
+    canopen_eds: str = text("", "EDS of the CANopen valve ('' = the one shipped in dbc/)")
+    heartbeat_timeout_s: float = bounded(0.3, 0.01, 10.0, "s")

@@ -1,0 +1,164 @@
+"""The DBC files in ``dbc/`` are the one source of truth for CAN payloads.
+
+This module loads them and encodes/decodes J1939 messages through cantools only.  It adds what
+cantools leaves out for J1939:
+
+* lookup by PGN (so a frame matches whatever its priority, source and destination address);
+* reserved bits (bits no signal covers) go out as 1, as J1939 requires;
+* PDU1 messages (PF < 240) take a destination address in the PS byte.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Mapping
+
+import can
+import cantools
+from cantools.database.can import Database, Message
+from cantools.j1939 import frame_id_pack, frame_id_unpack
+
+from ecu.errors import ProtocolError
+
+GLOBAL_ADDRESS = 0xFF
+NULL_ADDRESS = 0xFE
+
+
+def dbc_dir() -> Path:
+    """Folder of the DBC/EDS files (``$ECU_DBC_DIR`` or the repository's ``dbc/``)."""
+    env = os.environ.get("ECU_DBC_DIR")
+    return Path(env) if env else Path(__file__).resolve().parent.parent / "dbc"
+
+
+@functools.cache
+def load(name: str) -> "J1939Db":
+    """Load ``dbc/<name>.dbc`` (cached)."""
+    path = dbc_dir() / f"{name}.dbc"
+    try:
+        db = cantools.database.load_file(str(path), strict=True)
+    except FileNotFoundError:
+        raise ProtocolError(f"DBC file not found: {path}") from None
+    return J1939Db(db)
+
+
+def pgn_of(frame_id: int) -> int:
+    """The PGN of a 29-bit J1939 frame id (PS is part of the PGN only for PDU2)."""
+    pf = (frame_id >> 16) & 0xFF
+    dp = (frame_id >> 24) & 0x3
+    ps = (frame_id >> 8) & 0xFF
+    return (dp << 16) | (pf << 8) | (ps if pf >= 240 else 0)
+
+
+@dataclass(frozen=True)
+class Decoded:
+    """A received J1939 message decoded with the DBC."""
+
+    name: str
+    pgn: int
+    priority: int
+    source: int
+    destination: int  # GLOBAL_ADDRESS for PDU2 (broadcast) messages
+    signals: dict[str, Any]
+    timestamp: float
+
+
+def _unused_mask(msg: Message) -> bytes:
+    """Bytes with a 1 at every bit no signal covers (little-endian J1939 layout)."""
+    covered = bytearray(msg.length)
+    for sig in msg.signals:
+        if sig.byte_order != "little_endian":
+            raise ProtocolError(f"{msg.name}.{sig.name}: J1939 signals must be little endian")
+        for bit in range(sig.start, sig.start + sig.length):
+            covered[bit // 8] |= 1 << (bit % 8)
+    return bytes(0xFF ^ b for b in covered)
+
+
+class J1939Db:
+    """A cantools database of J1939 messages with PGN lookup."""
+
+    def __init__(self, db: Database) -> None:
+        self.db = db
+        self._by_pgn: dict[int, Message] = {}
+        self._by_name: dict[str, Message] = {}
+        self._mask: dict[str, bytes] = {}
+        for msg in db.messages:
+            if not msg.is_extended_frame:
+                raise ProtocolError(f"{msg.name}: J1939 messages need 29-bit frame ids")
+            self._by_pgn[pgn_of(msg.frame_id)] = msg
+            self._by_name[msg.name] = msg
+            self._mask[msg.name] = _unused_mask(msg)
+
+    @property
+    def messages(self) -> list[Message]:
+        return list(self.db.messages)
+
+    def message(self, name: str) -> Message:
+        try:
+            return self._by_name[name]
+        except KeyError:
+            raise ProtocolError(f"message {name!r} is not in the DBC") from None
+
+    def by_pgn(self, pgn: int) -> Message | None:
+        return self._by_pgn.get(pgn)
+
+    def pgn(self, name: str) -> int:
+        return pgn_of(self.message(name).frame_id)
+
+    def encode_data(self, name: str, signals: Mapping[str, Any]) -> bytes:
+        """Payload bytes of ``name`` (strict range checks; reserved bits set to 1)."""
+        msg = self.message(name)
+        try:
+            data = msg.encode(dict(signals), strict=True, scaling=True, padding=False)
+        except (cantools.database.errors.EncodeError, KeyError, ValueError) as e:
+            raise ProtocolError(f"{name}: cannot encode {dict(signals)}: {e}") from None
+        mask = self._mask[name]
+        return bytes(d | m for d, m in zip(data, mask))
+
+    def encode(self, name: str, signals: Mapping[str, Any], source: int,
+               priority: int | None = None, destination: int = GLOBAL_ADDRESS) -> can.Message:
+        """A ``can.Message`` of ``name`` from ``source`` (to ``destination`` for PDU1)."""
+        msg = self.message(name)
+        fid = frame_id_unpack(msg.frame_id)
+        prio = fid.priority if priority is None else priority
+        ps = fid.pdu_specific
+        if fid.pdu_format < 240:
+            ps = destination
+        elif destination != GLOBAL_ADDRESS:
+            raise ProtocolError(f"{name}: a PDU2 (broadcast) message has no destination")
+        frame_id = frame_id_pack(prio, fid.reserved, fid.data_page, fid.pdu_format, ps, source)
+        return can.Message(arbitration_id=frame_id, is_extended_id=True,
+                           data=self.encode_data(name, signals))
+
+    def decode(self, frame: can.Message, strict_length: bool = True) -> Decoded | None:
+        """Decode a received frame, or None when its PGN is not in this DBC.
+
+        Raises :class:`ProtocolError` for a frame of a known PGN with a wrong length.
+        """
+        if not frame.is_extended_id or frame.is_error_frame or frame.is_remote_frame:
+            return None
+        fid = frame.arbitration_id
+        msg = self._by_pgn.get(pgn_of(fid))
+        if msg is None:
+            return None
+        if strict_length and len(frame.data) != msg.length:
+            raise ProtocolError(f"{msg.name}: expected {msg.length} data bytes, "
+                                f"got {len(frame.data)}")
+        try:
+            values = msg.decode(bytes(frame.data), decode_choices=False, scaling=True,
+                                allow_truncated=False)
+        except Exception as e:  # cantools raises several types
+            raise ProtocolError(f"{msg.name}: cannot decode {bytes(frame.data).hex()}: {e}") from None
+        pf = (fid >> 16) & 0xFF
+        return Decoded(name=msg.name, pgn=pgn_of(fid), priority=(fid >> 26) & 0x7,
+                       source=fid & 0xFF,
+                       destination=((fid >> 8) & 0xFF) if pf < 240 else GLOBAL_ADDRESS,
+                       signals=values, timestamp=frame.timestamp)
+
+
+def raw_value(db: J1939Db, name: str, signal: str, frame: can.Message) -> int:
+    """The raw (unscaled) integer of one signal, for checking J1939 error/n.a. ranges."""
+    msg = db.message(name)
+    return msg.decode(bytes(frame.data), decode_choices=False, scaling=False)[signal]

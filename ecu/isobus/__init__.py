@@ -1,0 +1,1 @@
+"""ISOBUS / J1939 network layer: NAME, address claim, requests, heartbeat, speed messages."""

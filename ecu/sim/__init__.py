@@ -1,0 +1,1 @@
+"""Simulation: synthetic scenes with ground truth, dynamics, tractor and controller emulators."""

@@ -1,0 +1,1 @@
+"""Vision: pure functions on numpy arrays (plant mask, row offset, ground tracking, calibration)."""
