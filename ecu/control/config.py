@@ -31,6 +31,15 @@ class PidConfig(Section):
     integral_limit: float = bounded(100.0, 0.0, 1e6)
     schedule: tuple[GainRow, ...] = sections(GainRow)
 
+    def cross_check(self) -> list[str]:
+        out = []
+        speeds = [row.speed_mps for row in self.schedule]
+        for i in range(1, len(speeds)):
+            if speeds[i] <= speeds[i - 1]:
+                out.append(f"schedule[{i}].speed_mps: expected > {speeds[i - 1]:g} m/s "
+                           f"(rows sorted by speed), got {speeds[i]:g}")
+        return out
+
 
 @dataclass(frozen=True)
 class PwmConfig(Section):
@@ -62,8 +71,14 @@ class SerialConfig(Section):
     baudrate: int = bounded(115200, 1200, 2_000_000, "bit/s")
     reply_timeout_s: float = bounded(0.05, 0.001, 5.0, "s")
     reconnect_s: float = bounded(1.0, 0.05, 60.0, "s")
-    neutral_duty: int = bounded(128, 0, 255)
+    neutral_duty: int = bounded(-1, -1, 255, "",
+                                "firmware neutral duty (-1 = the duty of pwm.centre_voltage)")
     firmware_timeout_ms: int = bounded(250, 50, 2000, "ms")
+    connect_grace_s: float = bounded(2.5, 0.0, 30.0, "s",
+                                     "after opening the port, time allowed for the board to boot "
+                                     "(an Uno resets on DTR) before missing replies count")
+    max_missed_replies: int = bounded(3, 1, 100, "",
+                                      "consecutive missing replies that mark the link down")
 
 
 @dataclass(frozen=True)
@@ -79,3 +94,11 @@ class HitchConfig(Section):
     canopen_node_id: int = bounded(16, 1, 127)
     canopen_eds: str = text("", "EDS of the CANopen valve ('' = the one shipped in dbc/)")
     heartbeat_timeout_s: float = bounded(0.3, 0.01, 10.0, "s")
+    command_timeout_s: float = bounded(0.25, 0.01, 10.0, "s",
+                                       "host watchdog: no command() for this long -> neutral")
+    percent_per_unit: float = bounded(1.0, 0.0, 100.0, "%",
+                                      "digital outputs: % of full command per unit of PID output")
+    j1939_mode: str = choice("lateral", ("lateral", "valve"),
+                             "J1939 command: lateral position set-point or valve command in %")
+    status_timeout_s: float = bounded(0.5, 0.01, 10.0, "s",
+                                      "J1939/CANopen: no status from the controller -> degraded")

@@ -1,0 +1,161 @@
+"""The row-following PID in the thesis form.
+
+The thesis writes the controller per sample k, run at ``rate_hz`` (16 Hz)::
+
+    u_k = Kp e_k + (Ki / N) * sum_{j=k-N+1..k} e_j + (Kd / M) * sum_{j=k-M+1..k} (e_j - e_{j-1})
+
+with Kp = 1.0, Ki = 4.0, Kd = 0.5, N = 16, M = 8.  ``e`` is the row offset (cm, positive when the
+row lies to the right of the implement centre); ``u`` is in controller units (the PWM map turns
+one unit into ``hitch.pwm.volts_per_unit`` volts, the digital outputs into
+``hitch.percent_per_unit`` %).
+
+How dt enters
+-------------
+The thesis form is per sample: at the nominal period ``T0 = 1 / rate_hz`` it is used exactly as
+written.  When a sample arrives after ``dt != T0`` (a late camera frame) each stored sample is
+weighted by its own ``dt``: an error contributes ``e_j * dt_j / T0`` to the integral window and a
+difference contributes ``(e_j - e_{j-1}) * T0 / dt_j`` to the derivative window.  So the integral
+term is ``Ki / (N T0)`` times a true integral over the last N samples and the derivative term is
+the mean slope (per nominal period) over the last M samples; at ``dt == T0`` both reduce to the
+thesis form bit for bit.
+
+Clamps, freeze, reset
+---------------------
+* The integral term ``(Ki/N) sum`` is clamped to ``±integral_limit`` and the output to
+  ``±output_limit`` (same units as u).
+* :meth:`Pid.freeze` (the row is lost) holds the output and the windows: :meth:`Pid.update` then
+  returns the last output and ignores its error.  After :meth:`Pid.unfreeze` the first sample
+  adds no difference (no derivative kick across the gap).
+* :meth:`Pid.reset` empties the windows and the output.
+
+Gain scheduling
+---------------
+``PidConfig.schedule`` is a table of rows ``(speed_mps, kp, ki, kd)`` sorted by speed; the row
+with the largest ``speed_mps <= speed`` gives the gains.  Below the first row, with no table, or
+when no speed is known, the base gains ``kp, ki, kd`` apply.
+"""
+
+from __future__ import annotations
+
+import collections
+import logging
+import math
+from dataclasses import dataclass
+
+from ecu.control.config import PidConfig
+from ecu.errors import InputError
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class Gains:
+    """Kp (units/cm), Ki (units/cm), Kd (units/cm) of the thesis form."""
+
+    kp: float
+    ki: float
+    kd: float
+
+
+@dataclass(frozen=True)
+class PidTerms:
+    """One controller step for logging: the three terms, the clamped output, and flags."""
+
+    p: float
+    i: float
+    d: float
+    u: float
+    saturated: bool
+    frozen: bool
+    gains: Gains
+
+
+def gains_for_speed(cfg: PidConfig, speed_mps: float | None) -> Gains:
+    """The gains for a ground speed (m/s) from ``cfg.schedule`` (base gains if none applies)."""
+    gains = Gains(cfg.kp, cfg.ki, cfg.kd)
+    if speed_mps is None or not cfg.schedule:
+        return gains
+    if math.isnan(speed_mps):
+        raise InputError(f"speed_mps: expected a number, got {speed_mps!r}")
+    for row in cfg.schedule:
+        if row.speed_mps <= abs(speed_mps):
+            gains = Gains(row.kp, row.ki, row.kd)
+        else:
+            break
+    return gains
+
+
+def _clamp(x: float, limit: float) -> float:
+    return max(-limit, min(limit, x))
+
+
+class Pid:
+    """The thesis PID (see the module docstring). Not thread-safe; one per control loop."""
+
+    def __init__(self, cfg: PidConfig) -> None:
+        self.cfg = cfg
+        self.period_s = 1.0 / cfg.rate_hz
+        # integral window: e_j * dt_j / T0; derivative window: (e_j - e_{j-1}) * T0 / dt_j
+        self._ints: collections.deque[float] = collections.deque(maxlen=cfg.n_integral)
+        self._diffs: collections.deque[float] = collections.deque(maxlen=cfg.m_derivative)
+        self._prev_error: float | None = None
+        self._frozen = False
+        self.last: PidTerms | None = None
+
+    @property
+    def frozen(self) -> bool:
+        return self._frozen
+
+    @property
+    def output(self) -> float:
+        """The last output u (0 before the first update and after a reset)."""
+        return self.last.u if self.last else 0.0
+
+    def reset(self) -> None:
+        """Forget all history; the next update starts from scratch."""
+        self._ints.clear()
+        self._diffs.clear()
+        self._prev_error = None
+        self.last = None
+
+    def freeze(self) -> None:
+        """Hold the output and the windows (e.g. while the row is lost)."""
+        if not self._frozen:
+            log.debug("pid frozen at u=%.3f", self.output)
+        self._frozen = True
+
+    def unfreeze(self) -> None:
+        """Resume; the first sample after the gap adds no derivative difference."""
+        if self._frozen:
+            self._prev_error = None
+        self._frozen = False
+
+    def update(self, error: float, dt_s: float, speed_mps: float | None = None) -> float:
+        """One controller step.
+
+        ``error``: row offset (cm); ``dt_s``: time since the previous sample (s, > 0; use
+        ``1 / rate_hz`` for the thesis form); ``speed_mps``: ground speed for gain scheduling
+        (None = base gains).  Returns u (controller units, within ±output_limit).
+        """
+        if self._frozen:
+            gains = self.last.gains if self.last else gains_for_speed(self.cfg, speed_mps)
+            u = self.output
+            self.last = PidTerms(0.0, 0.0, 0.0, u, False, True, gains)
+            return u
+        if not (isinstance(error, (int, float)) and math.isfinite(error)):
+            raise InputError(f"error: expected a finite number (cm), got {error!r}")
+        if not (isinstance(dt_s, (int, float)) and math.isfinite(dt_s) and dt_s > 0):
+            raise InputError(f"dt_s: expected > 0 s, got {dt_s!r}")
+        g = gains_for_speed(self.cfg, speed_mps)
+        t0 = self.period_s
+        self._ints.append(error * dt_s / t0)
+        if self._prev_error is not None:
+            self._diffs.append((error - self._prev_error) * t0 / dt_s)
+        self._prev_error = error
+        p = g.kp * error
+        i = _clamp(g.ki / self.cfg.n_integral * sum(self._ints), self.cfg.integral_limit)
+        d = g.kd / self.cfg.m_derivative * sum(self._diffs)
+        raw = p + i + d
+        u = _clamp(raw, self.cfg.output_limit)
+        self.last = PidTerms(p, i, d, u, u != raw, False, g)
+        return u
