@@ -52,6 +52,7 @@ size: $(ELF)
 	  || $(AVR_SIZE) $(ELF)
 
 flash: $(HEX)
+	@command -v avrdude >/dev/null || { echo "avrdude missing: apt-get install avrdude" >&2; exit 3; }
 	avrdude -p $(MCU) -c arduino -P $(PORT) -b $(BAUD_ISP) -D -U flash:w:$(HEX):i
 
 $(BUILD)/host_test: tests/test_fw.c $(FW_SRC) $(FW_HDR) | $(BUILD)
