@@ -1,0 +1,359 @@
+"""Trial metrics and plots: lateral error (RMSE, 95th percentile) and ground-speed error.
+
+A trial CSV (written by ``ecu simulate --trial-csv`` or by the ECU's trial log) has one line per
+control step with the columns :data:`TRIAL_COLUMNS`; metadata columns (crop, crop stage, set
+speed, hitch) repeat on every line so that files can be concatenated and grouped.  Tables follow
+the thesis's Tables 3.1 / 3.2 (lateral error by crop stage and speed) and 4.1 (speed error per
+1 m/s bin).  The reference speed is the GNSS speed smoothed with a Savitzky-Golay filter, as the
+thesis smoothed its RTK-GNSS reference (the true speed when no GNSS column is present).
+"""
+
+from __future__ import annotations
+
+import csv
+import logging
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterable, Sequence
+
+import numpy as np
+
+from ecu.errors import InputError
+
+log = logging.getLogger(__name__)
+
+TRIAL_COLUMNS = (
+    "t_s",                # control step time, s
+    "true_error_cm",      # tool-bar lateral error from the row (truth), cm
+    "est_offset_cm",      # row offset estimated by the vision (empty when no row)
+    "est_valid",          # 1 when the estimate was valid
+    "command",            # hitch command sent (volts for pwm, % for j1939/canopen)
+    "command_unit",       # "V" or "%"
+    "true_speed_mps",     # true ground speed, m/s
+    "optical_speed_mps",  # optical ground speed (empty when not valid)
+    "gnss_speed_mps",     # tractor GNSS speed over ground as seen on the bus (empty when stale)
+    "crop",               # soy | corn
+    "crop_stage",         # <10 | 10-15 | >15 (cm)
+    "set_speed_kmh",      # the trial's set speed, km/h
+    "hitch",              # pwm | j1939 | canopen
+)
+
+SAVGOL_WINDOW = 25   # samples (about 1.6 s at 16 Hz)
+SAVGOL_ORDER = 2
+
+
+@dataclass
+class Trial:
+    """One trial loaded from CSV: arrays (NaN where a value is missing) and its labels."""
+
+    name: str
+    t_s: np.ndarray
+    true_error_cm: np.ndarray
+    est_offset_cm: np.ndarray
+    command: np.ndarray
+    true_speed_mps: np.ndarray
+    optical_speed_mps: np.ndarray
+    gnss_speed_mps: np.ndarray
+    crop: str = ""
+    crop_stage: str = ""
+    set_speed_kmh: float = math.nan
+    hitch: str = ""
+    command_unit: str = ""
+
+
+def _num(s: str) -> float:
+    s = (s or "").strip()
+    if not s:
+        return math.nan
+    return float(s)
+
+
+def load_trial(path: str | Path) -> Trial:
+    """Read a trial CSV; raise :class:`InputError` naming the file, line and column on bad data."""
+    p = Path(path)
+    try:
+        fh = p.open(newline="", encoding="utf-8")
+    except OSError as e:
+        raise InputError(f"{p}: cannot read trial: {e}") from None
+    with fh:
+        reader = csv.DictReader(fh)
+        need = ("t_s", "true_error_cm")
+        if reader.fieldnames is None or any(c not in reader.fieldnames for c in need):
+            raise InputError(f"{p}: not a trial CSV: expected columns {', '.join(TRIAL_COLUMNS)}, "
+                             f"got {', '.join(reader.fieldnames or [])}")
+        cols: dict[str, list[float]] = {c: [] for c in ("t_s", "true_error_cm", "est_offset_cm",
+                                                        "command", "true_speed_mps",
+                                                        "optical_speed_mps", "gnss_speed_mps")}
+        labels: dict[str, str] = {}
+        for lineno, row in enumerate(reader, start=2):
+            for c, out in cols.items():
+                try:
+                    out.append(_num(row.get(c, "")))
+                except ValueError:
+                    raise InputError(f"{p}:{lineno}: {c}: expected a number, got "
+                                     f"{row.get(c)!r}") from None
+            for c in ("crop", "crop_stage", "set_speed_kmh", "hitch", "command_unit"):
+                if c not in labels and row.get(c):
+                    labels[c] = row[c]
+    if not cols["t_s"]:
+        raise InputError(f"{p}: trial has no rows")
+    arr = {c: np.asarray(v, dtype=float) for c, v in cols.items()}
+    return Trial(name=p.stem, crop=labels.get("crop", ""), crop_stage=labels.get("crop_stage", ""),
+                 set_speed_kmh=_num(labels.get("set_speed_kmh", "")), hitch=labels.get("hitch", ""),
+                 command_unit=labels.get("command_unit", ""), **arr)
+
+
+def write_trial(path: str | Path, rows: Iterable[dict]) -> int:
+    """Write rows (mappings with :data:`TRIAL_COLUMNS` keys) as a trial CSV; return the count."""
+    n = 0
+    with Path(path).open("w", newline="", encoding="utf-8") as fh:
+        w = csv.DictWriter(fh, fieldnames=TRIAL_COLUMNS, extrasaction="ignore")
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: _fmt(r.get(k)) for k in TRIAL_COLUMNS})
+            n += 1
+    return n
+
+
+def _fmt(v: object) -> str:
+    if v is None:
+        return ""
+    if isinstance(v, float):
+        return "" if math.isnan(v) else f"{v:.5g}"
+    return str(v)
+
+
+def rmse(x: np.ndarray) -> float:
+    """Root mean square of the finite values of ``x`` (NaN when none)."""
+    x = np.asarray(x, dtype=float)
+    x = x[np.isfinite(x)]
+    return float(np.sqrt(np.mean(x * x))) if x.size else math.nan
+
+
+def p95_abs(x: np.ndarray) -> float:
+    """95th percentile of ``|x|`` over finite values (linear interpolation; NaN when none)."""
+    x = np.abs(np.asarray(x, dtype=float))
+    x = x[np.isfinite(x)]
+    return float(np.percentile(x, 95.0)) if x.size else math.nan
+
+
+def reference_speed(trial: Trial) -> np.ndarray:
+    """Reference speed (m/s): Savitzky-Golay smoothed GNSS speed, or the true speed.
+
+    Missing GNSS samples are filled by linear interpolation before smoothing; with fewer than
+    ``SAVGOL_WINDOW`` valid GNSS samples the true speed is used.
+    """
+    from scipy.signal import savgol_filter
+
+    g = trial.gnss_speed_mps
+    ok = np.isfinite(g)
+    if ok.sum() >= SAVGOL_WINDOW:
+        filled = np.interp(trial.t_s, trial.t_s[ok], g[ok])
+        return savgol_filter(filled, SAVGOL_WINDOW, SAVGOL_ORDER, mode="interp")
+    return trial.true_speed_mps.copy()
+
+
+@dataclass
+class TrialStats:
+    """Lateral and speed metrics of one trial (cm, m/s)."""
+
+    name: str
+    crop: str
+    crop_stage: str
+    set_speed_kmh: float
+    hitch: str
+    n: int
+    duration_s: float
+    rmse_cm: float
+    p95_cm: float
+    max_cm: float
+    row_valid_pct: float
+    speed_rmse_mps: float
+    speed_p95_mps: float
+    speed_vs_true_p95_mps: float
+    speed_valid_pct: float
+
+
+def trial_stats(trial: Trial) -> TrialStats:
+    """Every metric of one trial."""
+    e = trial.true_error_cm
+    fin = e[np.isfinite(e)]
+    ref = reference_speed(trial)
+    serr = trial.optical_speed_mps - ref
+    strue = trial.optical_speed_mps - trial.true_speed_mps
+    n = len(trial.t_s)
+    return TrialStats(
+        name=trial.name, crop=trial.crop, crop_stage=trial.crop_stage,
+        set_speed_kmh=trial.set_speed_kmh, hitch=trial.hitch, n=n,
+        duration_s=float(trial.t_s[-1] - trial.t_s[0]) if n > 1 else 0.0,
+        rmse_cm=rmse(e), p95_cm=p95_abs(e),
+        max_cm=float(np.max(np.abs(fin))) if fin.size else math.nan,
+        row_valid_pct=100.0 * float(np.mean(np.isfinite(trial.est_offset_cm))),
+        speed_rmse_mps=rmse(serr), speed_p95_mps=p95_abs(serr),
+        speed_vs_true_p95_mps=p95_abs(strue),
+        speed_valid_pct=100.0 * float(np.mean(np.isfinite(trial.optical_speed_mps))))
+
+
+@dataclass
+class GroupStats:
+    """Lateral error of all trials of one crop, stage and set speed together."""
+
+    crop: str
+    crop_stage: str
+    set_speed_kmh: float
+    trials: int
+    n: int
+    rmse_cm: float
+    p95_cm: float
+
+
+def group_stats(trials: Sequence[Trial]) -> list[GroupStats]:
+    """Pool the lateral errors by (crop, crop stage, set speed), like thesis Tables 3.1/3.2."""
+    groups: dict[tuple, list[Trial]] = {}
+    for t in trials:
+        groups.setdefault((t.crop, t.crop_stage, t.set_speed_kmh), []).append(t)
+    out = []
+    for (crop, stage, speed), ts in sorted(groups.items(), key=lambda kv: (
+            kv[0][0], _stage_order(kv[0][1]), kv[0][2] if math.isfinite(kv[0][2]) else 0.0)):
+        e = np.concatenate([t.true_error_cm for t in ts])
+        out.append(GroupStats(crop, stage, speed, len(ts), int(np.isfinite(e).sum()),
+                              rmse(e), p95_abs(e)))
+    return out
+
+
+def _stage_order(stage: str) -> int:
+    return {"<10": 0, "10-15": 1, ">15": 2}.get(stage, 3)
+
+
+@dataclass
+class SpeedBin:
+    """Speed error (optical minus reference) in one 1 m/s bin of the reference speed."""
+
+    lo_mps: float
+    hi_mps: float
+    n: int
+    rmse_mps: float
+    p95_mps: float
+    bias_mps: float
+
+
+def speed_bins(trials: Sequence[Trial], width_mps: float = 1.0) -> list[SpeedBin]:
+    """Pool optical-speed errors of all trials into bins of the reference speed."""
+    refs, errs = [], []
+    for t in trials:
+        ref = reference_speed(t)
+        err = t.optical_speed_mps - ref
+        ok = np.isfinite(ref) & np.isfinite(err)
+        refs.append(ref[ok])
+        errs.append(err[ok])
+    if not refs:
+        return []
+    ref = np.concatenate(refs)
+    err = np.concatenate(errs)
+    if not ref.size:
+        return []
+    out = []
+    k0 = int(math.floor(ref.min() / width_mps))
+    k1 = int(math.floor(ref.max() / width_mps))
+    for k in range(k0, k1 + 1):
+        sel = (ref >= k * width_mps) & (ref < (k + 1) * width_mps)
+        if sel.any():
+            e = err[sel]
+            out.append(SpeedBin(k * width_mps, (k + 1) * width_mps, int(sel.sum()), rmse(e),
+                                p95_abs(e), float(np.mean(e))))
+    return out
+
+
+@dataclass
+class Report:
+    """Everything `ecu analyze` prints."""
+
+    trials: list[TrialStats] = field(default_factory=list)
+    groups: list[GroupStats] = field(default_factory=list)
+    speed: list[SpeedBin] = field(default_factory=list)
+
+
+def analyze(trials: Sequence[Trial]) -> Report:
+    """Per-trial, grouped and speed-bin statistics."""
+    return Report([trial_stats(t) for t in trials], group_stats(trials), speed_bins(trials))
+
+
+def _f(v: float, nd: int = 2) -> str:
+    return "-" if v is None or not math.isfinite(v) else f"{v:.{nd}f}"
+
+
+def format_report(rep: Report) -> str:
+    """Plain-text tables."""
+    lines = ["Lateral error per trial (cm)",
+             f"{'trial':<28} {'crop':<5} {'stage':<6} {'km/h':>5} {'hitch':<8} "
+             f"{'RMSE':>6} {'P95':>6} {'max':>6} {'row%':>5} {'spdP95':>7}"]
+    for s in rep.trials:
+        lines.append(f"{s.name[:28]:<28} {s.crop:<5} {s.crop_stage:<6} {_f(s.set_speed_kmh, 0):>5} "
+                     f"{s.hitch:<8} {_f(s.rmse_cm):>6} {_f(s.p95_cm):>6} {_f(s.max_cm):>6} "
+                     f"{_f(s.row_valid_pct, 0):>5} {_f(s.speed_p95_mps, 3):>7}")
+    lines += ["", "Lateral error by crop stage and speed (cm; thesis Tables 3.1/3.2)",
+              f"{'crop':<5} {'stage':<6} {'km/h':>5} {'trials':>6} {'RMSE':>6} {'P95':>6}"]
+    for g in rep.groups:
+        lines.append(f"{g.crop:<5} {g.crop_stage:<6} {_f(g.set_speed_kmh, 0):>5} {g.trials:>6} "
+                     f"{_f(g.rmse_cm):>6} {_f(g.p95_cm):>6}")
+    lines += ["", "Ground speed error by 1 m/s bin (optical - Savitzky-Golay GNSS reference)",
+              f"{'bin m/s':<9} {'n':>6} {'RMSE':>7} {'P95':>7} {'bias':>7}"]
+    for b in rep.speed:
+        lines.append(f"{b.lo_mps:.0f}-{b.hi_mps:.0f}{'':<5} {b.n:>6} {_f(b.rmse_mps, 3):>7} "
+                     f"{_f(b.p95_mps, 3):>7} {_f(b.bias_mps, 3):>7}")
+    return "\n".join(lines)
+
+
+def plot(trials: Sequence[Trial], rep: Report, out_dir: str | Path) -> list[Path]:
+    """Write PNGs: lateral error over time, error histogram, 95th percentile by speed."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = []
+
+    fig, ax = plt.subplots(figsize=(9, 4))
+    for t in trials:
+        ax.plot(t.t_s, t.true_error_cm, lw=0.8, label=t.name)
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("lateral error of the tool-bar (cm)")
+    ax.grid(alpha=0.3)
+    if len(trials) <= 8:
+        ax.legend(fontsize=7)
+    paths.append(out / "lateral_error.png")
+    fig.tight_layout()
+    fig.savefig(paths[-1], dpi=100)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    e = np.concatenate([t.true_error_cm for t in trials])
+    e = e[np.isfinite(e)]
+    ax.hist(e, bins=60, color="tab:green")
+    ax.set_xlabel("lateral error (cm)")
+    ax.set_ylabel("control steps")
+    paths.append(out / "error_histogram.png")
+    fig.tight_layout()
+    fig.savefig(paths[-1], dpi=100)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    series: dict[tuple[str, str], list[tuple[float, float]]] = {}
+    for g in rep.groups:
+        series.setdefault((g.crop, g.crop_stage), []).append((g.set_speed_kmh, g.p95_cm))
+    for (crop, stage), pts in series.items():
+        pts.sort()
+        ax.plot([p[0] for p in pts], [p[1] for p in pts], marker="o", label=f"{crop} {stage} cm")
+    ax.set_xlabel("set speed (km/h)")
+    ax.set_ylabel("95th percentile |lateral error| (cm)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    paths.append(out / "p95_by_speed.png")
+    fig.tight_layout()
+    fig.savefig(paths[-1], dpi=100)
+    plt.close(fig)
+    log.info("wrote %s", ", ".join(str(p) for p in paths))
+    return paths

@@ -1,0 +1,46 @@
+"""`ecu analyze TRIAL.csv... [--plot DIR] [--json]`: lateral and speed error tables of trials."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("analyze", help="RMSE / 95th percentile tables (and plots) of trial CSVs")
+    p.add_argument("trials", nargs="+", metavar="TRIAL.csv", help="trial CSVs (ecu simulate "
+                   "--trial-csv or the ECU trial log)")
+    p.add_argument("--plot", metavar="DIR", help="write PNG plots to DIR")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from ecu.analysis import analyze, format_report, load_trial, plot
+
+    trials = [load_trial(p) for p in args.trials]
+    rep = analyze(trials)
+    paths = plot(trials, rep, args.plot) if args.plot else []
+    if args.json:
+        d = dataclasses.asdict(rep)
+        d["plots"] = [str(p) for p in paths]
+        print(json.dumps(_clean(d), indent=2))
+    else:
+        print(format_report(rep))
+        for p in paths:
+            print(f"plot: {p}")
+    return 0
+
+
+def _clean(v):
+    """Replace NaN by None for strict JSON."""
+    import math
+
+    if isinstance(v, dict):
+        return {k: _clean(x) for k, x in v.items()}
+    if isinstance(v, list):
+        return [_clean(x) for x in v]
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    return v

@@ -1,0 +1,102 @@
+"""Config sections of the closed-loop simulator (`ecu simulate`): field, driver, implement rig.
+
+Every number is bounded; the defaults describe the thesis rig (two stabilizers 1.65 m behind the
+tool-bar, 1.48 m apart, one cylinder, +-75 deg at most 22 deg/s, a Sukup Auto-Guide style analog
+controller) in soy under 10 cm with medium weeds at 6 km/h.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from ecu.configlib import Section, bounded, choice, section
+
+
+@dataclass(frozen=True)
+class ImplementConfig(Section):
+    """Implement and hitch kinematics (see :mod:`ecu.sim.dynamics`)."""
+
+    hitch: str = choice("stabilizer", ("stabilizer", "pivot", "sideshift"),
+                        "stabilizer: floating tool-bar steered by stabilizer discs (thesis rig); "
+                        "pivot: tool-bar swings about a drawbar pin; sideshift: cylinder shifts it")
+    stabilizer_distance_m: float = bounded(1.65, 0.1, 10.0, "m",
+                                           "stabilizer axle behind the tool-bar")
+    stabilizer_spacing_m: float = bounded(1.48, 0.1, 10.0, "m", "between the two stabilizers")
+    travel_deg: float = bounded(75.0, 1.0, 89.0, "deg", "stabilizer travel each side")
+    rate_deg_s: float = bounded(22.0, 0.1, 500.0, "deg/s", "cylinder speed at full valve")
+    steer_gain: float = bounded(0.8, 0.0, 2.0, "",
+                                "lateral velocity per v*sin(angle): <1 means the discs slip")
+    relaxation_m: float = bounded(2.5, 0.05, 100.0, "m",
+                                  "travel over which the linkage pulls the tool-bar back behind "
+                                  "the tractor (1/e distance)")
+    sway_limit_cm: float = bounded(30.0, 1.0, 200.0, "cm", "lateral float of the linkage each side")
+    pivot_distance_m: float = bounded(1.2, 0.1, 10.0, "m", "drawbar pin ahead of the tool-bar")
+    sideshift_stroke_cm: float = bounded(30.0, 1.0, 200.0, "cm", "side-shift travel each side")
+    sideshift_rate_cm_s: float = bounded(12.0, 0.1, 200.0, "cm/s")
+
+
+@dataclass(frozen=True)
+class AnalogControllerConfig(Section):
+    """The hitch's own analog controller (Auto-Guide style): compares the guidance signal voltage
+    with its potentiometer on the stabilizer and runs the valve bang-bang with hysteresis."""
+
+    sensitivity: float = bounded(5.0, 1.0, 10.0, "", "knob 1..10 = 7.7..18.8 deg/V")
+    tracking: float = bounded(0.0, -3.0, 3.0, "", "knob -3..+3 = -25..+25 deg of bias")
+    centre_voltage: float = bounded(4.05, 0.0, 30.0, "V", "signal of a centred row")
+    min_voltage: float = bounded(0.10, 0.0, 30.0, "V", "below this the signal is lost: hold")
+    max_voltage: float = bounded(8.0, 0.0, 30.0, "V", "above this the signal is lost: hold")
+    hysteresis_on_deg: float = bounded(0.6, 0.0, 20.0, "deg", "valve opens beyond this error")
+    hysteresis_off_deg: float = bounded(0.2, 0.0, 20.0, "deg", "valve closes within this error")
+
+    def cross_check(self) -> list[str]:
+        out = []
+        if self.hysteresis_off_deg > self.hysteresis_on_deg:
+            out.append(f"hysteresis_off_deg: expected <= hysteresis_on_deg "
+                       f"{self.hysteresis_on_deg:g} deg, got {self.hysteresis_off_deg:g}")
+        if not (self.min_voltage <= self.centre_voltage <= self.max_voltage):
+            out.append(f"centre_voltage: expected {self.min_voltage:g}..{self.max_voltage:g} V, "
+                       f"got {self.centre_voltage:g}")
+        return out
+
+
+@dataclass(frozen=True)
+class DriverConfig(Section):
+    """The tractor driven by hand (no auto-steer): set speed and lateral wander."""
+
+    speed_kmh: float = bounded(6.0, 0.5, 40.0, "km/h")
+    speed_jitter_pct: float = bounded(1.0, 0.0, 20.0, "%", "slow speed variation (1 sigma)")
+    wander_cm: float = bounded(3.0, 0.0, 100.0, "cm", "coloured lateral wander (1 sigma)")
+    wander_tau_s: float = bounded(2.0, 0.05, 60.0, "s", "correlation time of the wander")
+    correction_per_min: float = bounded(2.0, 0.0, 60.0, "1/min", "rate of larger corrections")
+    correction_cm: float = bounded(8.0, 0.0, 100.0, "cm", "typical size of a correction")
+    correction_s: float = bounded(1.5, 0.1, 20.0, "s", "duration of a correction")
+
+
+@dataclass(frozen=True)
+class FieldConfig(Section):
+    """The field: straight rows, crop and stage, weeds."""
+
+    row_spacing_cm: float = bounded(76.0, 10.0, 300.0, "cm")
+    crop: str = choice("soy", ("soy", "corn"))
+    crop_height_cm: float = bounded(8.0, 0.0, 300.0, "cm")
+    weeds: str = choice("medium", ("none", "low", "medium", "high"))
+    surface: str = choice("seedlings", ("gravel", "asphalt", "turf", "seedlings",
+                                    "residue", "pasture"),
+                    "ground camera surface")
+
+
+@dataclass(frozen=True)
+class SimConfig(Section):
+    """The closed-loop simulator."""
+
+    duration_s: float = bounded(60.0, 0.1, 3600.0, "s")
+    seed: int = bounded(1, 0, 2**31 - 1)
+    row_fps: float = bounded(25.0, 1.0, 200.0, "Hz", "row camera frame rate")
+    ground_fps: float = bounded(25.0, 1.0, 400.0, "Hz", "ground camera frame rate")
+    ground_width_px: int = bounded(320, 32, 1920, "px")
+    ground_height_px: int = bounded(240, 32, 1080, "px")
+    physics_hz: float = bounded(200.0, 10.0, 5000.0, "Hz", "integration rate of the dynamics")
+    field: FieldConfig = section(FieldConfig)
+    driver: DriverConfig = section(DriverConfig)
+    implement: ImplementConfig = section(ImplementConfig)
+    analog: AnalogControllerConfig = section(AnalogControllerConfig)

@@ -1,0 +1,225 @@
+"""Implement, hitch and analog-controller dynamics of the thesis rig (pure Python, time in s).
+
+Axes: ``y`` is lateral in the field frame, metres, positive towards the side the row cameras'
+lateral pixel index grows (so a positive row offset asks for a positive move).  ``x`` is along
+the rows.  Angles are degrees; a positive stabilizer angle steers the tool-bar towards +y.
+
+Three hitch kinematics (``ImplementConfig.hitch``):
+
+``stabilizer`` (the thesis rig, default)
+    The tool-bar floats laterally on the three-point linkage (parallel sway, no yaw) and two
+    stabilizer discs 1.65 m behind it, steered together by one cylinder, carry it sideways
+    through the soil.  A disc rolling at angle ``d`` moves the frame sideways at ``v sin d``; the
+    discs slip a little (``steer_gain`` < 1), and the linkage pulls the tool-bar back behind the
+    tractor over a relaxation distance ``L`` (a towed implement follows its hitch with a first
+    order lag in distance)::
+
+        dy/dt = steer_gain * v * sin(d) + (y_tractor - y) * v / L,   |y - y_tractor| <= sway
+
+    So at a steady angle the tool-bar settles ``steer_gain * L * sin(d)`` to the side of the
+    tractor (0.34 m at 10 deg), and the time to get there shrinks with speed: a hitch whose
+    authority grows with speed, as the real one does.
+``pivot``
+    The implement swings about a drawbar pin ``pivot_distance_m`` (a) ahead of the tool-bar;
+    the steered stabilizers, ``l = a + 1.65 m`` behind the pin, obey the rolling constraint of
+    a single-track trailer: with implement heading ``p`` (rad),
+    ``dp/dt = (dy_pin/dt cos(p + d) - v sin(p + d)) / (l cos d)``; at rest ``p = -d`` and the
+    tool-bar sits ``a sin d`` to the side of the pin.
+``sideshift``
+    A cylinder shifts the tool-bar sideways relative to the tractor at a limited rate; the
+    "angle" input is then a lateral set-point: full travel = full stroke.
+
+The stabilizer cylinder (:class:`Cylinder`) is rate-limited (22 deg/s at full valve) and
+travel-limited (+-75 deg).  The analog controller (:class:`AnalogController`) of an Auto-Guide
+style hitch compares the guidance-signal voltage with its potentiometer: target angle =
+``(V - V_centre) * deg_per_V + tracking_deg``, sensitivity knob 1..10 = 7.7..18.8 deg/V,
+tracking knob -3..+3 = -25..+25 deg, and runs the valve bang-bang with hysteresis.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from ecu.errors import check_range
+from ecu.sim.config import AnalogControllerConfig, ImplementConfig
+
+SENSITIVITY_DEG_PER_V = (7.7, 18.8)   # knob 1 and knob 10
+TRACKING_DEG = 25.0                   # knob +-3
+
+
+def sensitivity_deg_per_v(knob: float) -> float:
+    """Auto-Guide sensitivity knob (1..10) -> degrees of stabilizer per volt (7.7..18.8)."""
+    check_range("sensitivity", knob, 1.0, 10.0)
+    lo, hi = SENSITIVITY_DEG_PER_V
+    return lo + (hi - lo) * (knob - 1.0) / 9.0
+
+
+def tracking_deg(knob: float) -> float:
+    """Auto-Guide tracking knob (-3..+3) -> angle bias in degrees (-25..+25)."""
+    check_range("tracking", knob, -3.0, 3.0)
+    return TRACKING_DEG * knob / 3.0
+
+
+class Cylinder:
+    """The stabilizer cylinder: angle in deg, rate-limited and travel-limited.
+
+    Drive it with a valve command in -1..+1 (fraction of full flow, sign = direction).
+    """
+
+    def __init__(self, travel_deg: float = 75.0, rate_deg_s: float = 22.0,
+                 angle_deg: float = 0.0) -> None:
+        self.travel_deg = float(travel_deg)
+        self.rate_deg_s = float(rate_deg_s)
+        self.angle_deg = max(-self.travel_deg, min(self.travel_deg, float(angle_deg)))
+
+    def step(self, valve: float, dt_s: float) -> float:
+        """Move for ``dt_s`` seconds at ``valve`` (-1..1) of full speed; return the angle (deg)."""
+        v = max(-1.0, min(1.0, float(valve)))
+        self.angle_deg += v * self.rate_deg_s * dt_s
+        self.angle_deg = max(-self.travel_deg, min(self.travel_deg, self.angle_deg))
+        return self.angle_deg
+
+    def servo(self, target_deg: float, dt_s: float, gain_per_s: float = 8.0) -> float:
+        """Proportional valve towards ``target_deg`` (a digital controller); rate-limited."""
+        err = float(target_deg) - self.angle_deg
+        want = err * gain_per_s / self.rate_deg_s if self.rate_deg_s > 0 else 0.0
+        return self.step(max(-1.0, min(1.0, want)), dt_s)
+
+
+class AnalogController:
+    """Auto-Guide style analog controller: guidance voltage vs. stabilizer potentiometer.
+
+    ``valve(voltage, angle_deg)`` returns -1, 0 or +1: open fully one way or the other, or close.
+    The valve opens when the angle error exceeds ``hysteresis_on_deg`` and closes when it falls
+    within ``hysteresis_off_deg``.  A voltage outside ``min_voltage..max_voltage`` (signal lost,
+    wire cut, supply fault) closes the valve: the hitch holds.
+    """
+
+    def __init__(self, cfg: AnalogControllerConfig | None = None) -> None:
+        self.cfg = cfg or AnalogControllerConfig()
+        self.deg_per_v = sensitivity_deg_per_v(self.cfg.sensitivity)
+        self.bias_deg = tracking_deg(self.cfg.tracking)
+        self._moving = 0
+        self.signal_ok = True
+
+    def target_deg(self, voltage: float) -> float:
+        """The stabilizer angle this guidance voltage asks for (deg)."""
+        return (float(voltage) - self.cfg.centre_voltage) * self.deg_per_v + self.bias_deg
+
+    def valve(self, voltage: float, angle_deg: float) -> int:
+        """Valve direction for the present voltage (V) and potentiometer angle (deg)."""
+        c = self.cfg
+        if not (c.min_voltage <= voltage <= c.max_voltage) or math.isnan(voltage):
+            self.signal_ok = False
+            self._moving = 0
+            return 0
+        self.signal_ok = True
+        err = self.target_deg(voltage) - angle_deg
+        if self._moving:
+            if abs(err) <= c.hysteresis_off_deg or (err > 0) != (self._moving > 0):
+                self._moving = 0
+        if not self._moving and abs(err) > c.hysteresis_on_deg:
+            self._moving = 1 if err > 0 else -1
+        return self._moving
+
+
+@dataclass
+class ImplementState:
+    """Where the implement is (field frame)."""
+
+    y_m: float = 0.0          # tool-bar centre, lateral
+    yaw_rad: float = 0.0      # implement yaw relative to the rows (pivot model only)
+    x_m: float = 0.0          # distance travelled along the rows
+
+
+class Implement:
+    """Tool-bar kinematics for one of the three hitch kinds (see the module docstring).
+
+    ``step(dt_s, tractor_y_m, speed_mps, actuator)`` advances the state; ``actuator`` is the
+    stabilizer angle (deg) for ``stabilizer`` and ``pivot``, and the same angle read as a fraction
+    of travel -> fraction of stroke for ``sideshift``.
+    """
+
+    def __init__(self, cfg: ImplementConfig | None = None, y_m: float = 0.0) -> None:
+        self.cfg = cfg or ImplementConfig()
+        self.state = ImplementState(y_m=y_m)
+        self._shift_m = 0.0
+        self._prev_tractor_y: float | None = None
+
+    @property
+    def y_m(self) -> float:
+        return self.state.y_m
+
+    def step(self, dt_s: float, tractor_y_m: float, speed_mps: float, actuator_deg: float) -> float:
+        """Advance ``dt_s`` s; return the tool-bar's lateral position (m, field frame)."""
+        c = self.cfg
+        s = self.state
+        v = max(0.0, float(speed_mps))
+        s.x_m += v * dt_s
+        d = math.radians(max(-c.travel_deg, min(c.travel_deg, actuator_deg)))
+        if c.hitch == "stabilizer":
+            vy = c.steer_gain * v * math.sin(d) + (tractor_y_m - s.y_m) * v / c.relaxation_m
+            y = s.y_m + vy * dt_s
+            lim = c.sway_limit_cm / 100.0
+            s.y_m = max(tractor_y_m - lim, min(tractor_y_m + lim, y))
+        elif c.hitch == "pivot":
+            # Single-track trailer.  Pin P on the tractor at y_p; implement heading psi (rad,
+            # from the wheels W towards P); tool-bar a behind P, wheels l = a + stabilizer
+            # distance behind P, steered by d (discs slip: effective angle steer_gain * d).
+            # Rolling constraint at W (its velocity along psi + d) gives
+            #   dpsi/dt = (dy_p/dt cos(psi + d) - v sin(psi + d)) / (l cos d)
+            # and at rest psi = -d, so the tool-bar y_p - a sin(psi) sits a sin(d) to +y.
+            a = c.pivot_distance_m
+            l_w = a + c.stabilizer_distance_m
+            de = d * c.steer_gain
+            prev = self._prev_tractor_y if self._prev_tractor_y is not None else tractor_y_m
+            vy_p = (tractor_y_m - prev) / dt_s if dt_s > 0 else 0.0
+            self._prev_tractor_y = tractor_y_m
+            dpsi = (vy_p * math.cos(s.yaw_rad + de) - v * math.sin(s.yaw_rad + de)) / \
+                (l_w * math.cos(de))
+            s.yaw_rad = max(-1.4, min(1.4, s.yaw_rad + dpsi * dt_s))
+            s.y_m = tractor_y_m - a * math.sin(s.yaw_rad)
+        else:  # sideshift
+            target = c.sideshift_stroke_cm / 100.0 * (actuator_deg / c.travel_deg)
+            step = c.sideshift_rate_cm_s / 100.0 * dt_s
+            self._shift_m += max(-step, min(step, target - self._shift_m))
+            lim = c.sideshift_stroke_cm / 100.0
+            self._shift_m = max(-lim, min(lim, self._shift_m))
+            s.y_m = tractor_y_m + self._shift_m
+        return s.y_m
+
+
+class HitchRig:
+    """Cylinder + analog controller + implement: the PWM path's physical side.
+
+    ``step(dt_s, voltage, tractor_y_m, speed_mps)`` runs the analog controller on the guidance
+    voltage, moves the cylinder and the implement.  For the digital controllers use
+    ``step_target`` with the stabilizer angle they command.
+    """
+
+    def __init__(self, implement: ImplementConfig | None = None,
+                 analog: AnalogControllerConfig | None = None) -> None:
+        self.implement = Implement(implement)
+        ic = self.implement.cfg
+        self.cylinder = Cylinder(ic.travel_deg, ic.rate_deg_s)
+        self.controller = AnalogController(analog)
+
+    def step(self, dt_s: float, voltage: float, tractor_y_m: float, speed_mps: float) -> float:
+        """One physics step on the analog path; returns the tool-bar lateral position (m)."""
+        valve = self.controller.valve(voltage, self.cylinder.angle_deg)
+        self.cylinder.step(valve, dt_s)
+        return self.implement.step(dt_s, tractor_y_m, speed_mps, self.cylinder.angle_deg)
+
+    def step_target(self, dt_s: float, target_deg: float, tractor_y_m: float,
+                    speed_mps: float) -> float:
+        """One physics step with a digital controller servoing the cylinder to ``target_deg``."""
+        self.cylinder.servo(target_deg, dt_s)
+        return self.implement.step(dt_s, tractor_y_m, speed_mps, self.cylinder.angle_deg)
+
+    def step_angle(self, dt_s: float, angle_deg: float, tractor_y_m: float,
+                   speed_mps: float) -> float:
+        """One physics step with the angle given directly (an emulator moved the cylinder)."""
+        self.cylinder.angle_deg = max(-self.cylinder.travel_deg,
+                                      min(self.cylinder.travel_deg, float(angle_deg)))
+        return self.implement.step(dt_s, tractor_y_m, speed_mps, self.cylinder.angle_deg)

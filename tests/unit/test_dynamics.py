@@ -1,0 +1,152 @@
+"""Implement, cylinder, analog controller and the hand-driven tractor path."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from ecu.errors import ConfigError, InputError
+from ecu.sim.config import AnalogControllerConfig, DriverConfig, ImplementConfig
+from ecu.sim.dynamics import (AnalogController, Cylinder, HitchRig, Implement,
+                              sensitivity_deg_per_v, tracking_deg)
+from ecu.sim.field import Field, TractorPath, crop_stage, row_error_cm
+
+
+@pytest.mark.parametrize("knob,deg_per_v", [(1, 7.7), (10, 18.8), (5.5, (7.7 + 18.8) / 2)])
+def test_sensitivity_knob_maps_linearly(knob, deg_per_v):
+    assert sensitivity_deg_per_v(knob) == pytest.approx(deg_per_v)
+
+
+@pytest.mark.parametrize("knob,deg", [(-3, -25), (0, 0), (3, 25), (1.5, 12.5)])
+def test_tracking_knob_maps_to_bias(knob, deg):
+    assert tracking_deg(knob) == pytest.approx(deg)
+
+
+@pytest.mark.parametrize("bad", [0.99, 10.01, math.nan])
+def test_sensitivity_out_of_range_is_rejected(bad):
+    with pytest.raises(InputError, match="sensitivity: expected 1..10"):
+        sensitivity_deg_per_v(bad)
+
+
+def test_cylinder_is_rate_and_travel_limited():
+    c = Cylinder(75.0, 22.0)
+    c.step(1.0, 1.0)
+    assert c.angle_deg == pytest.approx(22.0)
+    c.step(5.0, 1.0)          # valve saturates at full flow
+    assert c.angle_deg == pytest.approx(44.0)
+    for _ in range(10):
+        c.step(1.0, 1.0)
+    assert c.angle_deg == 75.0
+    c.step(-1.0, 200.0)
+    assert c.angle_deg == -75.0
+
+
+def test_analog_controller_hysteresis_opens_and_closes_at_the_bands():
+    cfg = AnalogControllerConfig(sensitivity=1.0, hysteresis_on_deg=1.0, hysteresis_off_deg=0.3)
+    ac = AnalogController(cfg)
+    v_for = lambda deg: cfg.centre_voltage + deg / 7.7  # noqa: E731
+    assert ac.valve(v_for(0.9), 0.0) == 0          # inside the on band: stays closed
+    assert ac.valve(v_for(1.1), 0.0) == 1          # beyond: opens towards +
+    assert ac.valve(v_for(1.1), 0.7) == 1          # error 0.4 > off band: keeps moving
+    assert ac.valve(v_for(1.1), 0.85) == 0         # error 0.25 <= off band: closes
+    assert ac.valve(v_for(1.1), 0.85) == 0         # and stays closed (error < on band)
+    assert ac.valve(v_for(-2.0), 0.0) == -1
+
+
+@pytest.mark.parametrize("volts", [0.05, 8.5, math.nan])
+def test_analog_controller_holds_when_signal_is_lost(volts):
+    ac = AnalogController()
+    assert ac.valve(volts, 0.0) == 0
+    assert not ac.signal_ok
+
+
+def test_hysteresis_off_band_above_on_band_is_a_config_error():
+    with pytest.raises(ConfigError, match="hysteresis_off_deg"):
+        AnalogControllerConfig(hysteresis_on_deg=0.5, hysteresis_off_deg=1.0)
+
+
+def test_rig_settles_stabilizer_at_the_voltage_target():
+    rig = HitchRig()
+    v = 4.05 + 1.0
+    for _ in range(400):       # 2 s at 200 Hz
+        rig.step(0.005, v, 0.0, 1.67)
+    target = sensitivity_deg_per_v(5.0)
+    assert abs(rig.cylinder.angle_deg - target) <= 0.6 + 22 * 0.005
+
+
+def _settle(cfg: ImplementConfig, angle: float, speed: float, seconds: float) -> Implement:
+    imp = Implement(cfg)
+    for _ in range(int(seconds / 0.005)):
+        imp.step(0.005, 0.0, speed, angle)
+    return imp
+
+
+def test_stabilizer_steady_offset_follows_kinematics():
+    cfg = ImplementConfig(hitch="stabilizer", steer_gain=0.8, relaxation_m=2.5, sway_limit_cm=100)
+    imp = _settle(cfg, 5.0, 2.0, 20.0)
+    assert imp.y_m == pytest.approx(0.8 * 2.5 * math.sin(math.radians(5.0)), rel=1e-3)
+
+
+def test_stabilizer_responds_faster_at_higher_speed():
+    cfg = ImplementConfig(hitch="stabilizer")
+    slow = _settle(cfg, 5.0, 1.0, 0.5).y_m
+    fast = _settle(cfg, 5.0, 3.0, 0.5).y_m
+    assert fast > slow > 0
+
+
+def test_stabilizer_sway_is_limited():
+    cfg = ImplementConfig(hitch="stabilizer", sway_limit_cm=10.0)
+    assert _settle(cfg, 60.0, 3.0, 10.0).y_m == pytest.approx(0.10)
+
+
+def test_stabilizer_follows_tractor_with_a_lag():
+    imp = Implement(ImplementConfig(hitch="stabilizer", relaxation_m=2.5))
+    for _ in range(int(0.5 / 0.005)):        # 0.5 s at 2 m/s: 1 m of 2.5 m relaxation
+        imp.step(0.005, 0.10, 2.0, 0.0)
+    assert 0.10 * (1 - math.exp(-1.0 / 2.5)) == pytest.approx(imp.y_m, rel=0.02)
+
+
+def test_pivot_rests_at_a_sin_d():
+    cfg = ImplementConfig(hitch="pivot", pivot_distance_m=1.2, steer_gain=1.0)
+    imp = _settle(cfg, 10.0, 2.0, 20.0)
+    assert imp.y_m == pytest.approx(1.2 * math.sin(math.radians(10.0)), rel=1e-3)
+
+
+def test_sideshift_moves_at_its_rate_to_the_stroke_fraction():
+    cfg = ImplementConfig(hitch="sideshift", sideshift_stroke_cm=30.0, sideshift_rate_cm_s=10.0,
+                          travel_deg=75.0)
+    imp = _settle(cfg, 37.5, 2.0, 0.5)
+    assert imp.y_m == pytest.approx(0.05, abs=1e-6)     # rate-limited: 10 cm/s x 0.5 s
+    imp = _settle(cfg, 37.5, 2.0, 5.0)
+    assert imp.y_m == pytest.approx(0.15, abs=1e-6)     # half travel = half stroke
+
+
+def test_tractor_path_is_deterministic_coloured_and_a_few_cm():
+    d = DriverConfig(wander_cm=3.0, wander_tau_s=2.0, correction_per_min=0.0)
+    a = TractorPath(d, 120.0, seed=3)
+    b = TractorPath(d, 120.0, seed=3)
+    c = TractorPath(d, 120.0, seed=4)
+    assert np.array_equal(a.y, b.y)
+    assert not np.array_equal(a.y, c.y)
+    assert 1.5 < np.std(a.y) * 100 < 5.0
+    # coloured: neighbouring 10 ms samples are strongly correlated
+    r = np.corrcoef(a.y[:-1], a.y[1:])[0, 1]
+    assert r > 0.99
+    assert a.speed_mps(10.0) == pytest.approx(6 / 3.6, rel=0.05)
+    assert a.distance_m(60.0) == pytest.approx(60 * 6 / 3.6, rel=0.05)
+
+
+def test_tractor_corrections_happen_and_are_larger():
+    d = DriverConfig(wander_cm=0.0, correction_per_min=6.0, correction_cm=10.0)
+    p = TractorPath(d, 120.0, seed=1)
+    assert len(p.corrections) >= 4
+    assert np.max(np.abs(p.y)) > 0.05
+
+
+def test_row_error_wraps_to_nearest_row():
+    assert row_error_cm(0.02, 0.76) == pytest.approx(2.0)
+    assert row_error_cm(0.76 - 0.03, 0.76) == pytest.approx(-3.0)
+    assert Field().error_cm(-0.01) == pytest.approx(-1.0)
+    assert [crop_stage(h) for h in (5, 10, 15, 20)] == ["<10", "10-15", "10-15", ">15"]
