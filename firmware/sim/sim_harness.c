@@ -334,7 +334,8 @@ static double neutral_after(const char *cmd, int cmd_duty, int neutral, double w
     exchange(cmd, &t_end);
     run_ms(wait_ms);
     int found;
-    avr_cycle_count_t tn = first_pulse_of(t_end, neutral, &found);
+    /* from 5 ms on: the pulse in flight when the command lands may still be the old duty */
+    avr_cycle_count_t tn = first_pulse_of(t_end + MS(5), neutral, &found);
     if (!found)
         return -1;
     /* before neutral, every full pulse must still be the commanded duty */
@@ -389,7 +390,7 @@ static void test_watchdog(void)
     }
     run_ms(150);
     int found;
-    avr_cycle_count_t tn = first_pulse_of(t_end, 128, &found);
+    avr_cycle_count_t tn = first_pulse_of(t_end + MS(5), 128, &found);
     ms = found ? (double)(tn - t_end) / 16000.0 : -1;
     check(found && ms >= 250.0 && ms <= 260.0,
           "$PNG/$STA polling does not feed the watchdog: neutral after %.2f ms", ms);
