@@ -1,0 +1,413 @@
+"""A J1939 / ISO 11783 node: address claim (ISO 11783-5), requests, NACK, heartbeat.
+
+Time is an argument everywhere: :meth:`Node.on_frame` and :meth:`Node.tick` take ``now``
+(seconds, any monotonic origin) and frames go out through the injected ``send`` callable, so
+tests and the simulator drive a node on a fake clock and the real runtime drives it from
+``time.monotonic`` through :class:`ecu.isobus.runner.BusRunner`.
+
+Address claim sequence:
+
+1. ``start(now)``: wait a random delay of 0.6 ms x rand(0..255) (0..153 ms, from ``rng``);
+2. send a Request for Address Claimed (PGN 60928) from the null address 254 to global;
+3. wait 250 ms, recording every Address Claimed heard in an address table;
+4. claim the preferred address unless a node with a lower NAME holds it; otherwise (when
+   self-configurable) the first free address of ``address_range`` (default 128..247); with no
+   address left, send Cannot Claim (Address Claimed from 254) and stop transmitting;
+5. 250 ms after the claim the address is ours (:attr:`claimed`); only then are application
+   messages (:meth:`transmit`) and the heartbeat sent.
+
+A claim of our address by another NAME is contested: the lower NAME wins; we re-send our claim
+when we win and move (or give up) when we lose.  A Request for PGN 60928 is answered with our
+claim (or Cannot Claim).  Malformed frames are counted in :attr:`stats` and never raise.
+"""
+
+from __future__ import annotations
+
+import enum
+import logging
+import random
+from dataclasses import dataclass, field
+from typing import Any, Callable, Mapping
+
+import can
+
+from ecu import dbc as dbcmod
+from ecu.dbc import GLOBAL_ADDRESS, NULL_ADDRESS, J1939Db, pgn_of
+from ecu.errors import BusError, EcuError, InputError, ProtocolError
+from ecu.isobus.name import Name
+from ecu.isobus.states import AckControl
+
+log = logging.getLogger(__name__)
+
+PGN_ADDRESS_CLAIMED = 60928
+PGN_REQUEST = 59904
+PGN_ACKNOWLEDGEMENT = 59392
+PGN_HEARTBEAT = 61668
+
+CONTENTION_S = 0.25
+DELAY_STEP_S = 0.0006  # x rand 0..255 -> 0..153 ms
+HEARTBEAT_PERIOD_S = 0.1
+
+HB_INITIAL = 251
+HB_MAX = 250
+HB_ERROR = 254
+HB_SHUTDOWN = 255
+
+
+class ClaimState(enum.Enum):
+    IDLE = "idle"                  # start() not called yet
+    DELAY = "delay"                # random delay before the request for address claimed
+    CONTENTION = "contention"      # 250 ms after the request, collecting claims
+    CLAIMING = "claiming"          # claim sent, 250 ms before the address is ours
+    CLAIMED = "claimed"            # address held: application messages allowed
+    CANNOT_CLAIM = "cannot claim"  # no address: nothing but Cannot Claim is sent
+    STOPPED = "stopped"            # shut down
+
+
+@dataclass
+class NodeStats:
+    """Counters of one node (all monotonically increasing)."""
+
+    sent: int = 0
+    send_failed: int = 0
+    dropped_unclaimed: int = 0
+    malformed: int = 0
+    claims_lost: int = 0
+    requests_answered: int = 0
+    nacks_sent: int = 0
+    by_reason: dict[str, int] = field(default_factory=dict)
+
+    def count(self, reason: str) -> None:
+        self.by_reason[reason] = self.by_reason.get(reason, 0) + 1
+
+
+class Periodic:
+    """A fixed-rate schedule: due at start, then every ``period_s`` without drift."""
+
+    def __init__(self, period_s: float) -> None:
+        if not period_s > 0:
+            raise InputError(f"period_s: expected > 0 s, got {period_s!r}")
+        self.period_s = period_s
+        self.next_s: float | None = None
+
+    def reset(self) -> None:
+        self.next_s = None
+
+    def due(self, now: float) -> bool:
+        """True (and schedule the next slot) when a send is due at ``now``."""
+        if self.next_s is None:
+            self.next_s = now + self.period_s
+            return True
+        if now + 1e-9 < self.next_s:
+            return False
+        self.next_s += self.period_s
+        if self.next_s <= now:  # fell behind by more than a period: resynchronise
+            self.next_s = now + self.period_s
+        return True
+
+
+Responder = Callable[[float], "can.Message | None"]
+FrameHandler = Callable[[can.Message, float], None]
+
+
+class Node:
+    """One control function on the bus (see the module docstring for the claim procedure).
+
+    :param name: our NAME.
+    :param preferred_address: the address to claim first (0..253).
+    :param send: called with every frame to transmit (e.g. ``BusRunner.send``); may raise
+        :class:`can.CanError` or :class:`BusError`, which are counted, never propagated.
+    :param rng: source of the random claim delay (inject a seeded ``random.Random`` in tests).
+    :param address_range: inclusive range of addresses to move to when self-configurable.
+    :param heartbeat: send the ISO 11783-7 heartbeat every 100 ms while claimed.
+    """
+
+    def __init__(self, name: Name, preferred_address: int, send: Callable[[can.Message], Any],
+                 rng: random.Random | None = None, *, address_range: tuple[int, int] = (128, 247),
+                 heartbeat: bool = True, db: J1939Db | None = None, label: str = "node") -> None:
+        if not 0 <= preferred_address <= 253:
+            raise InputError(f"preferred_address: expected 0..253, got {preferred_address!r}")
+        lo, hi = address_range
+        if not 0 <= lo <= hi <= 253:
+            raise InputError(f"address_range: expected 0 <= lo <= hi <= 253, got {address_range!r}")
+        self.name = name
+        self.preferred_address = preferred_address
+        self.address_range = (lo, hi)
+        self._send = send
+        self._rng = rng if rng is not None else random.Random()
+        self.db = db if db is not None else dbcmod.load("isobus")
+        self.label = label
+        self.state = ClaimState.IDLE
+        self._address: int | None = None
+        self._deadline: float | None = None
+        self._cannot_claim_at: float | None = None
+        self.address_table: dict[int, Name] = {}
+        self.stats = NodeStats()
+        self._responders: dict[int, Responder] = {}
+        self._handlers: dict[int | None, list[FrameHandler]] = {}
+        self._apps: list[Any] = []
+        self.heartbeat_enabled = heartbeat
+        self.heartbeat_error = False
+        self._hb = Periodic(HEARTBEAT_PERIOD_S)
+        self._hb_seq: int | None = None
+        self.on_state_change: list[Callable[["Node", ClaimState, float], None]] = []
+        self._name_value = name.value
+        if heartbeat:
+            self._responders[PGN_HEARTBEAT] = self._heartbeat_frame
+
+    # ------------------------------------------------------------------ properties
+    @property
+    def address(self) -> int | None:
+        """Our source address while claiming or claimed, else None."""
+        return self._address if self.state in (ClaimState.CLAIMING, ClaimState.CLAIMED) else None
+
+    @property
+    def claimed(self) -> bool:
+        """True when the address is ours and application messages may be sent."""
+        return self.state is ClaimState.CLAIMED
+
+    def is_known_source(self, sa: int) -> bool:
+        """True when ``sa`` belongs to a node that claimed it (as far as we heard)."""
+        return sa in self.address_table
+
+    # ------------------------------------------------------------------ registration
+    def produce(self, pgn: int, responder: Responder) -> None:
+        """Declare that we produce ``pgn``; ``responder(now)`` builds the answer to a request."""
+        self._responders[pgn] = responder
+
+    def subscribe(self, pgn: int | None, handler: FrameHandler) -> None:
+        """Call ``handler(frame, now)`` for each received frame of ``pgn`` (None = all)."""
+        self._handlers.setdefault(pgn, []).append(handler)
+
+    def add_app(self, app: Any) -> None:
+        """Tick ``app.tick(now)`` after network management on every :meth:`tick`."""
+        self._apps.append(app)
+
+    @property
+    def produced_pgns(self) -> frozenset[int]:
+        return frozenset(self._responders) | {PGN_ADDRESS_CLAIMED}
+
+    # ------------------------------------------------------------------ sending
+    def _emit(self, frame: can.Message, now: float) -> bool:
+        frame.timestamp = now
+        try:
+            self._send(frame)
+        except (can.CanError, EcuError, OSError) as e:
+            self.stats.send_failed += 1
+            log.warning("%s: send failed: %s", self.label, e)
+            return False
+        self.stats.sent += 1
+        return True
+
+    def _claim_frame(self, source: int) -> can.Message:
+        msg = self.db.message("AddressClaimed")
+        frame = self.db.encode("AddressClaimed", msg.decode(self.name.to_bytes(), decode_choices=False,
+                                                             scaling=False), source=source)
+        return frame
+
+    def encode(self, name: str, signals: Mapping[str, Any], db: J1939Db | None = None,
+               destination: int = GLOBAL_ADDRESS, priority: int | None = None) -> can.Message:
+        """Build a frame of message ``name`` from our current address (raises if we have none)."""
+        if self._address is None or self.state is not ClaimState.CLAIMED:
+            raise BusError(f"{self.label}: no address claimed (state {self.state.value})")
+        return (db or self.db).encode(name, signals, source=self._address, priority=priority,
+                                      destination=destination)
+
+    def transmit(self, frame: can.Message, now: float) -> bool:
+        """Send an application frame (its source address is replaced by ours).
+
+        Returns False (and counts it) when we hold no address: nothing but network management
+        goes out before the claim completes.
+        """
+        if self.state is not ClaimState.CLAIMED or self._address is None:
+            self.stats.dropped_unclaimed += 1
+            return False
+        frame.arbitration_id = (frame.arbitration_id & ~0xFF) | self._address
+        frame.is_extended_id = True
+        return self._emit(frame, now)
+
+    def request(self, pgn: int, now: float, destination: int = GLOBAL_ADDRESS) -> bool:
+        """Send a Request for ``pgn`` (only while claimed)."""
+        if not self.claimed:
+            self.stats.dropped_unclaimed += 1
+            return False
+        return self.transmit(self.encode("Request", {"RequestedPGN": pgn},
+                                         destination=destination), now)
+
+    # ------------------------------------------------------------------ lifecycle
+    def start(self, now: float) -> None:
+        """Begin the address claim procedure (random delay first)."""
+        self._set_state(ClaimState.DELAY, now)
+        self._deadline = now + DELAY_STEP_S * self._rng.randint(0, 255)
+
+    def shutdown(self, now: float) -> None:
+        """Send the heartbeat's graceful-shutdown value (255) and stop transmitting."""
+        if self.claimed and self.heartbeat_enabled:
+            self._send_heartbeat(now, HB_SHUTDOWN)
+        self._set_state(ClaimState.STOPPED, now)
+
+    def _set_state(self, state: ClaimState, now: float) -> None:
+        if state is self.state:
+            return
+        old, self.state = self.state, state
+        log.info("%s: address claim %s -> %s (address %s)", self.label, old.value, state.value,
+                 self._address)
+        if state is not ClaimState.CLAIMED:
+            self._hb.reset()
+        for cb in list(self.on_state_change):
+            cb(self, state, now)
+
+    def tick(self, now: float) -> None:
+        """Advance timers: claim procedure, Cannot Claim, heartbeat, then the apps."""
+        st = self.state
+        if st is ClaimState.DELAY and now >= self._deadline:  # type: ignore[operator]
+            self._emit(self.db.encode("Request", {"RequestedPGN": PGN_ADDRESS_CLAIMED},
+                                      source=NULL_ADDRESS), now)
+            self._set_state(ClaimState.CONTENTION, now)
+            self._deadline = now + CONTENTION_S
+        elif st is ClaimState.CONTENTION and now >= self._deadline:  # type: ignore[operator]
+            self._claim_best(now)
+        elif st is ClaimState.CLAIMING and now >= self._deadline:  # type: ignore[operator]
+            self._set_state(ClaimState.CLAIMED, now)
+        if self.state is ClaimState.CANNOT_CLAIM and self._cannot_claim_at is not None \
+                and now >= self._cannot_claim_at:
+            self._cannot_claim_at = None
+            self._emit(self._claim_frame(NULL_ADDRESS), now)
+        if self.state is ClaimState.CLAIMED:
+            if self.heartbeat_enabled and self._hb.due(now):
+                self._send_heartbeat(now)
+        for app in self._apps:
+            app.tick(now)
+
+    # ------------------------------------------------------------------ address choice
+    def _free(self, addr: int) -> bool:
+        holder = self.address_table.get(addr)
+        return holder is None or holder.value == self._name_value
+
+    def _claim_best(self, now: float, exclude: int | None = None) -> None:
+        pref = self.preferred_address
+        holder = self.address_table.get(pref)
+        choice: int | None = None
+        if pref != exclude and (holder is None or holder.value >= self._name_value):
+            choice = pref
+        elif self.name.self_configurable:
+            lo, hi = self.address_range
+            for a in range(lo, hi + 1):
+                if a != exclude and a != pref and self._free(a):
+                    choice = a
+                    break
+        if choice is None:
+            self._address = None
+            self._set_state(ClaimState.CANNOT_CLAIM, now)
+            log.warning("%s: cannot claim an address", self.label)
+            self._emit(self._claim_frame(NULL_ADDRESS), now)
+            return
+        self._address = choice
+        self._emit(self._claim_frame(choice), now)
+        self._deadline = now + CONTENTION_S
+        self._set_state(ClaimState.CLAIMING, now)
+
+    # ------------------------------------------------------------------ receive
+    def on_frame(self, frame: can.Message, now: float) -> None:
+        """Handle one received frame. Never raises (malformed frames are counted)."""
+        try:
+            self._on_frame(frame, now)
+        except ProtocolError as e:
+            self.stats.malformed += 1
+            self.stats.count("malformed")
+            log.debug("%s: malformed frame ignored: %s", self.label, e)
+        except Exception:  # a bug must not kill the receive loop
+            self.stats.malformed += 1
+            self.stats.count("exception")
+            log.exception("%s: error handling frame %s", self.label, frame)
+
+    def _on_frame(self, frame: can.Message, now: float) -> None:
+        if not frame.is_extended_id or frame.is_error_frame or frame.is_remote_frame:
+            return
+        fid = frame.arbitration_id
+        pgn = pgn_of(fid)
+        sa = fid & 0xFF
+        if pgn == PGN_ADDRESS_CLAIMED:
+            self._on_claim(frame, sa, now)
+        elif pgn == PGN_REQUEST:
+            self._on_request(frame, sa, now)
+        for handler in self._handlers.get(pgn, []) + self._handlers.get(None, []):
+            handler(frame, now)
+
+    def _on_claim(self, frame: can.Message, sa: int, now: float) -> None:
+        other = Name.from_bytes(bytes(frame.data))
+        if other.value == self._name_value:
+            return  # our own claim echoed back
+        for a, n in list(self.address_table.items()):
+            if n.value == other.value:
+                del self.address_table[a]
+        if sa == NULL_ADDRESS:
+            return  # someone's Cannot Claim
+        ours = self.state in (ClaimState.CLAIMING, ClaimState.CLAIMED) and self._address == sa
+        if not ours:
+            self.address_table[sa] = other
+            return
+        if self._name_value < other.value:
+            log.info("%s: defending address %d against %s", self.label, sa, other)
+            self._emit(self._claim_frame(sa), now)
+            return
+        log.warning("%s: lost address %d to %s", self.label, sa, other)
+        self.address_table[sa] = other
+        self.stats.claims_lost += 1
+        self._claim_best(now, exclude=sa)
+
+    def _on_request(self, frame: can.Message, sa: int, now: float) -> None:
+        if len(frame.data) < 3:
+            raise ProtocolError(f"Request: expected 3 data bytes, got {len(frame.data)}")
+        dest = (frame.arbitration_id >> 8) & 0xFF
+        pgn = int.from_bytes(bytes(frame.data[:3]), "little")  # checked against the DBC below
+        dec = self.db.decode(frame, strict_length=False)
+        if dec is not None:
+            pgn = int(dec.signals["RequestedPGN"])
+        if dest not in (GLOBAL_ADDRESS,) and dest != self._address:
+            return
+        if self.state in (ClaimState.CLAIMING, ClaimState.CLAIMED) and sa == self._address:
+            return  # our own request echoed back
+        if pgn == PGN_ADDRESS_CLAIMED:
+            if self.state in (ClaimState.CLAIMING, ClaimState.CLAIMED):
+                self.stats.requests_answered += 1
+                self._emit(self._claim_frame(self._address), now)  # type: ignore[arg-type]
+            elif self.state is ClaimState.CANNOT_CLAIM:
+                self._cannot_claim_at = now + DELAY_STEP_S * self._rng.randint(0, 255)
+            return
+        if not self.claimed:
+            return
+        responder = self._responders.get(pgn)
+        if responder is not None:
+            reply = responder(now)
+            if reply is not None:
+                self.stats.requests_answered += 1
+                self.transmit(reply, now)
+            return
+        if dest == self._address:
+            self.stats.nacks_sent += 1
+            self.transmit(self.encode("Acknowledgement", {
+                "ControlByte": int(AckControl.NACK), "GroupFunctionValue": 255,
+                "AddressAcknowledged": sa, "AcknowledgedPGN": pgn}), now)
+
+    # ------------------------------------------------------------------ heartbeat
+    def _next_hb_seq(self) -> int:
+        if self._hb_seq is None:
+            self._hb_seq = HB_INITIAL
+        elif self._hb_seq >= HB_MAX:
+            self._hb_seq = 0
+        else:
+            self._hb_seq += 1
+        return self._hb_seq
+
+    def _heartbeat_frame(self, now: float) -> can.Message | None:
+        seq = HB_ERROR if self.heartbeat_error else self._next_hb_seq()
+        return self.encode("Heartbeat", {"HeartbeatSequenceNumber": seq})
+
+    def _send_heartbeat(self, now: float, value: int | None = None) -> None:
+        if value is None:
+            frame = self._heartbeat_frame(now)
+        else:
+            frame = self.encode("Heartbeat", {"HeartbeatSequenceNumber": value})
+        if frame is not None:
+            self.transmit(frame, now)

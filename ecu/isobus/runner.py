@@ -1,0 +1,137 @@
+"""Drive nodes from a python-can bus: read non-blockingly, hand frames over, tick, send.
+
+:class:`BusRunner` is the only place that touches a ``can.BusABC``; nodes see frames and time.
+The clock is injected (``time.monotonic`` by default; the simulator passes its own), and every
+frame is stamped with that clock, sent or received, before it reaches the listeners (e.g. a
+``can.Logger`` writing a can-utils ``.log`` file).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from typing import Any, Callable, Iterable, Protocol
+
+import can
+
+from ecu.errors import BusError
+
+log = logging.getLogger(__name__)
+
+
+class Handler(Protocol):
+    def on_frame(self, frame: can.Message, now: float) -> None: ...
+    def tick(self, now: float) -> None: ...
+
+
+class BusRunner:
+    """Pumps one bus for a set of handlers (nodes, the tractor emulator, ...).
+
+    :param bus: an open python-can bus (the caller owns and shuts it down).
+    :param clock: returns seconds; drives ``now`` for handlers and frame timestamps.
+    :param listeners: python-can listeners (``can.Logger``, ``can.BufferedReader``...) that see
+        every received and every sent frame.
+    :param loopback: also hand our own sent frames to the other handlers of this runner (for
+        several nodes sharing one bus object, e.g. the tractor's ECU and GNSS receiver).
+    """
+
+    def __init__(self, bus: can.BusABC, clock: Callable[[], float] = time.monotonic,
+                 listeners: Iterable[can.Listener] = (), loopback: bool = False,
+                 max_frames_per_pump: int = 1000) -> None:
+        self.bus = bus
+        self.clock = clock
+        self.listeners = list(listeners)
+        self.handlers: list[Any] = []
+        self.loopback = loopback
+        self.max_frames = max_frames_per_pump
+        self.rx = 0
+        self.tx = 0
+        self.tx_errors = 0
+        self.rx_errors = 0
+        self.last_error: str = ""
+        self._pending: list[can.Message] = []
+
+    def add(self, handler: Any) -> Any:
+        """Register a handler with ``on_frame(frame, now)`` and ``tick(now)``; returns it."""
+        self.handlers.append(handler)
+        return handler
+
+    def send(self, frame: can.Message) -> None:
+        """Transmit one frame (the ``send`` callable to give nodes). Raises BusError."""
+        now = self.clock()
+        frame.timestamp = now
+        frame.channel = frame.channel if frame.channel is not None else self.bus.channel_info
+        try:
+            self.bus.send(frame, timeout=0.05)
+        except (can.CanError, OSError, ValueError) as e:
+            self.tx_errors += 1
+            self.last_error = str(e)
+            raise BusError(f"CAN send failed: {e}") from e
+        self.tx += 1
+        for lst in self.listeners:
+            lst.on_message_received(frame)
+        if self.loopback:
+            self._pending.append(frame)
+
+    def _dispatch(self, frame: can.Message, now: float) -> None:
+        for h in self.handlers:
+            h.on_frame(frame, now)
+
+    def pump(self) -> int:
+        """Read every waiting frame (non-blocking), dispatch it, then tick all handlers.
+
+        Returns the number of frames received. Bus read errors are counted, never raised.
+        """
+        n = 0
+        while n < self.max_frames:
+            try:
+                frame = self.bus.recv(timeout=0)
+            except (can.CanError, OSError, ValueError) as e:
+                self.rx_errors += 1
+                self.last_error = str(e)
+                log.warning("CAN receive failed: %s", e)
+                break
+            if frame is None:
+                break
+            now = self.clock()
+            frame.timestamp = now
+            self.rx += 1
+            n += 1
+            for lst in self.listeners:
+                lst.on_message_received(frame)
+            self._dispatch(frame, now)
+        now = self.clock()
+        for h in self.handlers:
+            h.tick(now)
+        while self._pending:
+            own, self._pending = self._pending, []
+            for frame in own:
+                self._dispatch(frame, frame.timestamp)
+        return n
+
+    def run(self, duration_s: float | None = None, poll_s: float = 0.001,
+            should_stop: Callable[[], bool] = lambda: False,
+            sleep: Callable[[float], None] = time.sleep) -> None:
+        """Pump until ``duration_s`` (clock seconds) has passed or ``should_stop()``."""
+        t0 = self.clock()
+        while not should_stop():
+            if duration_s is not None and self.clock() - t0 >= duration_s:
+                break
+            self.pump()
+            sleep(poll_s)
+
+    def stop_listeners(self) -> None:
+        """Flush and close the listeners (e.g. the log file)."""
+        for lst in self.listeners:
+            try:
+                lst.stop()
+            except Exception as e:  # a log that cannot close must not hide the real result
+                log.warning("closing listener failed: %s", e)
+
+
+def open_log(path: str) -> can.Listener:
+    """A ``can.Logger`` for ``path`` (``.log`` = can-utils candump format)."""
+    try:
+        return can.Logger(path)
+    except (OSError, ValueError) as e:
+        raise BusError(f"bus log {path!r}: cannot open: {e}") from e
