@@ -87,18 +87,24 @@ class DistanceCounter:
     """Accumulated distance in whole mm that wraps to 0 after 0xFAFFFFFF mm (ISO 11783-7)."""
 
     def __init__(self, start_m: float = 0.0) -> None:
-        self._mm = 0.0
-        self.add(start_m)
+        if not start_m >= 0:
+            raise InputError(f"start_m: expected >= 0 m, got {start_m!r}")
+        self._mm = round(start_m * 1000.0) % DISTANCE_WRAP_MM  # whole mm
+        self._frac_mm = 0.0                                      # remainder below 1 mm
 
     def add(self, delta_m: float) -> None:
-        if not delta_m >= 0:
-            raise InputError(f"distance delta: expected >= 0 m, got {delta_m!r}")
-        self._mm = (self._mm + delta_m * 1000.0) % DISTANCE_WRAP_MM
+        """Add ``delta_m`` metres (>= 0)."""
+        if not delta_m >= 0 or math.isinf(delta_m):
+            raise InputError(f"distance delta: expected 0..inf m, got {delta_m!r}")
+        total = self._frac_mm + delta_m * 1000.0
+        whole = math.floor(total + 1e-9)
+        self._frac_mm = max(0.0, total - whole)
+        self._mm = (self._mm + whole) % DISTANCE_WRAP_MM
 
     @property
     def metres(self) -> float:
-        """Distance in m, truncated to the 1 mm resolution of the message."""
-        return math.floor(self._mm) / 1000.0
+        """Distance in m at the 1 mm resolution of the message (0..4211081.215)."""
+        return self._mm / 1000.0
 
 
 class GroundSpeedSender:
@@ -138,7 +144,7 @@ class GroundSpeedSender:
         if self._t is not None and self._valid and not self._fault and self._speed is not None \
                 and math.isfinite(self._speed):
             dt = now - self._t
-            if 0 < dt <= self.stale_s:
+            if 0 < dt <= self.stale_s + 1e-9:
                 self.distance.add(min(self._speed, SPEED_MAX_MPS) * dt)
         if valid and speed_mps is not None and not math.isnan(speed_mps) and speed_mps < 0:
             speed_mps = -speed_mps
@@ -152,9 +158,9 @@ class GroundSpeedSender:
 
     def current(self, now: float) -> tuple[float | None, Direction, bool]:
         """(speed or None when not available, direction, fault) as it would be sent at ``now``."""
-        if self._fault and self._t is not None and now - self._t <= self.stale_s:
+        if self._fault and self._t is not None and now - self._t <= self.stale_s + 1e-9:
             return None, Direction.ERROR, True
-        if not self._valid or self._t is None or now - self._t > self.stale_s:
+        if not self._valid or self._t is None or now - self._t > self.stale_s + 1e-9:
             return None, Direction.NOT_AVAILABLE, False
         return self._speed, self._direction, False
 
@@ -265,7 +271,7 @@ class _SpeedReceiver:
         if self._t is None:
             return SpeedReading(None, Direction.NOT_AVAILABLE, False, None, None)
         age = now - self._t
-        valid = self._speed is not None and age <= self.stale_s
+        valid = self._speed is not None and age <= self.stale_s + 1e-9
         return SpeedReading(self._speed if valid else None, self._direction, valid, age,
                             self._source)
 

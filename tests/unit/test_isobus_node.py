@@ -1,0 +1,348 @@
+"""NAME packing, address claim paths, requests/NACK and heartbeat on a fake clock."""
+
+from __future__ import annotations
+
+import random
+
+import can
+import pytest
+
+from ecu import dbc
+from ecu.errors import InputError, ProtocolError
+from ecu.isobus.config import NameConfig
+from ecu.isobus.name import Name
+from ecu.isobus.node import ClaimState, Node
+
+DB = dbc.load("isobus")
+OURS = Name.from_config(NameConfig())
+
+
+def other_name(lower: bool, identity: int = 7) -> Name:
+    """A NAME just below or above ours (differs only in the identity number / top bit)."""
+    if lower:
+        return Name(identity_number=identity, manufacturer_code=1407, function=129,
+                    device_class=17, industry_group=2, self_configurable=False)
+    return Name(identity_number=identity, manufacturer_code=1407, function=200,
+                device_class=17, industry_group=2, self_configurable=True)
+
+
+def claim(name: Name, source: int):
+    sig = DB.message("AddressClaimed").decode(name.to_bytes(), scaling=False, decode_choices=False)
+    return DB.encode("AddressClaimed", sig, source=source)
+
+
+def request(pgn: int, source: int, dest: int = 0xFF):
+    return DB.encode("Request", {"RequestedPGN": pgn}, source=source, destination=dest)
+
+
+class Harness:
+    def __init__(self, name: Name = OURS, preferred: int = 128, seed: int = 3, **kw) -> None:
+        self.out: list = []
+        self.node = Node(name, preferred, self.out.append, random.Random(seed), **kw)
+        self.t = 0.0
+
+    def run_until(self, t_end: float, step: float = 0.005) -> None:
+        while self.t < t_end - 1e-12:
+            self.t = round(self.t + step, 9)
+            self.node.tick(self.t)
+
+    def feed(self, frame) -> None:
+        self.node.on_frame(frame, self.t)
+
+    def decoded(self, since: int = 0):
+        return [DB.decode(f) for f in self.out[since:]]
+
+    def names(self, since: int = 0):
+        return [d.name for d in self.decoded(since)]
+
+
+# ---------------------------------------------------------------- NAME
+def test_name_packs_every_field_at_its_bit_position():
+    n = Name(identity_number=0x1ABCDE, manufacturer_code=0x5A5, ecu_instance=5,
+             function_instance=0x13, function=0xC3, device_class=0x55, device_class_instance=0xA,
+             industry_group=6, self_configurable=True, reserved=1)
+    v = n.value
+    assert v & (2**21 - 1) == 0x1ABCDE
+    assert (v >> 21) & 0x7FF == 0x5A5
+    assert (v >> 32) & 0x7 == 5
+    assert (v >> 35) & 0x1F == 0x13
+    assert (v >> 40) & 0xFF == 0xC3
+    assert (v >> 48) & 1 == 1
+    assert (v >> 49) & 0x7F == 0x55
+    assert (v >> 56) & 0xF == 0xA
+    assert (v >> 60) & 0x7 == 6
+    assert v >> 63 == 1
+    assert Name.from_bytes(n.to_bytes()) == n
+    assert Name.from_value(v) == n
+
+
+def test_default_name_from_config():
+    n = Name.from_config(NameConfig())
+    assert (n.industry_group, n.device_class, n.function, n.self_configurable) == (2, 17, 129, True)
+    assert n.to_bytes().hex() == "0100e0af008122a0"
+
+
+@pytest.mark.parametrize("field,value", [("identity_number", 2**21), ("function", 256),
+                                         ("industry_group", 8), ("ecu_instance", -1)])
+def test_name_rejects_out_of_range_fields(field, value):
+    kw = dict(identity_number=1, manufacturer_code=1)
+    kw[field] = value
+    with pytest.raises(InputError, match=field):
+        Name(**kw)
+
+
+def test_name_from_bytes_wrong_length():
+    with pytest.raises(ProtocolError):
+        Name.from_bytes(b"\x00" * 7)
+
+
+# ---------------------------------------------------------------- address claim
+def test_claim_win_sequence_and_timing():
+    h = Harness()
+    h.node.start(0.0)
+    assert h.out == []
+    h.run_until(0.16)  # random delay is at most 153 ms
+    assert h.names() == ["Request"]
+    req = h.decoded()[0]
+    assert req.source == 254 and req.destination == 255 and req.signals["RequestedPGN"] == 60928
+    t_req = h.out[0].timestamp
+    assert 0 <= t_req <= 0.1535 + 0.005
+    h.run_until(t_req + 0.245)
+    assert len(h.out) == 1  # 250 ms contention wait
+    h.run_until(t_req + 0.26)
+    assert h.names() == ["Request", "AddressClaimed"]
+    ac = h.decoded()[1]
+    assert ac.source == 128 and Name.from_bytes(bytes(h.out[1].data)) == OURS
+    assert h.node.state is ClaimState.CLAIMING and not h.node.claimed
+    t_claim = h.out[1].timestamp
+    h.run_until(t_claim + 0.24)
+    assert len(h.out) == 2  # nothing but network management until the claim completes
+    h.run_until(t_claim + 0.26)
+    assert h.node.claimed and h.node.address == 128
+    assert h.names()[2] == "Heartbeat"
+
+
+def test_random_delay_comes_from_the_injected_rng():
+    delays = set()
+    for seed in range(6):
+        h = Harness(seed=seed)
+        h.node.start(0.0)
+        h.run_until(0.2, step=0.0005)
+        delays.add(round(h.out[0].timestamp, 4))
+        expect = random.Random(seed).randint(0, 255) * 0.0006
+        assert h.out[0].timestamp == pytest.approx(expect, abs=0.0006)
+    assert len(delays) > 1
+
+
+def claimed_harness(**kw) -> Harness:
+    h = Harness(**kw)
+    h.node.start(0.0)
+    h.run_until(0.8)
+    assert h.node.claimed
+    return h
+
+
+def test_lower_name_during_contention_takes_preferred_and_we_move():
+    h = Harness()
+    h.node.start(0.0)
+    h.run_until(0.16)
+    h.feed(claim(other_name(lower=True), 128))
+    h.run_until(0.8)
+    assert h.node.claimed and h.node.address == 129
+    assert [d.source for d in h.decoded() if d.name == "AddressClaimed"] == [129]
+
+
+def test_higher_name_on_preferred_address_is_contested_and_we_keep_it():
+    h = Harness()
+    h.node.start(0.0)
+    h.run_until(0.16)
+    h.feed(claim(other_name(lower=False), 128))
+    h.run_until(0.8)
+    assert h.node.address == 128
+
+
+def test_lose_and_move_skips_addresses_in_use():
+    h = claimed_harness()
+    h.feed(claim(other_name(lower=False, identity=50), 129))  # 129 taken by someone else
+    n0 = len(h.out)
+    h.feed(claim(other_name(lower=True), 128))  # a late claim from a lower NAME
+    assert h.node.state is ClaimState.CLAIMING and h.node.stats.claims_lost == 1
+    assert h.decoded(n0)[0].name == "AddressClaimed" and h.decoded(n0)[0].source == 130
+    h.run_until(h.t + 0.1)
+    assert [d.name for d in h.decoded(n0)] == ["AddressClaimed"]  # silent while claiming
+    h.run_until(h.t + 0.2)
+    assert h.node.claimed and h.node.address == 130
+
+
+def test_late_claim_from_higher_name_is_defended():
+    h = claimed_harness()
+    n0 = len(h.out)
+    h.feed(claim(other_name(lower=False), 128))
+    d = h.decoded(n0)
+    assert [x.name for x in d] == ["AddressClaimed"] and d[0].source == 128
+    assert h.node.claimed and h.node.address == 128
+
+
+def test_not_self_configurable_loses_and_sends_cannot_claim():
+    fixed = Name(identity_number=99, manufacturer_code=1407, function=129, device_class=17,
+                 industry_group=2, self_configurable=False)
+    h = claimed_harness(name=fixed)
+    n0 = len(h.out)
+    h.feed(claim(Name(identity_number=1, manufacturer_code=0), 128))
+    d = h.decoded(n0)
+    assert [x.name for x in d] == ["AddressClaimed"] and d[0].source == 254
+    assert h.node.state is ClaimState.CANNOT_CLAIM and h.node.address is None
+    h.run_until(h.t + 1.0)
+    assert len(h.out) == n0 + 1  # stopped transmitting: no heartbeat, nothing
+    # a request for address claimed is answered with Cannot Claim after a random delay
+    h.feed(request(60928, 0xF0))
+    h.run_until(h.t + 0.16)
+    d = h.decoded(n0 + 1)
+    assert [(x.name, x.source) for x in d] == [("AddressClaimed", 254)]
+
+
+def test_no_address_left_sends_cannot_claim():
+    h = Harness(address_range=(128, 130))
+    h.node.start(0.0)
+    h.run_until(0.16)
+    for i, a in enumerate((128, 129, 130)):
+        h.feed(claim(other_name(lower=True, identity=10 + i), a))
+    h.run_until(1.0)
+    assert h.node.state is ClaimState.CANNOT_CLAIM
+    d = h.decoded()
+    assert [(x.name, x.source) for x in d] == [("Request", 254), ("AddressClaimed", 254)]
+
+
+def test_moving_node_frees_its_old_address_in_the_table():
+    h = claimed_harness()
+    other = other_name(lower=False, identity=60)
+    h.feed(claim(other, 129))
+    h.feed(claim(other, 140))
+    assert 129 not in h.node.address_table and h.node.address_table[140] == other
+
+
+def test_own_claim_echo_is_ignored():
+    h = claimed_harness()
+    n0 = len(h.out)
+    h.feed(claim(OURS, 128))
+    assert len(h.out) == n0 and h.node.claimed
+
+
+def test_no_application_frames_before_claim():
+    h = Harness()
+    h.node.start(0.0)
+    h.run_until(0.3)
+    frame = DB.encode("Heartbeat", {"HeartbeatSequenceNumber": 1}, source=0)
+    assert h.node.transmit(frame, h.t) is False
+    assert h.node.stats.dropped_unclaimed == 1
+
+
+# ---------------------------------------------------------------- requests
+def test_request_for_address_claimed_reclaims():
+    h = claimed_harness()
+    for dest in (0xFF, 128):
+        n0 = len(h.out)
+        h.feed(request(60928, 0xF0, dest))
+        d = h.decoded(n0)
+        assert [(x.name, x.source) for x in d] == [("AddressClaimed", 128)]
+    n0 = len(h.out)
+    h.feed(request(60928, 0xF0, 0x90))  # to someone else
+    assert len(h.out) == n0
+
+
+def test_request_for_produced_pgn_is_answered_and_unknown_is_nacked():
+    h = claimed_harness()
+    n0 = len(h.out)
+    h.feed(request(61668, 0xF0, 0xFF))  # heartbeat: we produce it
+    assert h.names(n0) == ["Heartbeat"]
+    n0 = len(h.out)
+    h.feed(request(65093, 0xF0, 128))  # rear hitch: not ours, destination specific -> NACK
+    d = h.decoded(n0)
+    assert [x.name for x in d] == ["Acknowledgement"]
+    s = d[0].signals
+    assert (s["ControlByte"], s["AddressAcknowledged"], s["AcknowledgedPGN"]) == (1, 0xF0, 65093)
+    assert d[0].source == 128 and d[0].destination == 255
+    n0 = len(h.out)
+    h.feed(request(65093, 0xF0, 0xFF))  # global request for a PGN we do not send: ignore
+    h.feed(request(65093, 0xF0, 0x90))  # request to another node: ignore
+    assert len(h.out) == n0
+
+
+def test_registered_producer_answers_requests():
+    h = claimed_harness()
+    hits = []
+
+    def responder(now):
+        hits.append(now)
+        return h.node.encode("Heartbeat", {"HeartbeatSequenceNumber": 5})
+
+    h.node.produce(65097, responder)
+    n0 = len(h.out)
+    h.feed(request(65097, 0xF0, 128))
+    assert hits == [h.t] and h.names(n0) == ["Heartbeat"]
+
+
+@pytest.mark.parametrize("data", [b"", b"\x00\xee", b"\x01\x02"])
+def test_malformed_request_is_counted(data):
+    h = claimed_harness()
+    frame = request(60928, 0xF0)
+    frame.data = bytearray(data)
+    frame.dlc = len(data)
+    n0 = len(h.out)
+    h.feed(frame)
+    assert len(h.out) == n0 and h.node.stats.malformed == 1
+
+
+def test_malformed_claim_is_counted():
+    h = claimed_harness()
+    frame = claim(other_name(True), 128)
+    frame.data = frame.data[:5]
+    frame.dlc = 5
+    h.feed(frame)
+    assert h.node.claimed and h.node.stats.malformed == 1
+
+
+# ---------------------------------------------------------------- heartbeat
+def heartbeats(h: Harness, since: int = 0):
+    return [(f.timestamp, DB.decode(f).signals["HeartbeatSequenceNumber"]) for f in h.out[since:]
+            if DB.decode(f).name == "Heartbeat"]
+
+
+def test_heartbeat_sequence_period_and_wrap():
+    h = claimed_harness()
+    h.run_until(h.t + 26.0, step=0.01)
+    hb = heartbeats(h)
+    seq = [s for _, s in hb]
+    assert seq[0] == 251
+    assert seq[1:252] == list(range(0, 251))
+    assert seq[252:255] == [0, 1, 2]
+    periods = [b[0] - a[0] for a, b in zip(hb, hb[1:])]
+    assert all(abs(p - 0.1) < 0.0101 for p in periods)
+
+
+def test_heartbeat_error_and_shutdown_values():
+    h = claimed_harness()
+    h.node.heartbeat_error = True
+    n0 = len(h.out)
+    h.run_until(h.t + 0.3)
+    assert {s for _, s in heartbeats(h, n0)} == {254}
+    h.node.heartbeat_error = False
+    n0 = len(h.out)
+    h.run_until(h.t + 0.15)
+    assert all(s <= 250 for _, s in heartbeats(h, n0))
+    n0 = len(h.out)
+    h.node.shutdown(h.t)
+    assert [s for _, s in heartbeats(h, n0)] == [255]
+    h.run_until(h.t + 0.5)
+    assert len(h.out) == n0 + 1
+
+
+def test_send_failure_is_counted_not_raised():
+    def broken(frame):
+        raise can.CanError("bus off")
+
+    node = Node(OURS, 128, broken, random.Random(1))
+    node.start(0.0)
+    for i in range(200):
+        node.tick(i * 0.005)
+    assert node.stats.send_failed >= 2
