@@ -36,7 +36,8 @@ class RowCameraConfig(Section):
     source: str = text("", "cv2.VideoCapture source: device index, video file or image pattern")
     cm_per_px: float = bounded(0.2, 0.001, 10.0, "cm/px")
     mount_offset_cm: float = bounded(0.0, -200.0, 200.0, "cm",
-                                     "lateral offset of the camera centre from the tool-bar centre")
+                                     "lateral offset of the camera's optical centre from the "
+                                     "line where it should see its row (added to its offset)")
     width_px: int = bounded(320, 16, 4096, "px")
     height_px: int = bounded(240, 16, 4096, "px")
 
@@ -49,6 +50,15 @@ class RowConfig(Section):
     peak_percentile: float = bounded(95.0, 0.0, 100.0, "%")
     agree_px: float = bounded(30.0, 0.0, 4096.0, "px",
                               "offsets closer than this are averaged; else the stronger camera wins")
-    min_plant_px: int = bounded(1, 1, 1_000_000, "px", "fewer mask pixels than this = no row")
+    min_plant_px: int = bounded(20, 1, 1_000_000, "px", "fewer mask pixels than this = no row")
+    centroid: str = choice("band", ("thesis", "peak", "band"),
+                           "thesis: centroid of all indices >= the percentile; peak: only those "
+                           "within peak_band_px of the strongest smoothed column")
+    peak_band_px: int = bounded(40, 1, 4096, "px", "band width around the peak ('peak' method)")
+    band_frac: float = bounded(0.5, 0.0, 1.0, "", "band method: keep the contiguous band where "
+                               "the smoothed sums are >= this fraction of their peak")
+    smooth_px: int = bounded(9, 1, 255, "px", "box smoothing of the sums to find the peak")
+    full_coverage: float = bounded(0.5, 0.01, 1.0, "", "plant fraction of the travel length at "
+                                   "the row that counts as confidence 1")
     left: RowCameraConfig = section(RowCameraConfig)
     right: RowCameraConfig = section(RowCameraConfig)
