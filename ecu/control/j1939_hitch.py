@@ -1,0 +1,238 @@
+"""J1939 hitch controller output: our own command and status messages (``dbc/hitch.dbc``).
+
+* ``HitchCommand`` -- Proprietary A (PGN 0xEF00) addressed to the hitch controller's claimed
+  address: set-point in % (lateral position or valve command, ``hitch.j1939_mode``), mode,
+  rolling counter, checksum.  Sent every control period; neutral = mode Neutral, set-point 0.
+* ``HitchStatus`` -- Proprietary B (PGN 0xFF48) broadcast by the controller: position, mode,
+  fault, valve, counter, checksum.
+
+Checksum (documented in the DBC): ``(sum of payload bytes 0..6 as transmitted + sender's source
+address) mod 256``.  Payloads are encoded and decoded only through :mod:`ecu.dbc`.
+The controller's address comes from address claim: by default the output looks in its
+:class:`ecu.isobus.node.Node`'s address table for a NAME whose function is
+``hitch.controller_name_function`` (130, rear hitch control); a ``controller_address`` callable
+may be given instead.
+"""
+
+from __future__ import annotations
+
+import enum
+import logging
+from dataclasses import dataclass
+from typing import Any, Callable
+
+import can
+
+from ecu import dbc as dbcmod
+from ecu.control.config import HitchConfig
+from ecu.control.hitch import HitchOutput, OutputCommand
+from ecu.dbc import GLOBAL_ADDRESS, J1939Db
+from ecu.errors import ProtocolError
+from ecu.health import Health
+
+log = logging.getLogger(__name__)
+
+COMMAND = "HitchCommand"
+STATUS = "HitchStatus"
+
+
+class HitchMode(enum.IntEnum):
+    NEUTRAL = 0
+    LATERAL_SETPOINT = 1
+    VALVE_COMMAND = 2
+    NOT_AVAILABLE = 15
+
+
+class HitchFault(enum.IntEnum):
+    NONE = 0
+    COMMAND_TIMEOUT = 1
+    BAD_COMMAND = 2
+    HARDWARE = 3
+    NOT_AVAILABLE = 15
+
+
+def hitch_db() -> J1939Db:
+    return dbcmod.load("hitch")
+
+
+def frame_checksum(data: bytes, source: int) -> int:
+    """The hitch.dbc checksum rule over a payload's bytes 0..6 and the sender's address."""
+    if len(data) != 8:
+        raise ProtocolError(f"hitch checksum: expected 8 data bytes, got {len(data)}")
+    return (sum(data[:7]) + source) & 0xFF
+
+
+def _build(db: J1939Db, name: str, signals: dict[str, Any], checksum_signal: str, source: int,
+           destination: int = GLOBAL_ADDRESS) -> can.Message:
+    signals = {**signals, checksum_signal: 0}
+    first = db.encode_data(name, signals)
+    signals[checksum_signal] = frame_checksum(first, source)
+    return db.encode(name, signals, source=source, destination=destination)
+
+
+def build_hitch_command(db: J1939Db, setpoint_pct: float, mode: HitchMode, counter: int,
+                        source: int, destination: int) -> can.Message:
+    """A HitchCommand frame from ``source`` to the controller at ``destination``."""
+    return _build(db, COMMAND, {"HitchSetpoint": round(setpoint_pct, 2),
+                                "HitchCommandMode": int(mode),
+                                "HitchCommandCounter": counter & 0xF},
+                  "HitchCommandChecksum", source, destination)
+
+
+def build_hitch_status(db: J1939Db, position_pct: float, mode: HitchMode, fault: HitchFault,
+                       valve_pct: float, counter: int, source: int) -> can.Message:
+    """A HitchStatus frame (broadcast) from the controller at ``source``."""
+    return _build(db, STATUS, {"HitchPosition": round(position_pct, 2),
+                               "HitchStatusMode": int(mode), "HitchFault": int(fault),
+                               "HitchValve": round(valve_pct, 2),
+                               "HitchStatusCounter": counter & 0xF},
+                  "HitchStatusChecksum", source)
+
+
+@dataclass(frozen=True)
+class HitchCommandMsg:
+    setpoint_pct: float
+    mode: HitchMode
+    counter: int
+    source: int
+    destination: int
+
+
+@dataclass(frozen=True)
+class HitchStatusMsg:
+    position_pct: float
+    mode: HitchMode
+    fault: HitchFault
+    valve_pct: float
+    counter: int
+    source: int
+
+
+def _checked(db: J1939Db, frame: can.Message, name: str, checksum_signal: str):
+    d = db.decode(frame)
+    if d is None or d.name != name:
+        return None
+    want = frame_checksum(bytes(frame.data), d.source)
+    if int(d.signals[checksum_signal]) != want:
+        raise ProtocolError(f"{name}: checksum {int(d.signals[checksum_signal])} from "
+                            f"address {d.source}, expected {want}")
+    return d
+
+
+def _enum(cls, v: Any):
+    try:
+        return cls(int(v))
+    except ValueError:
+        raise ProtocolError(f"{cls.__name__}: unknown value {v}") from None
+
+
+def parse_hitch_command(db: J1939Db, frame: can.Message) -> HitchCommandMsg | None:
+    """Decode and verify a HitchCommand (None for other PGNs; ProtocolError if corrupt)."""
+    d = _checked(db, frame, COMMAND, "HitchCommandChecksum")
+    if d is None:
+        return None
+    s = d.signals
+    return HitchCommandMsg(float(s["HitchSetpoint"]), _enum(HitchMode, s["HitchCommandMode"]),
+                           int(s["HitchCommandCounter"]), d.source, d.destination)
+
+
+def parse_hitch_status(db: J1939Db, frame: can.Message) -> HitchStatusMsg | None:
+    """Decode and verify a HitchStatus (None for other PGNs; ProtocolError if corrupt)."""
+    d = _checked(db, frame, STATUS, "HitchStatusChecksum")
+    if d is None:
+        return None
+    s = d.signals
+    return HitchStatusMsg(float(s["HitchPosition"]), _enum(HitchMode, s["HitchStatusMode"]),
+                          _enum(HitchFault, s["HitchFault"]), float(s["HitchValve"]),
+                          int(s["HitchStatusCounter"]), d.source)
+
+
+class J1939HitchOutput(HitchOutput):
+    """Commands a J1939 hitch controller through our isobus node (see the module docstring).
+
+    ``node`` needs ``address``, ``claimed``, ``transmit(frame, now)``, ``subscribe(pgn, fn)`` and
+    ``address_table: dict[int, Name]`` (:class:`ecu.isobus.node.Node`).
+    """
+
+    kind = "j1939"
+
+    def __init__(self, cfg: HitchConfig, node: Any,
+                 controller_address: Callable[[], int | None] | None = None,
+                 db: J1939Db | None = None) -> None:
+        super().__init__(cfg)
+        self.node = node
+        self.db = db or hitch_db()
+        self._lookup = controller_address or self._from_claims
+        self.mode = (HitchMode.LATERAL_SETPOINT if cfg.j1939_mode == "lateral"
+                     else HitchMode.VALVE_COMMAND)
+        self._counter = 0
+        self.status: HitchStatusMsg | None = None
+        self.status_at: float | None = None
+        self._last_status_counter: int | None = None
+        self.bad_status = 0
+        self.stale_status = 0
+        self.unsent = 0
+        node.subscribe(self.db.pgn(STATUS), self.on_frame)
+
+    def _from_claims(self) -> int | None:
+        for sa, name in sorted(getattr(self.node, "address_table", {}).items()):
+            if name.function == self.cfg.controller_name_function:
+                return sa
+        return None
+
+    @property
+    def controller_address(self) -> int | None:
+        return self._lookup()
+
+    def on_frame(self, frame: can.Message, now: float) -> None:
+        """Take a HitchStatus from the controller (other frames are ignored)."""
+        try:
+            st = parse_hitch_status(self.db, frame)
+        except ProtocolError as e:
+            self.bad_status += 1
+            log.debug("hitch status rejected: %s", e)
+            return
+        if st is None or st.source != self.controller_address:
+            return
+        if st.counter == self._last_status_counter:
+            self.stale_status += 1
+            return
+        self._last_status_counter = st.counter
+        self.status = st
+        self.status_at = now
+
+    def _send(self, pct: float, mode: HitchMode, now: float) -> bool:
+        dest = self.controller_address
+        src = self.node.address
+        if dest is None or src is None or not self.node.claimed:
+            self.unsent += 1
+            return False
+        frame = build_hitch_command(self.db, pct, mode, self._counter, src, dest)
+        self._counter = (self._counter + 1) & 0xF
+        ok = bool(self.node.transmit(frame, now))
+        if not ok:
+            self.unsent += 1
+        return ok
+
+    def _send_command(self, u: float, now: float) -> OutputCommand:
+        pct = self.percent_for(u)
+        return OutputCommand(now, u, False, "", percent=pct, sent=self._send(pct, self.mode, now))
+
+    def _send_neutral(self, now: float, reason: str) -> OutputCommand:
+        return OutputCommand(now, None, True, reason, percent=0.0,
+                             sent=self._send(0.0, HitchMode.NEUTRAL, now))
+
+    def _service(self, now: float) -> None:
+        pass  # frames arrive through the node's subscription
+
+    def _transport_health(self, now: float) -> Health:
+        if not self.node.claimed:
+            return Health.failed("j1939 hitch: our address is not claimed")
+        if self.controller_address is None:
+            return Health.failed("j1939 hitch: no hitch controller "
+                                 f"(NAME function {self.cfg.controller_name_function}) on the bus")
+        if self.status_at is None or now - self.status_at > self.cfg.status_timeout_s:
+            return Health.degraded("j1939 hitch: no status from the controller")
+        if self.status.fault is not HitchFault.NONE:
+            return Health.degraded(f"j1939 hitch: controller fault {self.status.fault.name}")
+        return Health.good()
