@@ -1,0 +1,65 @@
+"""`ecu bench rows`: per-stage and total ms per 320 x 240 frame of the row detector."""
+
+from __future__ import annotations
+
+import argparse
+
+
+NAME = "rows"
+HELP = "row detection: per-stage ms/frame (mask + offset), single camera and two-camera fused"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--repeat", type=int, default=400, help="timed calls per stage")
+    parser.add_argument("--seed", type=int, default=3)
+
+
+def run(args: argparse.Namespace) -> dict:
+    from ecu.bench import time_ms
+    from ecu.sim.rowscene import RowField
+    from ecu.vision import plants as P
+    from ecu.vision import rows as R
+    from ecu.vision.config import PlantConfig, RowConfig
+
+    pc, rc = PlantConfig(), RowConfig()
+    fl = RowField("soy", "5-10", "medium", seed=args.seed, length_m=2.0)
+    fr = RowField("soy", "5-10", "medium", seed=args.seed + 1, length_m=2.0)
+    left, _ = fl.frame(3.0, 0.5, 1.5, "normal")
+    right, _ = fr.frame(3.0, 0.5, 1.5, "normal")
+    n = args.repeat
+    hsv = P.to_hsv(left)
+    lower, upper = P.hsv_bounds(hsv, pc)
+    raw = P.threshold(hsv, lower, upper)
+    mask = P.open_mask(raw, pc.opening_kernel_px)
+    sums = R.lateral_sums(mask, rc.travel_axis)
+    el = R.estimate_camera(mask, rc.left, rc)
+    er = R.estimate_camera(P.plant_mask(right, pc), rc.right, rc)
+    det = R.RowDetector(pc, rc)
+    stages = {
+        "hsv": time_ms(lambda: P.to_hsv(left), n),
+        "percentiles": time_ms(lambda: P.hsv_bounds(hsv, pc), n),
+        "inrange": time_ms(lambda: P.threshold(hsv, lower, upper), n),
+        "opening": time_ms(lambda: P.open_mask(raw, pc.opening_kernel_px), n),
+        "colsum_offset": time_ms(lambda: R.estimate_camera(mask, rc.left, rc), n),
+        "colsum_only": time_ms(lambda: R.lateral_sums(mask, rc.travel_axis), n),
+        "fusion": time_ms(lambda: R.fuse(el, er, rc), n),
+    }
+    single = time_ms(lambda: det.estimate_one(left, rc.left), n)
+    fused = time_ms(lambda: det.estimate(left, right), n)
+    out = {
+        "frame": {"height_px": int(left.shape[0]), "width_px": int(left.shape[1]),
+                  "centroid": rc.centroid, "sums": int(sums.size)},
+        "stages_ms": {k: round(v["median_ms"], 4) for k, v in stages.items()},
+        "single_camera": {"median_ms": round(single["median_ms"], 4),
+                          "mean_ms": round(single["mean_ms"], 4),
+                          "p95_ms": round(single["p95_ms"], 4),
+                          "fps": round(1000.0 / single["median_ms"], 1),
+                          "budget_ms": 0.4, "within_budget": single["median_ms"] <= 0.4},
+        "two_camera_fused": {"median_ms": round(fused["median_ms"], 4),
+                             "mean_ms": round(fused["mean_ms"], 4),
+                             "p95_ms": round(fused["p95_ms"], 4),
+                             "fps": round(1000.0 / fused["median_ms"], 1),
+                             "budget_ms": 1.0, "within_budget": fused["median_ms"] <= 1.0},
+        "repeat": n,
+    }
+    return out

@@ -1,0 +1,139 @@
+"""`ecu rows LEFT RIGHT --csv OUT`: row offsets of a pair of recordings; `ecu rows --demo`."""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import logging
+import sys
+import time
+from collections import defaultdict
+
+import numpy as np
+
+from ecu.errors import InputError
+
+log = logging.getLogger(__name__)
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    from ecu.cli import add_config_option
+
+    p = sub.add_parser("rows", help="crop-row offsets from two row cameras (CSV), or --demo",
+                       description="Read LEFT and RIGHT (camera index, video file or image "
+                                   "pattern like left/%%05d.png) frame by frame and write the "
+                                   "fused row offset per frame pair to --csv.")
+    p.add_argument("left", nargs="?", help="left row camera source")
+    p.add_argument("right", nargs="?", help="right row camera source")
+    p.add_argument("--csv", metavar="OUT", help="output CSV (- for stdout)")
+    p.add_argument("--cm-per-px", type=float, default=None,
+                   help="ground resolution of both cameras (cm/px; default from config, 0.2)")
+    p.add_argument("--travel-axis", choices=("x", "y"), default=None,
+                   help="image axis along the direction of travel (default from config, x)")
+    p.add_argument("--max-frames", type=int, default=0, help="stop after N frame pairs (0 = all)")
+    p.add_argument("--demo", action="store_true",
+                   help="render synthetic scenes across crop stages, weeds and light, run the "
+                        "detector and print the 95th percentile |error| per condition")
+    p.add_argument("--frames", type=int, default=2, help="--demo: frames per condition")
+    p.add_argument("--seed", type=int, default=1, help="--demo: scene seed")
+    add_config_option(p)
+    p.set_defaults(func=run)
+
+
+def _configs(args: argparse.Namespace):
+    from ecu.cli import config_from_args
+    from ecu.configlib import check
+    from ecu.errors import ConfigError
+
+    cfg = config_from_args(args)
+    rows = cfg.rows
+    if args.cm_per_px is not None:
+        rows = dataclasses.replace(rows, left=dataclasses.replace(rows.left, cm_per_px=args.cm_per_px),
+                                   right=dataclasses.replace(rows.right, cm_per_px=args.cm_per_px))
+    if args.travel_axis is not None:
+        rows = dataclasses.replace(rows, travel_axis=args.travel_axis)
+    problems = check(rows, "rows")
+    if problems:
+        raise ConfigError(problems)
+    return cfg.plants, rows
+
+
+def _fmt(v: float | None) -> str:
+    return "" if v is None else f"{v:.3f}"
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.demo:
+        return demo(args)
+    if not args.left or not args.right or not args.csv:
+        raise InputError("ecu rows: expected LEFT RIGHT --csv OUT (or --demo)")
+    from ecu.vision.camera import open_source
+    from ecu.vision.rows import RowDetector
+
+    plants, rows = _configs(args)
+    det = RowDetector(plants, rows)
+    left = open_source(args.left)
+    try:
+        right = open_source(args.right)
+    except Exception:
+        left.close()
+        raise
+    out = sys.stdout if args.csv == "-" else open(args.csv, "w", newline="", encoding="utf-8")
+    n = 0
+    try:
+        w = csv.writer(out)
+        w.writerow(["frame", "offset_cm", "left_offset_cm", "right_offset_cm", "fused",
+                    "confidence", "valid"])
+        while not args.max_frames or n < args.max_frames:
+            lf, _ = left.read()
+            rf, _ = right.read()
+            if lf is None or rf is None:
+                break
+            r = det.estimate(lf, rf)
+            w.writerow([n, _fmt(r.offset_cm), _fmt(r.left_offset_cm), _fmt(r.right_offset_cm),
+                        r.case.value, f"{r.confidence:.3f}", int(r.valid)])
+            n += 1
+    finally:
+        left.close()
+        right.close()
+        if out is not sys.stdout:
+            out.close()
+    log.info("rows: %d frame pairs", n)
+    if args.csv != "-":
+        print(f"ecu rows: {n} frame pairs -> {args.csv}", file=sys.stderr)
+    return 0
+
+
+def demo(args: argparse.Namespace) -> int:
+    """Synthetic accuracy table: 95th percentile |offset error| (cm) per condition."""
+    import cv2
+
+    from ecu.sim.rowscene import row_test_set
+    from ecu.vision.rows import RowDetector
+
+    cv2.setNumThreads(1)
+    plants, rows = _configs(args)
+    det = RowDetector(plants, rows)
+    errs: dict[str, list[float]] = defaultdict(list)
+    t_det = 0.0
+    n = 0
+    t0 = time.perf_counter()
+    for p, img, truth in row_test_set(max(1, args.frames), seed=args.seed):
+        t1 = time.perf_counter()
+        est = det.estimate_one(img, rows.left)
+        t_det += time.perf_counter() - t1
+        n += 1
+        e = abs(est.offset_cm - truth) if est is not None and est.valid else float("inf")
+        for key in (f"crop {p.crop} {p.stage} cm", f"weeds {p.weeds}", f"light {p.light}", "all"):
+            errs[key].append(e)
+    print(f"row detection on {n} synthetic frames (seed {args.seed}, method {rows.centroid}), "
+          f"{time.perf_counter() - t0:.1f} s")
+    print(f"{'condition':<24} {'frames':>6} {'p95 |err| cm':>13} {'median cm':>10} {'no row':>7}")
+    for key in sorted(errs, key=lambda k: (k == "all", k)):
+        v = np.array(errs[key])
+        fin = np.isfinite(v)
+        print(f"{key:<24} {v.size:>6} {np.percentile(np.where(fin, v, 1e9), 95):>13.2f} "
+              f"{np.median(v):>10.2f} {int((~fin).sum()):>7}")
+    print(f"detector: {1000.0 * t_det / max(n, 1):.3f} ms/frame (one camera, mask + offset)")
+    return 0

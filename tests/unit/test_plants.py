@@ -1,0 +1,119 @@
+"""BPPD plant mask: every stage, the histogram percentile, and input validation."""
+
+import cv2
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
+
+from ecu.errors import InputError
+from ecu.vision import plants as P
+from ecu.vision.config import PlantConfig
+
+
+@settings(max_examples=200, deadline=None)
+@given(hnp.arrays(np.uint8, st.integers(1, 400)), st.floats(0.0, 100.0))
+def test_percentile_matches_numpy_linear(values, q):
+    assert P.percentile_u8(values, q) == pytest.approx(np.percentile(values, q), abs=1e-9)
+
+
+def test_percentile_vector_and_2d():
+    rng = np.random.default_rng(0)
+    ch = rng.integers(0, 256, (240, 320), dtype=np.uint8)
+    qs = [0, 15, 33, 50, 95, 99, 100]
+    np.testing.assert_allclose(P.percentile_u8(ch, qs), np.percentile(ch, qs), atol=1e-9)
+
+
+def test_percentile_bad_input():
+    with pytest.raises(InputError, match="uint8"):
+        P.percentile_u8(np.zeros(4, np.float32), 50)
+    with pytest.raises(InputError, match="non-empty"):
+        P.percentile_u8(np.zeros(0, np.uint8), 50)
+    with pytest.raises(InputError, match="0..100"):
+        P.percentile_u8(np.zeros(3, np.uint8), 101)
+
+
+def test_hue_bounds_opencv_scale():
+    assert P.hue_bounds(45, 105) == (23, 52)
+    assert P.hue_bounds(0, 360) == (0, 179)
+
+
+def test_to_hsv_colour_order():
+    green_rgb = np.zeros((2, 2, 3), np.uint8)
+    green_rgb[..., 1] = 200
+    blue_bgr = green_rgb.copy()  # same bytes: green in either order
+    assert P.to_hsv(green_rgb, "rgb")[0, 0, 0] == 60
+    red_as_bgr = np.zeros((1, 1, 3), np.uint8)
+    red_as_bgr[..., 2] = 200
+    assert P.to_hsv(red_as_bgr, "bgr")[0, 0, 0] == 0
+    assert P.to_hsv(red_as_bgr, "rgb")[0, 0, 0] == 120  # read as blue
+    assert P.to_hsv(blue_bgr, "bgr")[0, 0, 0] == 60
+
+
+def test_hsv_bounds_are_frame_percentiles():
+    rng = np.random.default_rng(1)
+    hsv = rng.integers(0, 256, (60, 80, 3), dtype=np.uint8)
+    cfg = PlantConfig()
+    lo, hi = P.hsv_bounds(hsv, cfg)
+    assert lo[0] == 23 and hi[0] == 52
+    assert lo[1] == np.ceil(np.percentile(hsv[..., 1], 33))
+    assert hi[1] == np.floor(np.percentile(hsv[..., 1], 99))
+    assert lo[2] == np.ceil(np.percentile(hsv[..., 2], 15))
+    assert hi[2] == np.floor(np.percentile(hsv[..., 2], 95))
+
+
+def test_threshold_inclusive_bounds():
+    hsv = np.array([[[23, 100, 100], [22, 100, 100], [52, 100, 100], [53, 100, 100]]], np.uint8)
+    m = P.threshold(hsv, (23, 0, 0), (52, 255, 255))
+    assert m.tolist() == [[255, 0, 255, 0]]
+
+
+def test_opening_removes_specks_keeps_blobs():
+    m = np.zeros((40, 40), np.uint8)
+    m[5, 5] = 255
+    m[20:30, 20:30] = 255
+    o = P.open_mask(m, 3)
+    assert o[5, 5] == 0 and o[25, 25] == 255
+    assert P.open_mask(m, 1) is m
+
+
+def _soil_with_plant(order="bgr"):
+    rng = np.random.default_rng(2)
+    # brown soil (BGR) whose brightness varies 0.6..1.3 across the frame
+    shade = np.linspace(0.6, 1.3, 320)[None, :, None]
+    img = np.clip(np.array([90, 118, 150])[None, None, :] * shade, 0, 255).astype(np.uint8)
+    img = np.ascontiguousarray(np.broadcast_to(img, (240, 320, 3)))
+    img = cv2.add(img, rng.integers(0, 30, img.shape, dtype=np.uint8))
+    for x in (100, 140, 180, 220):  # green leaves (BGR), hue ~ 96 deg: 5 % of the frame
+        cv2.circle(img, (x, 80), 18, (50, 125, 80), -1)
+    img = cv2.add(img, rng.integers(0, 10, img.shape, dtype=np.uint8))
+    return img if order == "bgr" else img[..., ::-1].copy()
+
+
+@pytest.mark.parametrize("order", ["bgr", "rgb"])
+def test_plant_mask_finds_leaf(order):
+    m = P.plant_mask(_soil_with_plant(order), PlantConfig(color_order=order))
+    assert m.dtype == np.uint8 and m.shape == (240, 320)
+    assert set(np.unique(m)) <= {0, 255}
+    ys, xs = np.nonzero(m)
+    assert len(ys) > 300
+    assert abs(ys.mean() - 80) < 3 and abs(xs.mean() - 160) < 10
+
+
+def test_plant_mask_wrong_order_misses_leaf():
+    # the leaf read as RGB has a blue-ish hue outside 45..105 deg
+    m = P.plant_mask(_soil_with_plant("bgr"), PlantConfig(color_order="rgb"))
+    assert (m[60:100, 140:180] > 0).mean() < 0.1
+
+
+@pytest.mark.parametrize("frame,match", [
+    (np.zeros((240, 320, 3), np.float32), r"frame.dtype: expected uint8, got float32"),
+    (np.zeros((240, 320), np.uint8), r"frame.shape: expected \(H, W, 3\)"),
+    (np.zeros((240, 320, 4), np.uint8), r"3 colour channels, got \(240, 320, 4\)"),
+    (np.zeros((0, 320, 3), np.uint8), r"non-empty"),
+    ([[1, 2, 3]], r"numpy uint8"),
+])
+def test_plant_mask_bad_input(frame, match):
+    with pytest.raises(InputError, match=match):
+        P.plant_mask(frame)
