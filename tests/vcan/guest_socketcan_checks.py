@@ -7,8 +7,10 @@ the host-side test makes the assertions, so a failure shows all the numbers.
 
 import json
 import os
+import shutil
 import socket
 import struct
+import subprocess
 import sys
 import time
 
@@ -162,6 +164,30 @@ def _():
             backlog.append(frame(m))
         return {"task_type": task_type, "period": period, "duration": duration, "frames": frames,
                 "after_stop": after_stop, "busy_backlog": backlog}
+
+
+@check("candump")
+def _():
+    # can-utils from the host (visible through 9p) records the bus: the vcan
+    # tests read their bus logs from `candump -L`.
+    if not shutil.which("candump"):
+        return {"skipped": "candump not installed (apt-get install can-utils)"}
+    dump = subprocess.Popen(["candump", "-L", "-n", "3", CHANNEL], stdout=subprocess.PIPE, text=True)
+    try:
+        with can.Bus(interface="socketcan", channel=CHANNEL) as tx:
+            deadline = time.monotonic() + 10
+            # candump needs a moment to open its socket: resend until it has seen three frames.
+            while dump.poll() is None and time.monotonic() < deadline:
+                for arb, ext, data in ((0x123, False, b"\x01\x02"), (0x18FEF1FE, True, b""),
+                                       (0x0CF00400, True, bytes(range(8)))):
+                    tx.send(can.Message(arbitration_id=arb, is_extended_id=ext, data=data))
+                time.sleep(0.3)
+        out, _ = dump.communicate(timeout=5)
+    finally:
+        if dump.poll() is None:
+            dump.kill()
+            dump.wait()
+    return {"lines": out.splitlines(), "rc": dump.returncode}
 
 
 json.dump(results, sys.stdout)

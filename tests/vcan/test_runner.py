@@ -76,6 +76,13 @@ def test_rw_dir_must_exist(vcan_vm, tmp_path):
         assert b"not a directory" in p.stderr
 
 
+def test_boot_watchdog_retries_once_then_fails(vm_only):
+    env = dict(os.environ, VCAN_VM_BOOT_TIMEOUT="0.2")  # no guest boots that fast
+    p = vm_only.run(["true"], env=env)
+    assert p.returncode == 125
+    assert b"retrying once" in p.stderr and b"did not boot" in p.stderr
+
+
 def test_cwd_env_and_filesystem(vm_only, tmp_path):
     work, ro, rw = tmp_path / "work dir", tmp_path / "ro", tmp_path / "rw"
     for d in (work, ro, rw):
@@ -210,3 +217,21 @@ def test_periodic_send_through_bcm(socketcan_report):
     assert r["after_stop"] == []
     # The kernel kept sending while the Python process was busy and not reading.
     assert len(r["busy_backlog"]) >= 3, r["busy_backlog"]
+
+
+def test_candump_records_the_bus(socketcan_report):
+    r = socketcan_report["candump"]
+    if "skipped" in r:
+        pytest.skip(r["skipped"])
+    assert "error" not in r, r["error"]
+    assert r["rc"] == 0
+    lines = r["lines"]
+    assert len(lines) == 3, lines
+    for line in lines:
+        ts, iface, frame = line.split()
+        assert ts.startswith("(") and ts.endswith(")") and iface == "vcan0"
+    # Sent in a fixed cycle; candump started somewhere in it.
+    cycle = ["123#0102", "18FEF1FE#", "0CF00400#0001020304050607"]
+    frames = [l.split()[2] for l in lines]
+    start = cycle.index(frames[0])
+    assert frames == [cycle[(start + i) % 3] for i in range(3)]

@@ -37,7 +37,7 @@ while read -r mod; do
     esac || say "insmod $mod failed"
 done </lib/modules/load.list
 
-P9OPTS=trans=virtio,version=9p2000.L,msize=524288
+P9OPTS=trans=virtio,version=9p2000.L,msize=512000
 
 # The first 9p mount sometimes fails with "no channels available" while the
 # virtio devices are still being probed: retry for a while.
@@ -82,6 +82,6 @@ ip link set up vcan0 || die "cannot bring up vcan0"
 : >/ctl/started
 chroot /newroot /bin/sh /run/vcan-vm/run.sh
 rc=$?
-[ -f /ctl/status ] || echo "$rc" >/ctl/status
+[ -f /ctl/status ] || { echo "$rc" >/ctl/status.tmp; mv /ctl/status.tmp /ctl/status; }
 sync
 reboot -f
