@@ -135,8 +135,10 @@ class RowField:
             raise InputError(f"weeds: expected one of {', '.join(WEEDS)}, got {weeds!r}")
         if not (0.01 <= cm_per_px <= 5.0):
             raise InputError(f"cm_per_px: expected 0.01..5 cm/px, got {cm_per_px!r}")
-        if not (0.5 <= length_m <= 200.0):
-            raise InputError(f"length_m: expected 0.5..200 m, got {length_m!r}")
+        min_len = frame_size[1] * cm_per_px / 100.0
+        if not (min_len <= length_m <= 200.0):
+            raise InputError(f"length_m: expected {min_len:g}..200 m (at least one frame), "
+                             f"got {length_m!r}")
         self.crop, self.stage, self.weeds, self.seed = crop, stage_name(stage), weeds, int(seed)
         self.cm_per_px = float(cm_per_px)
         self.row_spacing_cm = float(row_spacing_cm)
