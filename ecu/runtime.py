@@ -1,0 +1,621 @@
+"""The ECU application: cameras in, hitch command and ground-based speed out, with health.
+
+:class:`EcuRuntime` wires the parts and owns no transport and no clock: the CAN bus (a
+``can.BusABC``), the frame sources and the hitch output are passed in, and time is the ``now``
+argument of :meth:`EcuRuntime.step` (``time.monotonic`` in ``ecu run``, the simulated clock in
+``ecu simulate``).  One ``step(now)``:
+
+1. pumps the bus (:class:`ecu.isobus.runner.BusRunner`): received frames go to the ISOBUS node
+   (address claim, requests, heartbeat) and the wheel / GNSS speed receivers; the node ticks the
+   ground-based speed sender (every 100 ms, "not available" while the optical speed is not
+   valid, never older than 300 ms);
+2. pulls every new frame from the row and ground sources (each timestamped at capture) and
+   checks it (dead or frozen camera, black or saturated frame);
+3. feeds each ground frame to the tracker and the speed sender;
+4. at the PID rate (16 Hz): row detector on the newest left/right frames -> PID -> hitch output;
+   a lost row freezes the PID at once and sends the hitch to neutral after ``ROW_LOST_NEUTRAL_S``;
+5. ticks the hitch output and updates the health table.
+
+Health: every source and output has a :class:`~ecu.health.Health` (ok / degraded / failed +
+reason); every change is recorded in :attr:`EcuRuntime.events` and logged.  Faults degrade the
+right outputs (speed "not available", PID frozen and hitch to neutral) and recovery is automatic
+when the cause goes away.  Exceptions inside a step are caught, counted and logged: nothing
+crashes the process.  :meth:`shutdown` sends neutral and the heartbeat's shutdown value (255).
+
+Latency: capture time of the oldest frame used in a control step -> the moment the hitch
+command left (``clock()`` after the output accepted it), per step in :attr:`latency_s` and in
+the trial log.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import random
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any, Callable, Iterable, Protocol
+
+import can
+import numpy as np
+
+from ecu.config import EcuConfig
+from ecu.errors import EcuError, SourceError
+from ecu.health import Health, State, worst
+
+log = logging.getLogger(__name__)
+
+DEAD_AFTER_PERIODS = 5       # no frame for this many frame periods -> camera failed ("dead")
+FROZEN_AFTER_FRAMES = 3      # identical consecutive frames -> camera degraded ("frozen")
+BLACK_MEAN = 12.0            # mean grey level below -> "black frame"
+SATURATED_FRACTION = 0.85    # share of pixels at >= 250 -> "saturated frame"
+ROW_LOST_NEUTRAL_S = 0.5     # row lost this long -> hitch to neutral
+BUS_ERROR_HOLD_S = 1.0       # a bus error keeps the bus FAILED/DEGRADED this long
+SPEED_STALE_S = 0.3          # no valid optical speed this long -> ground speed degraded
+CLAIM_RETRY_S = 5.0          # without an address for this long -> claim again
+
+
+@dataclass(frozen=True)
+class CapturedFrame:
+    """One frame and its capture time (s, the runtime's clock)."""
+
+    image: np.ndarray
+    t_s: float
+    seq: int = 0
+
+
+class FrameSource(Protocol):
+    """A camera: ``grab(now)`` returns the frames captured since the last call (maybe none).
+
+    Raises :class:`~ecu.errors.SourceError` when the device is gone; ``period_s`` is the
+    nominal frame period.
+    """
+
+    period_s: float
+
+    def grab(self, now: float) -> list[CapturedFrame]: ...
+
+
+@dataclass
+class HealthEvent:
+    """A change of one component's health."""
+
+    t_s: float
+    component: str
+    state: str
+    reason: str
+
+
+@dataclass
+class StepRecord:
+    """What one control step saw and did (one trial-log line)."""
+
+    t_s: float
+    est_offset_cm: float | None
+    est_valid: bool
+    fusion: str
+    u: float | None
+    command: float | None
+    command_unit: str
+    optical_speed_mps: float | None
+    gnss_speed_mps: float | None
+    wheel_speed_mps: float | None
+    latency_s: float | None
+    hitch_neutral: bool
+
+
+class CameraMonitor:
+    """Health of one camera from the frames it delivers (dead, frozen, black, saturated)."""
+
+    def __init__(self, name: str, period_s: float) -> None:
+        self.name = name
+        self.period_s = period_s
+        self.last_t: float | None = None
+        self.started: float | None = None
+        self._prev_sig: bytes | None = None
+        self._same = 0
+        self.frame_health = Health.good()
+        self.error: str | None = None
+        self.frames = 0
+
+    def check(self, frame: CapturedFrame) -> bool:
+        """Check one frame; True when it is usable for estimation."""
+        self.error = None
+        self.last_t = frame.t_s
+        self.frames += 1
+        img = frame.image
+        if img is None or getattr(img, "size", 0) == 0:
+            self.frame_health = Health.failed("empty frame")
+            return False
+        sub = img[::8, ::8]
+        sig = sub.tobytes()
+        self._same = self._same + 1 if sig == self._prev_sig else 0
+        self._prev_sig = sig
+        mean = float(sub.mean())
+        if self._same >= FROZEN_AFTER_FRAMES - 1:
+            self.frame_health = Health.degraded("frozen camera (identical frames)")
+            return False
+        if mean < BLACK_MEAN:
+            self.frame_health = Health.degraded(f"black frame (mean {mean:.0f})")
+            return False
+        if float(np.mean(sub >= 250)) >= SATURATED_FRACTION:
+            self.frame_health = Health.degraded("saturated frame")
+            return False
+        self.frame_health = Health.good()
+        return True
+
+    def health(self, now: float) -> Health:
+        if self.error:
+            return Health.failed(f"camera error: {self.error}")
+        ref = self.last_t if self.last_t is not None else self.started
+        if ref is not None and now - ref > DEAD_AFTER_PERIODS * self.period_s:
+            return Health.failed(f"dead camera (no frame for {now - ref:.2f} s)")
+        return self.frame_health
+
+
+class _Stat:
+    """Running latency statistics (s)."""
+
+    def __init__(self) -> None:
+        self.values: deque[float] = deque(maxlen=20000)
+
+    def add(self, v: float) -> None:
+        self.values.append(v)
+
+    def summary(self) -> dict[str, float | None]:
+        if not self.values:
+            return {"n": 0, "mean_ms": None, "p95_ms": None, "max_ms": None}
+        a = np.asarray(self.values) * 1000.0
+        return {"n": int(a.size), "mean_ms": float(a.mean()),
+                "p95_ms": float(np.percentile(a, 95)), "max_ms": float(a.max())}
+
+
+def _health_of(obj: Any, now: float) -> Health:
+    """Health of a part that exposes ``health`` as a property, a method of now, or neither."""
+    h = getattr(obj, "health", None)
+    if h is None:
+        return Health.good()
+    if callable(h):
+        try:
+            return h(now)
+        except TypeError:
+            return h()
+    return h
+
+
+class EcuRuntime:
+    """The ECU (see the module docstring).
+
+    :param cfg: the whole configuration.
+    :param bus: an open python-can bus (the caller owns it), or None for no CAN at all.
+    :param left, right, ground: frame sources (None = not fitted).
+    :param hitch: a hitch output with ``command(u, now)``, ``neutral(now, reason)``,
+        ``tick(now)``, ``health``; ``"auto"`` or ``"pwm"`` = build the one ``cfg.hitch.output``
+        names with :func:`ecu.control.hitch.make_hitch_output` (on this runtime's node / bus,
+        and ``hitch_port`` for PWM: a pyserial URL, an opener or a port object); None = no
+        hitch (speed sensor only).
+    :param tracker: ground tracker with ``update(frame, t_s) -> SpeedSample``; None = built from
+        ``cfg.ground`` when a ground source is given.
+    :param clock: the runtime clock (for latency and bus timestamps); default ``time.monotonic``.
+    :param listeners: python-can listeners that see every frame (e.g. a ``can.Logger``).
+    :param on_step: called with every :class:`StepRecord` (the trial log).
+    :param rng: source of the address-claim delay.
+    """
+
+    def __init__(self, cfg: EcuConfig, bus: can.BusABC | None, *, left: FrameSource | None = None,
+                 right: FrameSource | None = None, ground: FrameSource | None = None,
+                 hitch: Any = None, hitch_port: Any = None, tracker: Any = None,
+                 detector: Any = None,
+                 clock: Callable[[], float] = time.monotonic,
+                 listeners: Iterable[can.Listener] = (),
+                 on_step: Callable[[StepRecord], None] | None = None,
+                 rng: random.Random | None = None) -> None:
+        from ecu.control.pid import Pid
+        from ecu.vision.rows import RowDetector
+
+        self.cfg = cfg
+        self.bus = bus
+        self.clock = clock
+        self.sources = {"left_camera": left, "right_camera": right, "ground_camera": ground}
+        self.monitors = {k: CameraMonitor(k, getattr(s, "period_s", 0.04))
+                         for k, s in self.sources.items() if s is not None}
+        self.detector = detector or RowDetector(cfg.plants, cfg.rows)
+        self.pid = Pid(cfg.hitch.pid)
+        self.period_s = 1.0 / cfg.hitch.pid.rate_hz
+        self.hitch = hitch
+        self.tracker = tracker
+        if self.tracker is None and ground is not None:
+            from ecu.vision.tracking import make_tracker
+
+            self.tracker = make_tracker(cfg.ground.method, cfg.ground)
+        self.on_step = on_step
+        self.events: list[HealthEvent] = []
+        self.errors = 0
+        self.steps = 0
+        self.latency = _Stat()
+        self.speed_latency = _Stat()
+        self._health: dict[str, Health] = {}
+        self._latest: dict[str, CapturedFrame | None] = {"left_camera": None, "right_camera": None}
+        self._used_seq: dict[str, int] = {}
+        self._next_control: float | None = None
+        self._last_control: float | None = None
+        self._row_lost_since: float | None = None
+        self._row_health = Health.good()
+        self._ground_health = Health.good()
+        self._speed: Any = None
+        self._speed_valid_at: float | None = None
+        self._hitch_neutral = True
+        self._hitch_neutral_reason = "start"
+        self._claim_lost_since: float | None = None
+        self._bus_error_at: float | None = None
+        self._bus_error = ""
+        self._seen_tx_errors = 0
+        self._seen_rx_errors = 0
+        self._seen_send_failed = 0
+        self.started = False
+        self.stopped = False
+
+        self.runner = None
+        self.node = None
+        self.speed_sender = None
+        self.wheel = None
+        self.gnss = None
+        if bus is not None:
+            from ecu.isobus.name import Name
+            from ecu.isobus.node import Node
+            from ecu.isobus.runner import BusRunner
+            from ecu.isobus.speed import GnssSpeedReceiver, GroundSpeedSender, WheelSpeedReceiver
+
+            self.runner = BusRunner(bus, clock=clock, listeners=listeners)
+            self.node = Node(Name.from_config(cfg.isobus.name), cfg.isobus.preferred_address,
+                             self.runner.send, rng=rng or random.Random(), label="ecu")
+            self.speed_sender = GroundSpeedSender(
+                self.node, machine_selected_speed=cfg.isobus.send_machine_selected_speed)
+            self.node.add_app(self.speed_sender)
+            self.wheel = WheelSpeedReceiver()
+            self.wheel.attach(self.node)
+            self.gnss = GnssSpeedReceiver()
+            self.gnss.attach(self.node)
+            self.runner.add(self.node)
+        if isinstance(hitch, str):
+            from ecu.control.hitch import make_hitch_output
+
+            self.hitch = make_hitch_output(cfg.hitch, bus=bus, port=hitch_port, node=self.node)
+            if hasattr(self.hitch, "on_frame") and self.runner is not None \
+                    and cfg.hitch.output == "canopen":
+                pass  # the canopen network reads the bus itself
+
+    # ------------------------------------------------------------------ lifecycle
+    def start(self, now: float) -> None:
+        """Begin address claim, mark the cameras as started and the hitch at neutral."""
+        self.started = True
+        for m in self.monitors.values():
+            m.started = now
+        if self.node is not None:
+            self.node.start(now)
+        if self.hitch is not None:
+            self._safe(lambda: self.hitch.neutral(now, "start"), "hitch neutral")
+        self._next_control = now
+
+    def shutdown(self, now: float) -> None:
+        """Hitch to neutral, heartbeat shutdown value (255), stop transmitting. Idempotent."""
+        if self.stopped:
+            return
+        self.stopped = True
+        if self.hitch is not None:
+            self._safe(lambda: self.hitch.neutral(now, "shutdown"), "hitch neutral")
+            self._safe(lambda: self.hitch.tick(now), "hitch tick")
+        if self.node is not None:
+            self._safe(lambda: self.node.shutdown(now), "node shutdown")
+        if self.runner is not None:
+            self._safe(self.runner.pump, "bus pump")
+        log.info("ECU shut down at %.3f s", now)
+
+    def close(self) -> None:
+        """Close the hitch output and flush the bus listeners (the bus stays the caller's)."""
+        if self.hitch is not None and hasattr(self.hitch, "close"):
+            self._safe(self.hitch.close, "hitch close")
+        if self.runner is not None:
+            self.runner.stop_listeners()
+
+    # ------------------------------------------------------------------ main step
+    def step(self, now: float) -> None:
+        """Run everything that is due at ``now`` (see the module docstring). Never raises."""
+        if not self.started:
+            self.start(now)
+        if self.stopped:
+            return
+        if self.runner is not None:
+            self._safe(self.runner.pump, "bus pump")
+        self._safe(lambda: self._pull_frames(now), "frames")
+        if self._next_control is not None and now + 1e-9 >= self._next_control:
+            self._safe(lambda: self._control(now), "control")
+            self._next_control += self.period_s
+            if self._next_control < now:   # we fell behind: do not try to catch up
+                self._next_control = now + self.period_s
+        if self.hitch is not None:
+            self._safe(lambda: self.hitch.tick(now), "hitch tick")
+        self._safe(lambda: self._update_health(now), "health")
+
+    def _safe(self, fn: Callable[[], Any], what: str) -> Any:
+        try:
+            return fn()
+        except Exception as e:  # nothing crashes the ECU
+            self.errors += 1
+            if self.errors <= 20 or self.errors % 1000 == 0:
+                log.exception("%s failed (%d errors so far): %s", what, self.errors, e)
+            return None
+
+    # ------------------------------------------------------------------ frames
+    def _grab(self, key: str, now: float) -> list[CapturedFrame]:
+        src = self.sources[key]
+        mon = self.monitors[key]
+        try:
+            frames = src.grab(now) or []
+        except (SourceError, OSError) as e:
+            mon.error = str(e)
+            return []
+        except Exception as e:  # a broken driver is a dead camera, not a dead ECU
+            mon.error = f"{type(e).__name__}: {e}"
+            return []
+        mon.error = None
+        return frames
+
+    def _pull_frames(self, now: float) -> None:
+        for key in ("left_camera", "right_camera"):
+            if self.sources[key] is None:
+                continue
+            for fr in self._grab(key, now):
+                self._latest[key] = fr if self.monitors[key].check(fr) else None
+        if self.sources["ground_camera"] is not None:
+            for fr in self._grab("ground_camera", now):
+                ok = self.monitors["ground_camera"].check(fr)
+                self._ground(fr, ok, now)
+
+    def _ground(self, fr: CapturedFrame, ok: bool, now: float) -> None:
+        if not ok:
+            if self.speed_sender is not None:
+                self.speed_sender.update(math.nan, valid=False, fault=False, now=fr.t_s)
+            self._ground_health = self.monitors["ground_camera"].frame_health
+            self._speed = None
+            return
+        s = self.tracker.update(fr.image, fr.t_s)
+        self._speed = s
+        valid = bool(getattr(s, "valid", False)) and s.speed_mps is not None \
+            and math.isfinite(s.speed_mps)
+        fault = bool(getattr(s, "fault", False))
+        if fault:
+            self._ground_health = Health.degraded(f"tracker fault: {s.fault}"
+                                                  if isinstance(s.fault, str) else "tracker fault")
+        elif not valid:
+            # one invalid frame is not a fault (the sender holds the last speed for 300 ms)
+            if self._speed_valid_at is None or fr.t_s - self._speed_valid_at > SPEED_STALE_S:
+                self._ground_health = Health.degraded("optical speed not valid")
+        else:
+            self._speed_valid_at = fr.t_s
+            self._ground_health = Health.good()
+        if self.speed_sender is not None:
+            self.speed_sender.update(s.speed_mps if valid else math.nan, valid=valid,
+                                     fault=fault, now=fr.t_s)
+            self.speed_latency.add(max(0.0, self.clock() - fr.t_s))
+
+    # ------------------------------------------------------------------ control
+    def optical_speed(self) -> float | None:
+        """Latest valid optical speed (m/s) or None."""
+        s = self._speed
+        if s is None or not getattr(s, "valid", False) or s.speed_mps is None \
+                or not math.isfinite(s.speed_mps):
+            return None
+        return float(s.speed_mps)
+
+    def _reading(self, rx: Any, now: float) -> float | None:
+        if rx is None:
+            return None
+        r = rx.reading(now)
+        return r.speed_mps if r.valid else None
+
+    def _control(self, now: float) -> None:
+        left = self._latest["left_camera"]
+        right = self._latest["right_camera"]
+        # a frame is used once; an old frame is not a new estimate
+        fresh = []
+        for key, fr in (("left_camera", left), ("right_camera", right)):
+            if fr is not None and self._used_seq.get(key) != fr.seq and \
+                    now - fr.t_s <= 2 * self.period_s + 0.1:
+                fresh.append(fr)
+            else:
+                fresh.append(None)
+        lf, rf = fresh
+        if left is not None:
+            self._used_seq["left_camera"] = left.seq
+        if right is not None:
+            self._used_seq["right_camera"] = right.seq
+        est = self.detector.estimate(lf.image if lf else None, rf.image if rf else None) \
+            if (lf or rf) else None
+        valid = bool(est is not None and est.valid and est.offset_cm is not None)
+        speed = self.optical_speed()
+        u = None
+        command = None
+        unit = "V" if self.cfg.hitch.output == "pwm" else "%"
+        latency = None
+        dt = self.period_s if self._last_control is None else max(1e-3, now - self._last_control)
+        self._last_control = now
+        if valid:
+            self._row_lost_since = None
+            self._row_health = Health.good()
+            self.pid.unfreeze()
+            u = self.pid.update(float(est.offset_cm), dt, speed)
+        else:
+            self.pid.freeze()
+            if self._row_lost_since is None:
+                self._row_lost_since = now
+            self._row_health = Health.degraded("row lost" if (lf or rf) else "no row frames")
+        hitch_ok = self.hitch is not None
+        if hitch_ok:
+            must_neutral = self._neutral_reason(now)
+            if must_neutral:
+                if not self._hitch_neutral or self._hitch_neutral_reason != must_neutral:
+                    log.info("hitch to neutral: %s", must_neutral)
+                self.hitch.neutral(now, must_neutral)
+                self._hitch_neutral = True
+                self._hitch_neutral_reason = must_neutral
+            elif valid:
+                res = self.hitch.command(u, now)
+                self._hitch_neutral = False
+                self._hitch_neutral_reason = ""
+                command = self._command_value(res, u)
+                used = [f.t_s for f in (lf, rf) if f is not None]
+                if used:
+                    latency = max(0.0, self.clock() - min(used))
+                    self.latency.add(latency)
+            # valid == False but within ROW_LOST_NEUTRAL_S: hold (the PID is frozen; the last
+            # command stays on the output, which keeps its own keep-alive)
+        self.steps += 1
+        if self.on_step is not None:
+            self.on_step(StepRecord(
+                t_s=now, est_offset_cm=float(est.offset_cm) if valid else None, est_valid=valid,
+                fusion=getattr(getattr(est, "case", None), "value", "") if est else "none",
+                u=u, command=command, command_unit=unit, optical_speed_mps=speed,
+                gnss_speed_mps=self._reading(self.gnss, now),
+                wheel_speed_mps=self._reading(self.wheel, now), latency_s=latency,
+                hitch_neutral=self._hitch_neutral))
+
+    def _command_value(self, res: Any, u: float) -> float | None:
+        """The command as sent (V or %) from what the hitch output returned."""
+        for attr in ("volts", "percent", "value", "command"):
+            v = getattr(res, attr, None)
+            if isinstance(v, (int, float)):
+                return float(v)
+        if isinstance(res, (int, float)) and not isinstance(res, bool):
+            return float(res)
+        return float(u)
+
+    def _neutral_reason(self, now: float) -> str:
+        """Why the hitch must be at neutral now ('' = it may be commanded)."""
+        if self._row_lost_since is not None and now - self._row_lost_since >= ROW_LOST_NEUTRAL_S:
+            return self._row_health.reason or "row lost"
+        if self.cfg.hitch.output != "pwm" and self.node is not None and not self.node.claimed:
+            return "no address claimed"
+        return ""
+
+    # ------------------------------------------------------------------ health
+    def _bus_health(self, now: float) -> Health:
+        if self.runner is None:
+            return Health.good()
+        r = self.runner
+        failed = self.node.stats.send_failed if self.node is not None else 0
+        if r.tx_errors > self._seen_tx_errors or r.rx_errors > self._seen_rx_errors or \
+                failed > self._seen_send_failed:
+            self._bus_error_at = now
+            self._bus_error = r.last_error or "send failed"
+        self._seen_tx_errors, self._seen_rx_errors = r.tx_errors, r.rx_errors
+        self._seen_send_failed = failed
+        state = getattr(self.bus, "state", None)
+        if state is can.BusState.ERROR:
+            self._bus_error_at = now
+            self._bus_error = "bus-off"
+        if self._bus_error_at is not None and now - self._bus_error_at < BUS_ERROR_HOLD_S:
+            reason = self._bus_error
+            if "off" in reason.lower():
+                return Health.failed(f"bus error: {reason}")
+            return Health.failed(f"bus error: {reason}")
+        return Health.good()
+
+    def _network_health(self, now: float) -> Health:
+        if self.node is None:
+            return Health.good()
+        from ecu.isobus.node import ClaimState
+
+        st = self.node.state
+        if st is ClaimState.CLAIMED:
+            self._claim_lost_since = None
+            return Health.good()
+        if self._claim_lost_since is None:
+            self._claim_lost_since = now
+        if st is ClaimState.CANNOT_CLAIM:
+            if now - self._claim_lost_since >= CLAIM_RETRY_S:
+                log.warning("no address for %.1f s: claiming again", now - self._claim_lost_since)
+                self._claim_lost_since = now
+                self.node.start(now)
+            return Health.failed("address claim lost (cannot claim)")
+        if st is ClaimState.STOPPED:
+            return Health.failed("stopped")
+        return Health.degraded(f"claiming address ({st.value})")
+
+    def health(self, now: float | None = None) -> dict[str, Health]:
+        """The health table (component -> Health) as of the last step."""
+        return dict(self._health)
+
+    def _update_health(self, now: float) -> None:
+        table: dict[str, Health] = {}
+        for k, m in self.monitors.items():
+            table[k] = m.health(now)
+        if self.sources["left_camera"] is not None or self.sources["right_camera"] is not None:
+            table["row"] = self._row_health
+        if self.sources["ground_camera"] is not None:
+            gh = self._ground_health
+            table["ground_speed"] = worst(gh, table["ground_camera"])
+        if self.runner is not None:
+            table["bus"] = self._bus_health(now)
+            table["network"] = self._network_health(now)
+        if self.hitch is not None:
+            hh = _health_of(self.hitch, now)
+            if self._hitch_neutral and self._hitch_neutral_reason not in ("", "start") \
+                    and hh.state is State.OK:
+                hh = Health.degraded(f"neutral: {self._hitch_neutral_reason}")
+            table["hitch"] = hh
+        for k, h in table.items():
+            old = self._health.get(k)
+            if old is None or old.state != h.state or (h.state != State.OK and
+                                                       old.reason != h.reason):
+                if old is not None or h.state != State.OK:
+                    self.events.append(HealthEvent(now, k, h.state.name.lower(), h.reason))
+                    lvl = logging.INFO if h.state is State.OK else logging.WARNING
+                    log.log(lvl, "health %s: %s %s", k, h.state.name.lower(), h.reason)
+        self._health = table
+
+    # ------------------------------------------------------------------ reports
+    def stats(self) -> dict[str, Any]:
+        """Counters for summaries (JSON-able)."""
+        out: dict[str, Any] = {"steps": self.steps, "errors": self.errors,
+                               "latency_capture_to_command": self.latency.summary(),
+                               "latency_capture_to_speed_update": self.speed_latency.summary()}
+        if self.runner is not None:
+            out["bus"] = {"rx": self.runner.rx, "tx": self.runner.tx,
+                          "tx_errors": self.runner.tx_errors, "rx_errors": self.runner.rx_errors}
+            if self.node is not None:
+                out["address"] = self.node.address
+                out["ground_speed_sent"] = self.speed_sender.sent
+        return out
+
+
+class ErrorInjectingBus:
+    """Wraps a python-can bus and fails on demand: ``fail_sends`` makes every send raise,
+    ``bus_off`` reports ``can.BusState.ERROR`` and neither sends nor receives (bus-off).
+    For fault-injection tests and the simulator's fault scenarios; the inner bus stays the
+    caller's."""
+
+    def __init__(self, inner: can.BusABC) -> None:
+        self.inner = inner
+        self.fail_sends = False
+        self.bus_off = False
+        self.channel_info = getattr(inner, "channel_info", "wrapped")
+        self._is_shutdown = False
+
+    @property
+    def state(self) -> can.BusState:
+        return can.BusState.ERROR if self.bus_off else can.BusState.ACTIVE
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        if self.fail_sends or self.bus_off:
+            raise can.CanOperationError("bus-off" if self.bus_off else "send failed (injected)")
+        self.inner.send(msg, timeout)
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        if self.bus_off:
+            return None
+        return self.inner.recv(timeout)
+
+    def shutdown(self) -> None:
+        self._is_shutdown = True

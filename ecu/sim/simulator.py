@@ -1,0 +1,611 @@
+"""Closed-loop field trial in simulation: the real ECU runtime on a simulated clock.
+
+One :class:`Simulation` owns a simulated clock and, on it:
+
+* the field and the hand-driven tractor (:mod:`ecu.sim.field`), the implement and hitch
+  (:mod:`ecu.sim.dynamics`);
+* the scene renderers: two row cameras (:class:`ecu.sim.rowscene.RowField`, one per row, from
+  the tool-bar's true lateral position) and the ground camera
+  (:class:`ecu.sim.groundscene.GroundScene`, from the implement's true motion), each frame
+  stamped with its simulated capture time;
+* the real :class:`ecu.runtime.EcuRuntime` with its real python-can bus (virtual by default,
+  any interface/channel), the tractor emulator on its own bus object on the same channel, and
+  the hitch: for ``pwm`` the real serial link to the firmware emulator through an in-memory
+  serial port (the emulator's duty -> volts -> the analog controller), for ``j1939`` / ``canopen``
+  the emulated controllers on the bus.
+
+Everything runs as fast as the CPU allows; the simulated clock is what every component sees.
+Faults can be scheduled (:class:`Fault`) to exercise the runtime's health handling.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+import uuid
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import can
+import numpy as np
+
+from ecu.config import EcuConfig
+from ecu.errors import SourceError
+from ecu.runtime import CapturedFrame, EcuRuntime, ErrorInjectingBus, StepRecord
+from ecu.sim.config import SimConfig
+from ecu.sim.dynamics import HitchRig
+from ecu.sim.field import Field, TractorPath, crop_stage
+
+log = logging.getLogger(__name__)
+
+ROW_CAMERA_LATERAL_RANGE_CM = 30.0
+EXPOSURE_S = 0.003
+FAULT_KINDS = ("camera_dead", "camera_frozen", "black_frame", "saturated_frame", "row_lost",
+               "bus_off", "send_fail", "serial_unplug", "claim_lost")
+
+
+@dataclass(frozen=True)
+class Fault:
+    """A fault active from ``start_s`` to ``end_s`` (simulated s). ``target`` names the camera
+    for camera faults ('left', 'right', 'ground')."""
+
+    kind: str
+    start_s: float
+    end_s: float
+    target: str = "left"
+
+    def active(self, t: float) -> bool:
+        return self.start_s <= t < self.end_s
+
+
+class SimCamera:
+    """A frame source fed by the simulator (implements :class:`ecu.runtime.FrameSource`)."""
+
+    def __init__(self, period_s: float) -> None:
+        self.period_s = period_s
+        self._queue: list[CapturedFrame] = []
+        self.dead = False
+        self._seq = 0
+
+    def push(self, image: np.ndarray, t_s: float) -> None:
+        if self.dead:
+            return
+        self._seq += 1
+        self._queue.append(CapturedFrame(image, t_s, self._seq))
+
+    def grab(self, now: float) -> list[CapturedFrame]:
+        if self.dead:
+            raise SourceError("camera not responding (simulated)")
+        out, self._queue = self._queue, []
+        return out
+
+
+_GROUND_CACHE: dict[tuple, Any] = {}
+_ROW_CACHE: dict[tuple, Any] = {}
+
+
+def _ground_scene(surface: str, seed: int, mm_per_px: float, size: tuple[int, int]):
+    from ecu.sim.groundscene import GroundScene
+
+    key = (surface, seed, mm_per_px, size)
+    if key not in _GROUND_CACHE:
+        if len(_GROUND_CACHE) > 4:
+            _GROUND_CACHE.clear()
+        _GROUND_CACHE[key] = GroundScene(surface, seed, mm_per_px, size)
+    return _GROUND_CACHE[key]
+
+
+def _row_field(crop: str, height_cm: float, weeds: str, seed: int, spacing_cm: float,
+               cm_per_px: float):
+    from ecu.sim.rowscene import RowField
+
+    key = (crop, height_cm, weeds, seed, spacing_cm, cm_per_px)
+    if key not in _ROW_CACHE:
+        if len(_ROW_CACHE) > 16:
+            _ROW_CACHE.clear()
+        _ROW_CACHE[key] = RowField(crop, height_cm, weeds, seed=seed, row_spacing_cm=spacing_cm,
+                                   cm_per_px=cm_per_px, lateral_range_cm=ROW_CAMERA_LATERAL_RANGE_CM,
+                                   meander_phase=0.7)
+    return _ROW_CACHE[key]
+
+
+@dataclass
+class SimResult:
+    """Summary of one simulated trial (JSON-able through :meth:`as_dict`)."""
+
+    settings: dict
+    duration_s: float
+    wall_s: float
+    steps: int
+    lateral_rmse_cm: float
+    lateral_p95_cm: float
+    lateral_max_cm: float
+    row_valid_pct: float
+    speed_rmse_mps: float | None
+    speed_p95_mps: float | None
+    speed_valid_pct: float
+    gnss_speed_p95_mps: float | None
+    bus: dict
+    health_events: list[dict]
+    runtime: dict
+    trial: list[dict] = field(default_factory=list, repr=False)
+
+    def as_dict(self) -> dict:
+        d = {k: v for k, v in self.__dict__.items() if k != "trial"}
+        return _clean(d)
+
+
+def _clean(v: Any) -> Any:
+    if isinstance(v, dict):
+        return {k: _clean(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_clean(x) for x in v]
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    if isinstance(v, np.floating):
+        return _clean(float(v))
+    return v
+
+
+class _BusStats(can.Listener):
+    """Counts frames per PGN on the ECU's bus (tx and rx as the runner sees them)."""
+
+    def __init__(self) -> None:
+        self.count = 0
+        self.per_pgn: dict[int, int] = {}
+        self.first: float | None = None
+        self.last: float | None = None
+
+    def on_message_received(self, msg: can.Message) -> None:
+        from ecu.dbc import pgn_of
+
+        self.count += 1
+        p = pgn_of(msg.arbitration_id) if msg.is_extended_id else -1
+        self.per_pgn[p] = self.per_pgn.get(p, 0) + 1
+        self.first = msg.timestamp if self.first is None else self.first
+        self.last = msg.timestamp
+
+    def summary(self, duration_s: float) -> dict:
+        from ecu.dbc import load
+
+        db = load("isobus")
+        names = {}
+        for m in db.db.messages if hasattr(db, "db") else []:
+            names[(m.frame_id >> 8) & 0x3FFFF if ((m.frame_id >> 16) & 0xFF) >= 240
+                  else (m.frame_id >> 8) & 0x3FF00] = m.name
+        per = {names.get(p, str(p)): n for p, n in sorted(self.per_pgn.items())}
+        load_pct = self.count * 128 / 250_000 / max(duration_s, 1e-9) * 100.0
+        return {"frames": self.count, "frames_per_s": self.count / max(duration_s, 1e-9),
+                "load_pct_250k": load_pct, "per_message": per}
+
+
+class Simulation:
+    """One closed-loop trial (see the module docstring).
+
+    :param sim: simulator settings (field, driver, implement, duration, seed).
+    :param ecu: the ECU configuration the runtime runs with (hitch output chosen there).
+    :param interface, channel: python-can bus for the ECU, the tractor and the hitch emulators
+        (a fresh private virtual channel by default).
+    :param bus_log: can-utils ``.log`` file of the ECU's bus traffic.
+    :param external_tractor: do not start the tractor emulator (one runs elsewhere).
+    :param faults: scheduled faults.
+    """
+
+    def __init__(self, sim: SimConfig | None = None, ecu: EcuConfig | None = None, *,
+                 interface: str = "virtual", channel: str | None = None,
+                 bus_log: str | None = None, external_tractor: bool = False,
+                 faults: tuple[Fault, ...] = ()) -> None:
+        self.sim = sim or SimConfig()
+        self.ecu_cfg = ecu or EcuConfig()
+        self.interface = interface
+        self.channel = channel or f"sim-{uuid.uuid4().hex[:8]}"
+        self.bus_log = bus_log
+        self.external_tractor = external_tractor
+        for f in faults:
+            if f.kind not in FAULT_KINDS:
+                from ecu.errors import InputError
+
+                raise InputError(f"fault: expected one of {', '.join(FAULT_KINDS)}, got {f.kind!r}")
+        self.faults = tuple(faults)
+        self.t = 0.0
+        s = self.sim
+        self.field = Field(s.field)
+        self.path = TractorPath(s.driver, s.duration_s + 1.0, s.seed)
+        self.rig = HitchRig(s.implement, s.analog)
+        self.rig.implement.state.y_m = self.path.lateral_m(0.0)
+        self.records: list[dict] = []
+        self.health_log: list[dict] = []
+        self._rogue = None
+
+    # ------------------------------------------------------------------ setup
+    def _open(self) -> can.BusABC:
+        kw: dict[str, Any] = {}
+        if self.interface == "virtual":
+            kw["receive_own_messages"] = False
+        return can.Bus(interface=self.interface, channel=self.channel, **kw)
+
+    def clock(self) -> float:
+        return self.t
+
+    def _build(self) -> None:
+        s, cfg = self.sim, self.ecu_cfg
+        self._buses: list[can.BusABC] = []
+        raw = self._open()
+        self._buses.append(raw)
+        self.ecu_bus = ErrorInjectingBus(raw)
+        self.cams = {"left": SimCamera(1.0 / s.row_fps), "right": SimCamera(1.0 / s.row_fps),
+                     "ground": SimCamera(1.0 / s.ground_fps)}
+        fc = s.field
+        cpp_l, cpp_r = cfg.rows.left.cm_per_px, cfg.rows.right.cm_per_px
+        self.row_left = _row_field(fc.crop, fc.crop_height_cm, fc.weeds, s.seed * 2 + 11,
+                                   fc.row_spacing_cm, cpp_l)
+        self.row_right = _row_field(fc.crop, fc.crop_height_cm, fc.weeds, s.seed * 2 + 12,
+                                    fc.row_spacing_cm, cpp_r)
+        size = (s.ground_width_px, s.ground_height_px)
+        self.ground_scene = _ground_scene(fc.surface, s.seed, cfg.ground.mm_per_px, size)
+        self._rng = np.random.default_rng([s.seed, 5])
+        self.hitch, self._hitch_sim = self._make_hitch()
+        self.bus_stats = _BusStats()
+        listeners: list[can.Listener] = [self.bus_stats]
+        if self.bus_log:
+            from ecu.isobus.runner import open_log
+
+            listeners.append(open_log(self.bus_log))
+        import random
+
+        port = getattr(self, "serial_port", None)
+        self.ecu = EcuRuntime(cfg, self.ecu_bus, left=self.cams["left"], right=self.cams["right"],
+                              ground=self.cams["ground"], hitch=self.hitch, hitch_port=port,
+                              tracker=make_sim_tracker(cfg),
+                              clock=self.clock,
+                              listeners=listeners, on_step=self._on_step,
+                              rng=random.Random(s.seed))
+        self.tractor = None
+        self._tractor_runner = None
+        if not self.external_tractor:
+            self.tractor, self._tractor_runner = self._make_tractor()
+        self._rogue = None
+
+    def _make_hitch(self) -> tuple[Any, Callable[[float, float, float], float]]:
+        """The hitch transport the ECU gets and the physics step that reads its actuator.
+
+        ``pwm``: the firmware emulator behind an in-memory serial port on the simulated clock;
+        its duty becomes the guidance voltage of the analog controller.  ``j1939``: the hitch
+        controller emulator on its own bus object; its position (% of travel) is the
+        stabilizer cylinder position.  ``canopen``: the valve emulator; its actual value (%)
+        likewise.
+        """
+        out = self.ecu_cfg.hitch.output
+        self._closers: list[Callable[[], None]] = []
+        self._extra_runners: list[Any] = []
+        rig = self.rig
+        travel = self.sim.implement.travel_deg
+        if out == "pwm":
+            from ecu.sim.firmware_emu import FakeSerialPort, FirmwareEmu
+
+            self.firmware = FirmwareEmu()
+            self.serial_port = FakeSerialPort(self.firmware, clock=self.clock)
+            supply = self.ecu_cfg.hitch.pwm.supply_voltage
+
+            def step_pwm(dt: float, ty: float, v: float) -> float:
+                self.firmware.tick(self.t)
+                volts = self.firmware.duty * supply / 255.0
+                return rig.step(dt, volts, ty, v)
+
+            return "pwm", step_pwm
+        if out == "j1939":
+            import random
+
+            from ecu.isobus.runner import BusRunner
+            from ecu.sim.hitch_j1939 import HitchControllerEmu
+
+            bus = self._open()
+            self._buses.append(bus)
+            runner = BusRunner(bus, clock=self.clock)
+            emu = HitchControllerEmu.on_bus(runner.send, rng=random.Random(self.sim.seed + 3),
+                                            rate_pct_per_s=100.0 * self.sim.implement.rate_deg_s
+                                            / travel)
+            runner.add(emu.node)
+            emu.node.start(0.0)
+            self.hitch_emu = emu
+            self._extra_runners.append(runner)
+
+            def step_j1939(dt: float, ty: float, v: float) -> float:
+                return rig.step_angle(dt, emu.position_pct / 100.0 * travel, ty, v)
+
+            return "auto", step_j1939
+        if out == "canopen":
+            from ecu.sim import valve_canopen
+
+            bus = self._open()
+            self._buses.append(bus)
+            emu = valve_canopen.make_sim_valve(bus, self.ecu_cfg.hitch, clock=self.clock) \
+                if hasattr(valve_canopen, "make_sim_valve") else \
+                valve_canopen.ValveEmu(bus, node_id=self.ecu_cfg.hitch.canopen_node_id)
+            self.hitch_emu = emu
+            if hasattr(emu, "tick"):
+                self._extra_runners.append(_Ticker(emu, self.clock))
+            if hasattr(emu, "close"):
+                self._closers.append(emu.close)
+
+            def step_canopen(dt: float, ty: float, v: float) -> float:
+                pct = float(getattr(emu, "actual_pct", getattr(emu, "position_pct", 0.0)))
+                return rig.step_angle(dt, pct / 100.0 * travel, ty, v)
+
+            return "auto", step_canopen
+        raise ValueError(out)
+
+    def _make_tractor(self):
+        """The tractor emulator (TECU + GNSS) on its own bus object on the same channel."""
+        import random
+
+        from ecu.isobus.runner import BusRunner
+        from ecu.sim.tractor import Tractor
+
+        bus = self._open()
+        self._buses.append(bus)
+        runner = BusRunner(bus, clock=self.clock, loopback=True)
+        tractor = Tractor(runner.send, self.path.speed_mps, random.Random(self.sim.seed + 7))
+        runner.add(tractor)
+        return tractor, runner
+
+    # ------------------------------------------------------------------ per-step hooks
+    def _true_error_cm(self) -> float:
+        y_cm = self.rig.implement.y_m * 100.0
+        x = self.rig.implement.state.x_m
+        c = max(-ROW_CAMERA_LATERAL_RANGE_CM, min(ROW_CAMERA_LATERAL_RANGE_CM, y_cm))
+        # true offset (row - camera) in the renderer's convention; the tool-bar error is its
+        # negative (+ = tool-bar to +y of the row), continued linearly beyond the render range
+        off = self.row_left.true_offset_cm(c, x)
+        return -off + (y_cm - c)
+
+    def _on_step(self, rec: StepRecord) -> None:
+        fc = self.sim.field
+        self.records.append({
+            "t_s": rec.t_s, "true_error_cm": self._true_error_cm(),
+            "est_offset_cm": rec.est_offset_cm, "est_valid": int(rec.est_valid),
+            "command": rec.command, "command_unit": rec.command_unit,
+            "true_speed_mps": self.path.speed_mps(rec.t_s),
+            "optical_speed_mps": rec.optical_speed_mps, "gnss_speed_mps": rec.gnss_speed_mps,
+            "crop": fc.crop, "crop_stage": crop_stage(fc.crop_height_cm),
+            "set_speed_kmh": self.sim.driver.speed_kmh, "hitch": self.ecu_cfg.hitch.output,
+            "latency_ms": None if rec.latency_s is None else rec.latency_s * 1000.0})
+
+    def _fault(self, kind: str, target: str | None = None) -> bool:
+        return any(f.kind == kind and f.active(self.t) and (target is None or f.target == target)
+                   for f in self.faults)
+
+    def _render_rows(self, t: float, speed: float) -> None:
+        y_cm = self.rig.implement.y_m * 100.0
+        c = max(-ROW_CAMERA_LATERAL_RANGE_CM, min(ROW_CAMERA_LATERAL_RANGE_CM, y_cm))
+        x = self.rig.implement.state.x_m
+        for name, rf in (("left", self.row_left), ("right", self.row_right)):
+            cam = self.cams[name]
+            cam.dead = self._fault("camera_dead", name)
+            if cam.dead:
+                continue
+            if self._fault("camera_frozen", name) and getattr(cam, "_frozen_img", None) is not None:
+                cam.push(cam._frozen_img, t)
+                continue
+            img, _ = rf.frame(c, x, speed, rng=self._rng, exposure_s=EXPOSURE_S)
+            img = self._frame_faults(img, name)
+            cam._frozen_img = img
+            cam.push(img, t)
+
+    def _frame_faults(self, img: np.ndarray, name: str) -> np.ndarray:
+        if self._fault("black_frame", name):
+            return np.zeros_like(img)
+        if self._fault("saturated_frame", name):
+            return np.full_like(img, 255)
+        if self._fault("row_lost", name) or self._fault("row_lost", "both"):
+            soil = np.empty_like(img)
+            soil[...] = (60, 80, 110)      # bare brown soil, BGR
+            return soil + self._rng.integers(0, 6, img.shape, dtype=np.uint8)
+        return img
+
+    def _render_ground(self, t: float, speed: float) -> None:
+        cam = self.cams["ground"]
+        cam.dead = self._fault("camera_dead", "ground")
+        if cam.dead:
+            return
+        imp = self.rig.implement.state
+        blur = speed * EXPOSURE_S * 1000.0 / self.ecu_cfg.ground.mm_per_px
+        img = self.ground_scene.frame(imp.x_m, imp.y_m, 0.0, blur_px=blur, rng=self._rng)
+        cam.push(self._frame_faults(img, "ground"), t)
+
+    def _apply_bus_faults(self) -> None:
+        self.ecu_bus.bus_off = self._fault("bus_off")
+        self.ecu_bus.fail_sends = self._fault("send_fail")
+        port = getattr(self, "serial_port", None)
+        if port is not None:
+            port.unplugged = self._fault("serial_unplug")
+        if self._fault("claim_lost"):
+            if self._rogue is None:
+                self._rogue = self._start_rogue()
+        elif self._rogue is not None:
+            self._stop_rogue()
+
+    def _start_rogue(self):
+        """Another ECU with a lower NAME claims our address (and holds it while active)."""
+        from ecu.isobus.name import Name
+        from ecu.isobus.node import Node
+        from ecu.isobus.runner import BusRunner
+
+        bus = self._open()
+        runner = BusRunner(bus, clock=self.clock)
+        addr = self.ecu.node.address if self.ecu.node.address is not None else \
+            self.ecu_cfg.isobus.preferred_address
+        node = Node(Name(identity_number=0, manufacturer_code=0, ecu_instance=0,
+                         function_instance=0, function=0, device_class=0,
+                         device_class_instance=0, industry_group=2, self_configurable=False),
+                    addr, runner.send, heartbeat=False, label="rogue")
+        runner.add(node)
+        node.start(self.t)
+        return bus, runner, node
+
+    def _stop_rogue(self) -> None:
+        bus, runner, node = self._rogue
+        bus.shutdown()
+        self._rogue = None
+
+    # ------------------------------------------------------------------ run
+    def run(self, progress: Callable[[float], None] | None = None) -> SimResult:
+        """Run the trial; returns the summary (the trial rows are in ``result.trial``)."""
+        wall0 = time.perf_counter()
+        s = self.sim
+        dt = 1.0 / s.physics_hz
+        n = int(round(s.duration_s * s.physics_hz))
+        row_p = 1.0 / s.row_fps
+        gnd_p = 1.0 / s.ground_fps
+        next_row = next_gnd = 0.0
+        last_prog = 0.0
+        self._buses = []
+        try:
+            self._build()
+            for i in range(1, n + 1):
+                self.t = t = i * dt
+                ty = self.path.lateral_m(t)
+                v = self.path.speed_mps(t)
+                self._apply_bus_faults()
+                self._hitch_sim(dt, ty, v)
+                if t + 1e-9 >= next_row:
+                    self._render_rows(t, v)
+                    next_row += row_p
+                if t + 1e-9 >= next_gnd:
+                    self._render_ground(t, v)
+                    next_gnd += gnd_p
+                self.ecu.step(t)
+                if self._tractor_runner is not None:
+                    self._tractor_runner.pump()
+                if self._rogue is not None:
+                    self._rogue[1].pump()
+                for r in getattr(self, "_extra_runners", ()):
+                    r.pump()
+                if progress is not None and t - last_prog >= 1.0:
+                    last_prog = t
+                    progress(t / s.duration_s)
+            self.ecu.shutdown(self.t)
+            if self._tractor_runner is not None:
+                self._tractor_runner.pump()
+        finally:
+            self._teardown()
+        wall = time.perf_counter() - wall0
+        return self._result(wall)
+
+    def _teardown(self) -> None:
+        try:
+            if hasattr(self, "ecu"):
+                self.ecu.close()
+        except Exception as e:  # pragma: no cover - best effort
+            log.warning("closing the ECU failed: %s", e)
+        if hasattr(self, "ecu_bus"):
+            self.ecu_bus.shutdown()
+        if self._rogue is not None:
+            self._stop_rogue()
+        for fn in getattr(self, "_closers", ()):
+            try:
+                fn()
+            except Exception as e:  # pragma: no cover
+                log.warning("closing failed: %s", e)
+        for b in self._buses:
+            b.shutdown()
+
+    def _result(self, wall: float) -> SimResult:
+        from ecu.analysis import p95_abs, rmse
+
+        rows = self.records
+        # skip the start (address claim, first estimates): the first 2 s are not scored
+        scored = [r for r in rows if r["t_s"] >= min(2.0, 0.3 * self.sim.duration_s)]
+        e = np.array([r["true_error_cm"] for r in scored], float)
+        opt = np.array([np.nan if r["optical_speed_mps"] is None else r["optical_speed_mps"]
+                        for r in scored], float)
+        tru = np.array([r["true_speed_mps"] for r in scored], float)
+        gn = np.array([np.nan if r["gnss_speed_mps"] is None else r["gnss_speed_mps"]
+                       for r in scored], float)
+        est = np.array([r["est_valid"] for r in scored], float)
+        fc = self.sim.field
+        settings = {"speed_kmh": self.sim.driver.speed_kmh, "crop": fc.crop,
+                    "crop_height_cm": fc.crop_height_cm, "crop_stage": crop_stage(fc.crop_height_cm),
+                    "weeds": fc.weeds, "hitch": self.ecu_cfg.hitch.output,
+                    "implement": self.sim.implement.hitch, "duration_s": self.sim.duration_s,
+                    "seed": self.sim.seed, "interface": self.interface, "channel": self.channel,
+                    "row_fps": self.sim.row_fps, "ground_fps": self.sim.ground_fps,
+                    "ground_frame": [self.sim.ground_width_px, self.sim.ground_height_px],
+                    "tractor": "external" if self.external_tractor else "emulated"}
+        bus = self.bus_stats.summary(self.sim.duration_s)
+        bus.update(self.ecu.stats().get("bus", {}))
+        finite = np.isfinite(opt)
+        return SimResult(
+            settings=settings, duration_s=self.sim.duration_s, wall_s=wall, steps=len(rows),
+            lateral_rmse_cm=rmse(e), lateral_p95_cm=p95_abs(e),
+            lateral_max_cm=float(np.max(np.abs(e))) if e.size else math.nan,
+            row_valid_pct=100.0 * float(est.mean()) if est.size else 0.0,
+            speed_rmse_mps=rmse(opt - tru) if finite.any() else None,
+            speed_p95_mps=p95_abs(opt - tru) if finite.any() else None,
+            speed_valid_pct=100.0 * float(finite.mean()) if finite.size else 0.0,
+            gnss_speed_p95_mps=p95_abs(gn - tru) if np.isfinite(gn).any() else None,
+            bus=bus,
+            health_events=[{"t_s": round(ev.t_s, 3), "component": ev.component,
+                            "state": ev.state, "reason": ev.reason} for ev in self.ecu.events],
+            runtime=self.ecu.stats(), trial=rows)
+
+
+@dataclass
+class _Sample:
+    t_s: float
+    speed_mps: float
+    valid: bool
+    fault: bool = False
+
+
+class _PhaseCorrTracker:
+    """Stand-in ground tracker (phase correlation, Hanning window) used only while
+    ``ecu.vision.tracking`` is not installed; speed = |shift| x fps x mm/px."""
+
+    def __init__(self, mm_per_px: float) -> None:
+        self.mm = mm_per_px
+        self._prev: np.ndarray | None = None
+        self._t: float | None = None
+        self._win: np.ndarray | None = None
+
+    def update(self, frame: np.ndarray, t_s: float) -> _Sample:
+        import cv2
+
+        g = cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY).astype(np.float32)
+        if self._win is None or self._win.shape != g.shape[::-1]:
+            self._win = cv2.createHanningWindow(g.shape[::-1], cv2.CV_32F)
+        prev, t0 = self._prev, self._t
+        self._prev, self._t = g, t_s
+        if prev is None or t0 is None or t_s <= t0:
+            return _Sample(t_s, math.nan, False)
+        (dx, dy), resp = cv2.phaseCorrelate(prev, g, self._win)
+        ok = resp > 0.05
+        v = math.hypot(dx, dy) * self.mm / 1000.0 / (t_s - t0)
+        return _Sample(t_s, v if ok else math.nan, bool(ok))
+
+
+def make_sim_tracker(cfg: EcuConfig) -> Any:
+    """The configured tracker (``ecu.vision.tracking``), or the stand-in when absent."""
+    try:
+        from ecu.vision.tracking import make_tracker
+
+        return make_tracker(cfg.ground.method, cfg.ground)
+    except Exception as e:  # the tracker package is missing or does not fit this config
+        log.warning("ecu.vision.tracking not usable (%s): using a phase-correlation stand-in", e)
+        return _PhaseCorrTracker(cfg.ground.mm_per_px)
+
+
+class _Ticker:
+    """Adapts an object with ``tick(now)`` to the runner ``pump()`` call."""
+
+    def __init__(self, obj: Any, clock: Callable[[], float]) -> None:
+        self.obj, self.clock = obj, clock
+
+    def pump(self) -> None:
+        self.obj.tick(self.clock())
+
+
+def simulate(sim: SimConfig | None = None, ecu: EcuConfig | None = None, **kw: Any) -> SimResult:
+    """Run one trial (see :class:`Simulation`)."""
+    return Simulation(sim, ecu, **kw).run()
