@@ -189,7 +189,7 @@ class Node:
 
     # ------------------------------------------------------------------ sending
     def _emit(self, frame: can.Message, now: float) -> bool:
-        frame.timestamp = now
+        frame.timestamp = now  # the runner's send() may restamp it for its log
         try:
             self._send(frame)
         except (can.CanError, EcuError, OSError) as e:

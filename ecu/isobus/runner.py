@@ -37,9 +37,15 @@ class BusRunner:
 
     def __init__(self, bus: can.BusABC, clock: Callable[[], float] = time.monotonic,
                  listeners: Iterable[can.Listener] = (), loopback: bool = False,
-                 max_frames_per_pump: int = 1000) -> None:
+                 max_frames_per_pump: int = 1000, channel: str | None = None,
+                 log_offset_s: float | None = None) -> None:
         self.bus = bus
         self.clock = clock
+        #: channel name written into frames (and so into the log)
+        self.channel = channel or str(getattr(bus, "channel_id", None)
+                                      or getattr(bus, "channel", None) or "can0")
+        #: frame timestamp = now + log_offset_s (default: wall-clock epoch seconds)
+        self.log_offset_s = (time.time() - clock()) if log_offset_s is None else log_offset_s
         self.listeners = list(listeners)
         self.handlers: list[Any] = []
         self.loopback = loopback
@@ -49,7 +55,7 @@ class BusRunner:
         self.tx_errors = 0
         self.rx_errors = 0
         self.last_error: str = ""
-        self._pending: list[can.Message] = []
+        self._pending: list[tuple[can.Message, float]] = []
 
     def add(self, handler: Any) -> Any:
         """Register a handler with ``on_frame(frame, now)`` and ``tick(now)``; returns it."""
@@ -59,8 +65,9 @@ class BusRunner:
     def send(self, frame: can.Message) -> None:
         """Transmit one frame (the ``send`` callable to give nodes). Raises BusError."""
         now = self.clock()
-        frame.timestamp = now
-        frame.channel = frame.channel if frame.channel is not None else self.bus.channel_info
+        frame.timestamp = now + self.log_offset_s
+        frame.channel = self.channel
+        frame.is_rx = False
         try:
             self.bus.send(frame, timeout=0.05)
         except (can.CanError, OSError, ValueError) as e:
@@ -71,7 +78,7 @@ class BusRunner:
         for lst in self.listeners:
             lst.on_message_received(frame)
         if self.loopback:
-            self._pending.append(frame)
+            self._pending.append((frame, now))
 
     def _dispatch(self, frame: can.Message, now: float) -> None:
         for h in self.handlers:
@@ -94,7 +101,9 @@ class BusRunner:
             if frame is None:
                 break
             now = self.clock()
-            frame.timestamp = now
+            frame.timestamp = now + self.log_offset_s
+            if frame.channel is None:
+                frame.channel = self.channel
             self.rx += 1
             n += 1
             for lst in self.listeners:
@@ -105,8 +114,8 @@ class BusRunner:
             h.tick(now)
         while self._pending:
             own, self._pending = self._pending, []
-            for frame in own:
-                self._dispatch(frame, frame.timestamp)
+            for frame, t in own:
+                self._dispatch(frame, t)
         return n
 
     def run(self, duration_s: float | None = None, poll_s: float = 0.001,

@@ -1,0 +1,78 @@
+"""`ecu tractor`: the tractor emulator (TECU at 240 + GNSS receiver) on any python-can bus.
+
+It claims its address, sends wheel-based speed with slip and NMEA 2000 SOG, requests address
+claims and prints the ground-based speed it receives next to its truth.
+"""
+
+from __future__ import annotations
+
+import argparse
+import random
+import sys
+import time
+
+import can
+
+from ecu.errors import BusError, InputError, check_range
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("tractor", help="emulate a tractor (TECU + GNSS) on a CAN bus")
+    p.add_argument("-i", "--interface", default="virtual", help="python-can interface (virtual)")
+    p.add_argument("-c", "--channel", default="vcan0", help="python-can channel (vcan0)")
+    p.add_argument("-b", "--bitrate", type=int, default=None, help="bit/s (e.g. 250000)")
+    p.add_argument("--speed-kmh", type=float, default=6.0, help="true ground speed (6 km/h)")
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="stop after S seconds (default: until Ctrl-C)")
+    p.add_argument("--log", metavar="FILE", help="bus log (.log = can-utils candump format)")
+    p.add_argument("--seed", type=int, default=None, help="random seed (slip, GNSS noise)")
+    p.set_defaults(func=main)
+
+
+def main(args: argparse.Namespace) -> int:
+    from ecu.isobus.runner import BusRunner, open_log
+    from ecu.sim.tractor import Tractor
+
+    speed = check_range("--speed-kmh", args.speed_kmh, -50.0, 230.0, "km/h") / 3.6
+    if args.duration is not None and not args.duration > 0:
+        raise InputError(f"--duration: expected > 0 s, got {args.duration!r}")
+    kw = {"bitrate": args.bitrate} if args.bitrate else {}
+    try:
+        bus = can.Bus(interface=args.interface, channel=args.channel, **kw)
+    except (can.CanError, OSError, ValueError, ImportError) as e:
+        raise BusError(f"tractor: cannot open {args.interface} {args.channel}: {e}") from None
+    listeners = [open_log(args.log)] if args.log else []
+    runner = BusRunner(bus, listeners=listeners, loopback=True)
+    tractor = runner.add(Tractor(runner.send, lambda now: speed, random.Random(args.seed)))
+    next_print = time.monotonic() + 1.0
+    printed = 0
+    t0 = time.monotonic()
+    try:
+        while args.duration is None or time.monotonic() - t0 < args.duration:
+            runner.pump()
+            if time.monotonic() >= next_print:
+                next_print += 1.0
+                recs = list(tractor.records)[printed:]
+                printed += len(recs)
+                if recs:
+                    r = recs[-1]
+                    ours = "n/a" if r.ours_mps is None else f"{r.ours_mps:.3f}"
+                    print(f"{r.time_s - t0:8.2f} s  ground speed from SA {r.source}: {ours} m/s"
+                          f"  truth {r.truth_mps:.3f} m/s  wheel {tractor.wheel_mps:.3f} m/s",
+                          flush=True)
+                else:
+                    print(f"{time.monotonic() - t0:8.2f} s  no ground-based speed received "
+                          f"(tecu address {tractor.tecu.address})", flush=True)
+            time.sleep(0.001)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        summary = tractor.summary()
+        try:
+            tractor.shutdown(runner.clock())
+        finally:
+            runner.stop_listeners()
+            bus.shutdown()
+    for k, v in summary.items():
+        print(f"{k}: {v}", file=sys.stdout)
+    return 0
