@@ -97,6 +97,8 @@ def main(args: argparse.Namespace) -> int:
             raise InputError(f"monitor: cannot read {args.logfile!r}: {e}") from None
         try:
             stats = monitor(reader, out, args.summary_only)
+        except BrokenPipeError:  # e.g. piped into head
+            return 0
         finally:
             reader.stop()
     else:
