@@ -1,0 +1,96 @@
+"""CANopen valve output against the emulated CiA 408 valve on the virtual bus.
+
+Both sides run their timeouts on one fake clock; canopen delivers frames in notifier threads,
+so each step waits briefly (a few ms) for frames to cross -- no timing is asserted."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+
+from ecu.control.canopen_valve import SW_FAULT, percent_for_raw, raw_for_percent
+from ecu.control.config import HitchConfig
+from ecu.control.hitch import make_hitch_output
+from ecu.health import State
+from ecu.sim.valve_canopen import ValveEmu
+
+DT = 1 / 16
+
+
+@pytest.fixture
+def rig(bus_factory):
+    ecu_bus, valve_bus = bus_factory(), bus_factory()
+    emu = ValveEmu(valve_bus, node_id=16)
+    out = make_hitch_output(HitchConfig(output="canopen", canopen_node_id=16), bus=ecu_bus)
+    clock = {"t": 50.0}
+
+    def step(u, n=1, ecu_alive=True):
+        for _ in range(n):
+            clock["t"] += DT
+            emu.tick(clock["t"])
+            time.sleep(0.002)
+            if ecu_alive:
+                if u is not None:
+                    out.command(u, clock["t"])
+                out.tick(clock["t"])
+                time.sleep(0.002)
+
+    yield clock, out, emu, step
+    out.close()
+    emu.close()
+    ecu_bus.shutdown()
+    valve_bus.shutdown()
+
+
+@pytest.mark.parametrize("pct,raw", [(0, 0), (100, 16384), (-100, -16384), (50, 8192),
+                                     (150, 16384), (-0.01, -2)])
+def test_scaling(pct, raw):
+    assert raw_for_percent(pct) == raw
+    assert percent_for_raw(16384) == 100.0
+
+
+def test_setup_command_and_status(rig):
+    clock, out, emu, step = rig
+    step(40.0, 24)
+    assert emu.nmt_state == "OPERATIONAL" and emu.active
+    assert emu.setpoint == raw_for_percent(40.0)
+    assert emu.actual_pct == pytest.approx(40.0, abs=0.01)
+    assert out.actual_pct == pytest.approx(40.0, abs=0.01)
+    assert out.health.ok, out.health
+    assert out.last_command.sent and out.last_command.percent == 40.0
+
+
+def test_command_loss_goes_neutral(rig):
+    clock, out, emu, step = rig
+    step(60.0, 16)
+    assert emu.actual_pct == pytest.approx(60.0, abs=0.01)
+    step(None, 10)                             # runtime stops calling command(): host watchdog
+    assert out.in_neutral and out.counters.watchdog_trips == 1
+    assert emu.setpoint == 0 and emu.actual_pct == pytest.approx(0.0, abs=0.01)
+    assert not emu.fault                       # neutral by command, RPDOs kept flowing
+
+
+def test_ecu_silent_valve_rpdo_deadline(rig):
+    clock, out, emu, step = rig
+    step(-30.0, 16)
+    assert emu.actual_pct == pytest.approx(-30.0, abs=0.01)
+    step(None, 8, ecu_alive=False)             # no RPDO for 0.5 s > 250 ms event timer
+    assert emu.fault and emu.rpdo_timeouts == 1
+    assert emu.actual_pct == pytest.approx(0.0, abs=0.01)
+    assert emu.status_word() & SW_FAULT
+
+
+def test_heartbeat_loss_fault_and_recovery(rig):
+    clock, out, emu, step = rig
+    step(20.0, 16)
+    assert out.health.ok
+    emu.silent = True                          # the valve vanishes
+    step(20.0, 8)
+    assert out.health.state is State.FAILED and "heartbeat lost" in out.health.reason
+    assert not out.last_command.sent
+    emu.silent = False                         # back: set up again, commands flow
+    step(20.0, 24)
+    assert out.health.ok, out.health
+    assert out.setups >= 2 or emu.active
+    assert emu.actual_pct == pytest.approx(20.0, abs=0.01)
