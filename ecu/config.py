@@ -12,6 +12,7 @@ from pathlib import Path
 from ecu.configlib import Section, section
 from ecu.control.config import HitchConfig
 from ecu.isobus.config import IsobusConfig
+from ecu.sim.config import SimConfig
 from ecu.vision.config import PlantConfig, RowConfig
 from ecu.vision.ground_config import GroundConfig
 
@@ -25,6 +26,7 @@ class EcuConfig(Section):
     ground: GroundConfig = section(GroundConfig)
     isobus: IsobusConfig = section(IsobusConfig)
     hitch: HitchConfig = section(HitchConfig)
+    sim: SimConfig = section(SimConfig)
 
 
 def load_config(path: str | Path | None) -> EcuConfig:

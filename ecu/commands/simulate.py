@@ -1,0 +1,151 @@
+"""`ecu simulate`: a closed-loop field trial in simulation (the real ECU runtime in the loop)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from ecu.cli import add_config_option
+
+MATRIX_SPEEDS_KMH = (6.0, 8.0, 10.0, 12.0)
+MATRIX_CROPS = (("soy", 8.0), ("soy", 12.0), ("soy", 20.0), ("corn", 20.0))
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("simulate", help="closed-loop field trial in simulation")
+    add_config_option(p)
+    p.add_argument("--speed-kmh", type=float, default=None, help="set speed (default 6)")
+    p.add_argument("--crop", choices=("soy", "corn"), default=None)
+    p.add_argument("--height-cm", type=float, default=None, help="crop height (default 8)")
+    p.add_argument("--weeds", choices=("none", "low", "medium", "high"), default=None)
+    p.add_argument("--hitch", choices=("pwm", "j1939", "canopen"), default=None)
+    p.add_argument("--implement", choices=("stabilizer", "pivot", "sideshift"), default=None)
+    p.add_argument("--duration", type=float, default=None, help="field time in s (default 20)")
+    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("-i", "--interface", default="virtual", help="python-can interface")
+    p.add_argument("-c", "--channel", default=None, help="python-can channel (private default)")
+    p.add_argument("--bus-log", metavar="FILE", help="can-utils .log of the ECU's bus traffic")
+    p.add_argument("--trial-csv", metavar="FILE", help="per control step trial log")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--matrix", action="store_true",
+                   help="thesis trial matrix (6-12 km/h x soy <10, 10-15, >15 cm, corn >15 cm)")
+    p.add_argument("--out", metavar="DIR", default="sim-matrix",
+                   help="--matrix output directory (trial CSVs, tables, plots)")
+    p.add_argument("--external-tractor", action="store_true",
+                   help="do not emulate the tractor (one runs on the bus, e.g. `ecu tractor`)")
+    p.set_defaults(func=run)
+
+
+def _configs(args: argparse.Namespace):
+    from ecu.cli import config_from_args
+
+    cfg = config_from_args(args)
+    sim = cfg.sim
+    field, driver, imp = sim.field, sim.driver, sim.implement
+    if args.crop:
+        field = field.replace(crop=args.crop)
+    if args.height_cm is not None:
+        field = field.replace(crop_height_cm=args.height_cm)
+    if args.weeds:
+        field = field.replace(weeds=args.weeds)
+    if args.speed_kmh is not None:
+        driver = driver.replace(speed_kmh=args.speed_kmh)
+    if args.implement:
+        imp = imp.replace(hitch=args.implement)
+    changes = {"field": field, "driver": driver, "implement": imp}
+    changes["duration_s"] = args.duration if args.duration is not None else \
+        (sim.duration_s if getattr(args, "config", None) else 20.0)
+    if args.seed is not None:
+        changes["seed"] = args.seed
+    sim = sim.replace(**changes)
+    if args.hitch:
+        cfg = cfg.replace(hitch=cfg.hitch.replace(output=args.hitch))
+    return cfg, sim
+
+
+def _fmt(v, nd=2, unit=""):
+    return "-" if v is None else f"{v:.{nd}f}{unit}"
+
+
+def summary_text(r) -> str:
+    s = r.settings
+    lines = [
+        f"Simulated trial: {s['crop']} {s['crop_stage']} cm ({s['crop_height_cm']:g} cm), "
+        f"weeds {s['weeds']}, {s['speed_kmh']:g} km/h, hitch {s['hitch']} ({s['implement']}), "
+        f"{r.duration_s:g} s field time in {r.wall_s:.1f} s wall",
+        f"  lateral error of the tool-bar: RMSE {_fmt(r.lateral_rmse_cm)} cm, "
+        f"95th pct {_fmt(r.lateral_p95_cm)} cm, max {_fmt(r.lateral_max_cm)} cm, "
+        f"row seen {r.row_valid_pct:.0f} % of steps",
+        f"  optical ground speed vs truth: RMSE {_fmt(r.speed_rmse_mps, 3)} m/s, "
+        f"95th pct {_fmt(r.speed_p95_mps, 3)} m/s, valid {r.speed_valid_pct:.0f} %; "
+        f"tractor GNSS 95th pct {_fmt(r.gnss_speed_p95_mps, 3)} m/s",
+        f"  bus: {r.bus['frames']} frames ({r.bus['frames_per_s']:.0f}/s, "
+        f"{r.bus['load_pct_250k']:.1f} % of 250 kbit/s), tx errors {r.bus.get('tx_errors', 0)}",
+        "    " + ", ".join(f"{k} {v}" for k, v in r.bus["per_message"].items()),
+    ]
+    lat = r.runtime["latency_capture_to_command"]
+    lines.append(f"  latency frame capture -> hitch command: mean {_fmt(lat['mean_ms'], 1)} ms, "
+                 f"95th pct {_fmt(lat['p95_ms'], 1)} ms (simulated clock)")
+    bad = [e for e in r.health_events if e["state"] != "ok"]
+    lines.append(f"  health events: {len(r.health_events)} ({len(bad)} not ok)")
+    for e in r.health_events[:12]:
+        lines.append(f"    {e['t_s']:7.3f} s {e['component']:<14} {e['state']:<9} {e['reason']}")
+    if len(r.health_events) > 12:
+        lines.append(f"    ... {len(r.health_events) - 12} more")
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    from ecu.sim.simulator import Simulation
+
+    cfg, sim = _configs(args)
+    if args.matrix:
+        return _matrix(args, cfg, sim)
+    r = Simulation(sim, cfg, interface=args.interface, channel=args.channel,
+                   bus_log=args.bus_log, external_tractor=args.external_tractor).run()
+    if args.trial_csv:
+        from ecu.analysis import write_trial
+
+        write_trial(args.trial_csv, r.trial)
+    if args.json:
+        print(json.dumps(r.as_dict(), indent=2))
+    else:
+        print(summary_text(r))
+    return 0
+
+
+def _matrix(args, cfg, sim) -> int:
+    from ecu.analysis import analyze, format_report, load_trial, plot, write_trial
+    from ecu.sim.simulator import Simulation
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    cells = [(c, h, v) for c, h in MATRIX_CROPS for v in MATRIX_SPEEDS_KMH]
+    paths, results = [], []
+    for k, (crop, h, v) in enumerate(cells):
+        bar = "#" * (k * 30 // len(cells))
+        print(f"\r[{bar:<30}] {k}/{len(cells)} {crop} {h:g} cm {v:g} km/h   ", end="",
+              file=sys.stderr, flush=True)
+        s = sim.replace(field=sim.field.replace(crop=crop, crop_height_cm=h),
+                        driver=sim.driver.replace(speed_kmh=v))
+        r = Simulation(s, cfg, interface=args.interface, channel=args.channel).run()
+        p = out / f"trial_{crop}_{h:g}cm_{v:g}kmh.csv"
+        write_trial(p, r.trial)
+        paths.append(p)
+        results.append(r)
+    print(f"\r[{'#' * 30}] {len(cells)}/{len(cells)} done" + " " * 30, file=sys.stderr)
+    trials = [load_trial(p) for p in paths]
+    rep = analyze(trials)
+    text = format_report(rep)
+    (out / "tables.txt").write_text(text + "\n", encoding="utf-8")
+    plots = plot(trials, rep, out)
+    if args.json:
+        print(json.dumps({"trials": [r.as_dict() for r in results],
+                          "tables": str(out / "tables.txt"),
+                          "plots": [str(p) for p in plots]}, indent=2))
+    else:
+        print(text)
+        print(f"\nwrote {len(paths)} trial CSVs, tables.txt and {len(plots)} plots to {out}/")
+    return 0
