@@ -1,0 +1,106 @@
+"""PWM-over-serial hitch output: factory, volts/duty to the firmware, host watchdog, neutral."""
+
+from __future__ import annotations
+
+import pytest
+
+from ecu.control.config import HitchConfig, SerialConfig
+from ecu.control.hitch import PwmSerialOutput, make_hitch_output, serial_neutral_duty
+from ecu.errors import ConfigError
+from ecu.health import State
+from ecu.sim.firmware_emu import FakeSerialPort
+
+DT = 1 / 16
+
+
+class Clock:
+    t = 10.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+def rig(**serial_kw):
+    clock = Clock()
+    port = FakeSerialPort(clock=clock)
+    cfg = HitchConfig(output="pwm", serial=SerialConfig(**serial_kw))
+    out = make_hitch_output(cfg, port=lambda: port)
+    out.tick(clock.t)
+    out.tick(clock.t)
+    return clock, port, out
+
+
+def test_factory_and_neutral_duty():
+    clock, port, out = rig()
+    assert isinstance(out, PwmSerialOutput)
+    assert out.link.up
+    assert serial_neutral_duty(HitchConfig()) == 106           # duty of the 4.05 V centre
+    assert serial_neutral_duty(HitchConfig(serial=SerialConfig(neutral_duty=128))) == 128
+    assert port.emu.neutral == 106 and port.emu.timeout_ms == 250
+
+
+@pytest.mark.parametrize("u,duty,volts", [(0.0, 106, 106 * 9.7 / 255), (50.0, 159, 6.05),
+                                          (1e3, 210, 8.0), (-1e3, 3, 0.10)])
+def test_command_reaches_firmware(u, duty, volts):
+    clock, port, out = rig()
+    clock.t += DT
+    cmd = out.command(u, clock.t)
+    out.tick(clock.t)
+    assert cmd.duty == duty and cmd.sent
+    assert cmd.volts == pytest.approx(volts if u else 4.05)
+    assert port.emu.duty == duty
+    assert out.health.ok
+
+
+def test_watchdog_edges_and_neutral_at_control_rate():
+    clock, port, out = rig()
+    clock.t += DT
+    out.command(80.0, clock.t)
+    t0 = clock.t
+    clock.t = t0 + 0.25                          # exactly the timeout: not yet
+    out.tick(clock.t)
+    assert not out.in_neutral
+    clock.t = t0 + 0.2501                        # just past
+    out.tick(clock.t)
+    assert out.in_neutral and out.counters.watchdog_trips == 1
+    out.tick(clock.t)
+    assert port.emu.duty == 106 and out.last_command.neutral
+    sent = out.link.counters.sent
+    for _ in range(16):                          # 1 s: neutral keeps going out at 16 Hz
+        clock.t += DT
+        out.tick(clock.t)
+    assert out.link.counters.sent - sent == 16
+    assert port.emu.timeouts == 0                # the firmware never had to time out itself
+    assert out.health.state is State.DEGRADED and "no command" in out.health.reason
+    clock.t += DT
+    out.command(0.0, clock.t)
+    assert not out.in_neutral
+
+
+def test_explicit_neutral_and_close():
+    clock, port, out = rig()
+    out.command(30.0, clock.t)
+    out.tick(clock.t)
+    out.neutral(clock.t, "row lost")
+    out.tick(clock.t)
+    assert port.emu.duty == 106 and out.neutral_reason == "row lost"
+    assert out.health.ok                         # neutral on purpose is healthy
+    out.close()
+    assert not port.is_open
+
+
+def test_unplugged_port_fails_health_without_raising():
+    clock, port, out = rig()
+    port.unplug()
+    clock.t += DT
+    cmd = out.command(10.0, clock.t)
+    out.tick(clock.t)
+    assert not cmd.sent
+    assert out.health.state is State.FAILED
+
+
+@pytest.mark.parametrize("output,kw,match", [
+    ("j1939", {}, "j1939 needs an isobus node"), ("canopen", {}, "canopen needs a CAN bus")])
+def test_factory_needs_transport(output, kw, match):
+    with pytest.raises(ConfigError, match=match):
+        make_hitch_output(HitchConfig(output=output), **kw)
