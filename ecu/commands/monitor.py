@@ -13,7 +13,7 @@ from typing import Iterable, TextIO
 
 import can
 
-from ecu.errors import BusError, EcuError, InputError, ProtocolError
+from ecu.errors import BusError, InputError, ProtocolError
 from ecu.isobus.stats import BusStatistics, Decoder
 
 
@@ -118,5 +118,3 @@ def main(args: argparse.Namespace) -> int:
     print_summary(stats, out)
     return 0
 
-
-__all__ = ["register", "monitor", "print_summary", "EcuError"]

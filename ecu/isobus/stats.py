@@ -11,7 +11,7 @@ import can
 
 from ecu import dbc as dbcmod
 from ecu.dbc import J1939Db, pgn_of
-from ecu.errors import ProtocolError
+from ecu.isobus.states import Range, classify_raw
 
 
 def all_dbs() -> list[J1939Db]:
@@ -89,8 +89,6 @@ class Decoder:
         data = bytes(frame.data)
         values = msg.decode(data, decode_choices=True, scaling=True)
         raws = msg.decode(data, decode_choices=False, scaling=False)
-        from ecu.isobus.states import Range, classify_raw
-
         out: dict[str, str] = {}
         for sig in msg.signals:
             v = values[sig.name]
@@ -109,5 +107,3 @@ class Decoder:
             out[sig.name] = txt + (f" {sig.unit}" if sig.unit else "")
         return name, pgn_of(frame.arbitration_id), out
 
-
-__all__ = ["BusStatistics", "Decoder", "all_dbs", "ProtocolError"]
