@@ -1,0 +1,77 @@
+"""`ecu firmware ping|set DUTY|status --port PORT`: bench work on the hitch PWM firmware.
+
+Opens the port (any pyserial URL), waits for the board (an Uno resets on open), configures it
+like the runtime does, sends one request and prints the answer.  ``set`` holds the duty by
+re-sending it at the control rate for ``--hold`` seconds (the firmware goes back to neutral
+after its 250 ms command timeout when we stop).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+from ecu.cli import add_config_option, config_from_args
+from ecu.control.hitch import serial_neutral_duty
+from ecu.control.serial_link import SerialLink, url_opener
+from ecu.errors import LinkError
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("firmware", help="talk to the hitch PWM firmware on a serial port")
+    add_config_option(p)
+    p.add_argument("--port", help="pyserial URL or device (default: hitch.serial.port)")
+    p.add_argument("--wait", type=float, default=3.0, help="seconds to wait for the board")
+    fsub = p.add_subparsers(dest="fw_cmd", metavar="ACTION", required=True)
+    fsub.add_parser("ping", help="firmware version and uptime")
+    fsub.add_parser("status", help="duty, watchdog timeouts, bad lines")
+    sp = fsub.add_parser("set", help="set the PWM duty (0..255)")
+    sp.add_argument("duty", type=int)
+    sp.add_argument("--hold", type=float, default=0.0, help="keep sending it for this many s")
+    p.set_defaults(func=run)
+
+
+def _pump(link: SerialLink, until, limit_s: float) -> bool:
+    end = time.monotonic() + limit_s
+    while time.monotonic() < end:
+        link.tick(time.monotonic())
+        if until():
+            return True
+        time.sleep(0.002)
+    return False
+
+
+def run(args: argparse.Namespace) -> int:
+    cfg = config_from_args(args).hitch
+    url = args.port or cfg.serial.port
+    link = SerialLink(cfg.serial, serial_neutral_duty(cfg), url_opener(url, cfg.serial.baudrate))
+    try:
+        if not _pump(link, lambda: link.up, args.wait):
+            raise LinkError(f"{url}: no answer from the firmware ({link.last_error})")
+        now = time.monotonic
+        if args.fw_cmd == "ping":
+            link.ping(now())
+            if not _pump(link, lambda: link.last_pong is not None, 1.0):
+                raise LinkError(f"{url}: no answer to $PNG ({link.last_error})")
+            print(f"firmware {link.last_pong.version}, up {link.last_pong.uptime_ms} ms")
+        elif args.fw_cmd == "status":
+            link.request_status(now())
+            if not _pump(link, lambda: link.last_status is not None, 1.0):
+                raise LinkError(f"{url}: no answer to $STA ({link.last_error})")
+            s = link.last_status
+            print(f"duty {s.duty}, timeouts {s.timeouts}, bad lines {s.bad_lines}")
+        else:
+            if not 0 <= args.duty <= 255:
+                raise LinkError(f"duty: expected 0..255, got {args.duty}")
+            end = now() + args.hold
+            while True:
+                link.send_duty(args.duty, now())
+                if not _pump(link, lambda: link.last_ack_duty == args.duty, 1.0):
+                    raise LinkError(f"{url}: $PWM,{args.duty} not acknowledged ({link.last_error})")
+                if now() >= end:
+                    break
+                _pump(link, lambda: False, 1.0 / cfg.pid.rate_hz)
+            print(f"duty {args.duty} acknowledged")
+    finally:
+        link.close()
+    return 0
