@@ -40,3 +40,15 @@ class IsobusConfig(Section):
     name: NameConfig = section(NameConfig)
     bus: BusConfig = section(BusConfig)
     send_machine_selected_speed: bool = flag(False)
+    address_min: int = bounded(128, 0, 253, doc="lowest address to move to when beaten")
+    address_max: int = bounded(247, 0, 253, doc="highest address to move to when beaten")
+    heartbeat: bool = flag(True, "send the ISO 11783-7 heartbeat (PGN 61668) every 100 ms")
+    speed_period_ms: int = bounded(100, 20, 1000, "ms", "ground-based speed broadcast period")
+    speed_stale_ms: int = bounded(300, 50, 2000, "ms",
+                                  "received speeds (and our own input) older than this are invalid")
+
+    def cross_check(self) -> list[str]:
+        if self.address_min > self.address_max:
+            return [f"isobus.address_min: expected <= address_max ({self.address_max}), "
+                    f"got {self.address_min}"]
+        return []
