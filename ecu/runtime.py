@@ -193,8 +193,8 @@ class EcuRuntime:
     :param hitch: a hitch output with ``command(u, now)``, ``neutral(now, reason)``,
         ``tick(now)``, ``health``; ``"auto"`` or ``"pwm"`` = build the one ``cfg.hitch.output``
         names with :func:`ecu.control.hitch.make_hitch_output` (on this runtime's node / bus,
-        and ``hitch_port`` for PWM: a pyserial URL, an opener or a port object); None = no
-        hitch (speed sensor only).
+        and ``hitch_port`` for PWM: a pyserial URL, an opener or a port object;
+        ``hitch_bus``: a separate bus object for the CANopen network); None = no hitch.
     :param tracker: ground tracker with ``update(frame, t_s) -> SpeedSample``; None = built from
         ``cfg.ground`` when a ground source is given.
     :param clock: the runtime clock (for latency and bus timestamps); default ``time.monotonic``.
@@ -205,7 +205,8 @@ class EcuRuntime:
 
     def __init__(self, cfg: EcuConfig, bus: can.BusABC | None, *, left: FrameSource | None = None,
                  right: FrameSource | None = None, ground: FrameSource | None = None,
-                 hitch: Any = None, hitch_port: Any = None, tracker: Any = None,
+                 hitch: Any = None, hitch_port: Any = None, hitch_bus: Any = None,
+                 tracker: Any = None,
                  detector: Any = None,
                  clock: Callable[[], float] = time.monotonic,
                  listeners: Iterable[can.Listener] = (),
@@ -281,10 +282,10 @@ class EcuRuntime:
         if isinstance(hitch, str):
             from ecu.control.hitch import make_hitch_output
 
-            self.hitch = make_hitch_output(cfg.hitch, bus=bus, port=hitch_port, node=self.node)
-            if hasattr(self.hitch, "on_frame") and self.runner is not None \
-                    and cfg.hitch.output == "canopen":
-                pass  # the canopen network reads the bus itself
+            # the CANopen network reads its bus in its own notifier thread: give it its own
+            # bus object on the same channel (``hitch_bus``) so the ISOBUS runner keeps ours
+            self.hitch = make_hitch_output(cfg.hitch, bus=hitch_bus if hitch_bus is not None
+                                           else bus, port=hitch_port, node=self.node)
 
     # ------------------------------------------------------------------ lifecycle
     def start(self, now: float) -> None:

@@ -254,9 +254,20 @@ class Simulation:
             listeners.append(open_log(self.bus_log))
         import random
 
-        port = getattr(self, "serial_port", None)
+        port = None
+        if hasattr(self, "serial_port"):
+            def port() -> Any:   # the USB port re-appears when plugged back in
+                import serial
+
+                p = self.serial_port
+                if p.unplugged:
+                    raise serial.SerialException("no such device (emulated unplug)")
+                p.is_open = True
+                p.reset_input_buffer()
+                return p
         self.ecu = EcuRuntime(cfg, self.ecu_bus, left=self.cams["left"], right=self.cams["right"],
                               ground=self.cams["ground"], hitch=self.hitch, hitch_port=port,
+                              hitch_bus=getattr(self, "hitch_bus", None),
                               tracker=make_sim_tracker(cfg),
                               clock=self.clock,
                               listeners=listeners, on_step=self._on_step,
@@ -320,9 +331,9 @@ class Simulation:
 
             bus = self._open()
             self._buses.append(bus)
-            emu = valve_canopen.make_sim_valve(bus, self.ecu_cfg.hitch, clock=self.clock) \
-                if hasattr(valve_canopen, "make_sim_valve") else \
-                valve_canopen.ValveEmu(bus, node_id=self.ecu_cfg.hitch.canopen_node_id)
+            emu = valve_canopen.ValveEmu(bus, node_id=self.ecu_cfg.hitch.canopen_node_id)
+            self.hitch_bus = self._open()
+            self._buses.append(self.hitch_bus)
             self.hitch_emu = emu
             if hasattr(emu, "tick"):
                 self._extra_runners.append(_Ticker(emu, self.clock))
