@@ -36,6 +36,12 @@ def rig(bus_factory):
                 out.tick(clock["t"])
                 time.sleep(0.002)
 
+    # warm-up: boot-up, heartbeat, SDO setup and NMT start; bounded real time (threads may be
+    # slow on a loaded machine, and a failed setup is retried after 1 s of fake time)
+    end = time.monotonic() + 5.0
+    while not (out.health.ok and emu.active) and time.monotonic() < end:
+        step(0.0)
+    assert out.health.ok and emu.active, out.health
     yield clock, out, emu, step
     out.close()
     emu.close()
