@@ -1,0 +1,45 @@
+"""`ecu bench simulate`: closed-loop simulator throughput (field seconds per wall second)."""
+
+from __future__ import annotations
+
+import argparse
+
+NAME = "simulate"
+HELP = "closed-loop simulator throughput with all three cameras at 25 fps"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--duration", type=float, default=60.0, help="field time in s (default 60)")
+    p.add_argument("--hitch", choices=("pwm", "j1939", "canopen"), default="pwm")
+    p.add_argument("--speed-kmh", type=float, default=6.0)
+
+
+def run(args: argparse.Namespace) -> dict:
+    import time
+
+    from ecu.config import EcuConfig
+    from ecu.sim.config import SimConfig
+    from ecu.sim.simulator import Simulation, _ground_scene, _row_field
+
+    cfg = EcuConfig()
+    cfg = cfg.replace(hitch=cfg.hitch.replace(output=args.hitch))
+    sim = SimConfig(duration_s=args.duration)
+    sim = sim.replace(driver=sim.driver.replace(speed_kmh=args.speed_kmh))
+    t0 = time.perf_counter()
+    f = sim.field
+    _ground_scene(f.surface, sim.seed, cfg.ground.mm_per_px,
+                  (sim.ground_width_px, sim.ground_height_px))
+    _row_field(f.crop, f.crop_height_cm, f.weeds, sim.seed * 2 + 11, f.row_spacing_cm,
+               cfg.rows.left.cm_per_px)
+    _row_field(f.crop, f.crop_height_cm, f.weeds, sim.seed * 2 + 12, f.row_spacing_cm,
+               cfg.rows.right.cm_per_px)
+    setup = time.perf_counter() - t0
+    t1 = time.perf_counter()
+    r = Simulation(sim, cfg).run()
+    loop = time.perf_counter() - t1
+    return {"field_s": args.duration, "scene_setup_s": setup, "loop_wall_s": loop,
+            "total_wall_s": setup + loop, "realtime_factor": args.duration / (setup + loop),
+            "row_fps": sim.row_fps, "ground_fps": sim.ground_fps,
+            "ground_frame_px": [sim.ground_width_px, sim.ground_height_px],
+            "hitch": args.hitch, "lateral_p95_cm": r.lateral_p95_cm,
+            "ms_per_control_step": loop / max(r.steps, 1) * 1000.0}

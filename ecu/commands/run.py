@@ -1,0 +1,149 @@
+"""`ecu run --config FILE [--check]`: the ECU on real hardware (cameras, CAN bus, serial port)."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import time
+
+from ecu.cli import add_config_option, config_from_args
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("run", help="run the ECU (or --check a config and its hardware)")
+    add_config_option(p)
+    p.add_argument("--check", action="store_true",
+                   help="validate the config and open the hardware it names, then exit")
+    p.add_argument("--duration", type=float, default=None, help="stop after this many s")
+    p.add_argument("--trial-csv", metavar="FILE", help="trial log (one line per control step)")
+    p.set_defaults(func=run)
+
+
+class _CvSource:
+    """A cv2.VideoCapture source timestamped at capture (monotonic clock)."""
+
+    def __init__(self, spec: str, fps: float) -> None:
+        import cv2
+
+        from ecu.errors import SourceError
+
+        self.spec = spec
+        self.period_s = 1.0 / fps
+        src: int | str = int(spec) if spec.isdigit() else spec
+        self.cap = cv2.VideoCapture(src)
+        if not self.cap.isOpened():
+            raise SourceError(f"camera {spec!r}: cannot open")
+        self._seq = 0
+
+    def grab(self, now: float):
+        from ecu.errors import SourceError
+        from ecu.runtime import CapturedFrame
+
+        ok, img = self.cap.read()
+        t = time.monotonic()
+        if not ok or img is None:
+            raise SourceError(f"camera {self.spec!r}: no frame")
+        self._seq += 1
+        return [CapturedFrame(img, t, self._seq)]
+
+
+def _check(cfg) -> list[tuple[str, bool, str]]:
+    """Open everything the config names; return (item, ok, detail) lines."""
+    import can
+
+    out: list[tuple[str, bool, str]] = [("config", True, "valid")]
+    for name, spec, fps in (("left camera", cfg.rows.left.source, 25.0),
+                            ("right camera", cfg.rows.right.source, 25.0),
+                            ("ground camera", cfg.ground.source, cfg.ground.fps)):
+        if not spec:
+            out.append((name, True, "not fitted (no source)"))
+            continue
+        try:
+            s = _CvSource(spec, fps)
+            s.grab(0.0)
+            s.cap.release()
+            out.append((name, True, f"{spec}: opened, frame read"))
+        except Exception as e:
+            out.append((name, False, str(e)))
+    b = cfg.isobus.bus
+    try:
+        bus = can.Bus(interface=b.interface, channel=b.channel, bitrate=b.bitrate)
+        bus.shutdown()
+        out.append(("CAN bus", True, f"{b.interface}:{b.channel} opened"))
+    except Exception as e:
+        out.append(("CAN bus", False, f"{b.interface}:{b.channel}: {e}"))
+    if cfg.hitch.output == "pwm":
+        import serial
+
+        try:
+            p = serial.serial_for_url(cfg.hitch.serial.port, baudrate=cfg.hitch.serial.baudrate,
+                                      timeout=0)
+            p.close()
+            out.append(("serial port", True, f"{cfg.hitch.serial.port} opened"))
+        except Exception as e:
+            out.append(("serial port", False, f"{cfg.hitch.serial.port}: {e}"))
+    else:
+        out.append(("hitch", True, f"{cfg.hitch.output} over the CAN bus"))
+    return out
+
+
+def run(args: argparse.Namespace) -> int:
+    cfg = config_from_args(args)
+    if args.check:
+        lines = _check(cfg)
+        for item, ok, detail in lines:
+            print(f"{'ok  ' if ok else 'FAIL'} {item}: {detail}")
+        bad = sum(1 for _, ok, _ in lines if not ok)
+        print("check passed" if not bad else f"check failed: {bad} problem(s)")
+        return 0 if not bad else 1
+    import can
+
+    from ecu.runtime import EcuRuntime
+
+    b = cfg.isobus.bus
+    bus = can.Bus(interface=b.interface, channel=b.channel, bitrate=b.bitrate)
+    listeners = []
+    if b.log_file:
+        from ecu.isobus.runner import open_log
+
+        listeners.append(open_log(b.log_file))
+    srcs = {}
+    for key, spec, fps in (("left", cfg.rows.left.source, 25.0),
+                           ("right", cfg.rows.right.source, 25.0),
+                           ("ground", cfg.ground.source, cfg.ground.fps)):
+        srcs[key] = _CvSource(spec, fps) if spec else None
+    rows = []
+    ecu = EcuRuntime(cfg, bus, left=srcs["left"], right=srcs["right"], ground=srcs["ground"],
+                     hitch="auto", listeners=listeners,
+                     on_step=rows.append if args.trial_csv else None)
+    stop = {"flag": False}
+
+    def _sig(signum, frame):
+        stop["flag"] = True
+
+    signal.signal(signal.SIGINT, _sig)
+    signal.signal(signal.SIGTERM, _sig)
+    t0 = time.monotonic()
+    try:
+        while not stop["flag"]:
+            now = time.monotonic()
+            if args.duration is not None and now - t0 >= args.duration:
+                break
+            ecu.step(now)
+            time.sleep(0.002)
+    finally:
+        ecu.shutdown(time.monotonic())
+        ecu.close()
+        bus.shutdown()
+        if args.trial_csv:
+            from ecu.analysis import write_trial
+
+            write_trial(args.trial_csv, ({"t_s": r.t_s, "est_offset_cm": r.est_offset_cm,
+                                          "est_valid": int(r.est_valid), "command": r.command,
+                                          "command_unit": r.command_unit,
+                                          "optical_speed_mps": r.optical_speed_mps,
+                                          "gnss_speed_mps": r.gnss_speed_mps,
+                                          "hitch": cfg.hitch.output} for r in rows))
+    print(f"stopped: {ecu.steps} control steps, {ecu.errors} errors", file=sys.stderr)
+    return 0
