@@ -25,9 +25,11 @@ die() { say "FATAL: $*"; sync; reboot -f; sleep 10; }
 # virtio_mmio takes its devices from the kernel command line; modprobe would
 # forward "virtio_mmio.device=..." but busybox insmod does not.
 mmio_args=""
+rootcache=""
 for arg in $(cat /proc/cmdline); do
     case "$arg" in
         virtio_mmio.device=*) mmio_args="$mmio_args device=${arg#virtio_mmio.device=}" ;;
+        vcanvm.rootcache=*) rootcache=",cache=${arg#vcanvm.rootcache=}" ;;
     esac
 done
 while read -r mod; do
@@ -51,7 +53,7 @@ done
 : >/ctl/booted
 
 mkdir -p /lower /upper /newroot
-mount -t 9p -o "$P9OPTS,ro" hostroot /lower || die "cannot mount the host root"
+mount -t 9p -o "$P9OPTS,ro$rootcache" hostroot /lower || die "cannot mount the host root"
 mount -t tmpfs -o mode=0755 upper /upper || die "cannot mount the overlay tmpfs"
 mkdir -p /upper/data /upper/work
 mount -t overlay -o lowerdir=/lower,upperdir=/upper/data,workdir=/upper/work overlay /newroot \
