@@ -161,4 +161,7 @@ class J1939Db:
 def raw_value(db: J1939Db, name: str, signal: str, frame: can.Message) -> int:
     """The raw (unscaled) integer of one signal, for checking J1939 error/n.a. ranges."""
     msg = db.message(name)
-    return msg.decode(bytes(frame.data), decode_choices=False, scaling=False)[signal]
+    try:
+        return msg.decode(bytes(frame.data), decode_choices=False, scaling=False)[signal]
+    except Exception as e:  # cantools raises several types
+        raise ProtocolError(f"{name}.{signal}: cannot decode {bytes(frame.data).hex()}: {e}") from None
