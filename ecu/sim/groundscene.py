@@ -373,10 +373,13 @@ def ground_sequence(surface: str, profile: Profile = THESIS_PROFILE, fps: float 
                     bounce: float = 0.02, exposure_change: float = 0.3,
                     exposure_time_s: float = 0.001, blur: bool = True, calibration=None,
                     implement: bool = True, noise_sigma: float = 2.5,
-                    texture_px: int = TEXTURE_PX) -> Iterator[tuple[np.ndarray, GroundTruth]]:
+                    texture_px: int = TEXTURE_PX, n_frames: int | None = None,
+                    motion_seed: int | None = None) -> Iterator[tuple[np.ndarray, GroundTruth]]:
     """Yield ``(frame, truth)`` for a vehicle following ``profile``.
 
     ``frames`` (when given) compresses the profile so that it spans v0..v1 in that many frames;
+    ``seed`` makes the texture and (unless ``motion_seed`` is given) the motion and noise.
+    ``n_frames`` (when given) is the number of frames at the profile's own acceleration;
     otherwise the sequence lasts ``profile.duration_s()``.  Yaw rate is a smooth random process
     bounded by ``yaw_deg_per_frame``; bounce is a 1.5-3.5 Hz oscillation of the footprint scale
     of amplitude ``bounce``; exposure wanders by +-``exposure_change`` with occasional steps
@@ -393,11 +396,16 @@ def ground_sequence(surface: str, profile: Profile = THESIS_PROFILE, fps: float 
         accel = span * fps / (frames - 1) if span > 0 else profile.accel_mps2
         profile = Profile(profile.v0_mps, profile.v1_mps, accel)
         n = frames
+    elif n_frames is not None:
+        if n_frames < 2:
+            raise InputError(f"n_frames: expected >= 2, got {n_frames}")
+        n = int(n_frames)
     else:
         n = int(profile.duration_s() * fps) + 1
     scene = GroundScene(surface, seed, mm_per_px, size, calibration=calibration,
                         implement=implement, noise_sigma=noise_sigma, texture_px=texture_px)
-    rng = np.random.default_rng([seed, 1234, SURFACES.index(surface)])
+    rng = np.random.default_rng([seed if motion_seed is None else motion_seed, 1234,
+                                 SURFACES.index(surface)])
     dt = 1.0 / fps
     # yaw rate: sum of three sinusoids normalised to the bound (rad/frame)
     yf = rng.uniform(0.05, 0.6, 3)

@@ -4,18 +4,40 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from ecu.configlib import Section, bounded, text
+from ecu.configlib import Section, bounded, choice, flag, text
 
 
 @dataclass(frozen=True)
 class GroundConfig(Section):
-    """Downward ground camera and tracker settings."""
+    """Downward ground camera and tracker settings (see :mod:`ecu.vision.tracking`)."""
 
     source: str = text("", "cv2.VideoCapture source of the ground camera")
-    method: str = text("default", "tracking method name (see `ecu speed --help`)")
+    method: str = choice("default", ("default", "flow", "phase", "clorb", "orb", "sift", "surf"),
+                         "tracking method (see `ecu speed --help`)")
+    match: str = choice("crosscheck", ("crosscheck", "ratio"),
+                        "feature methods: 1NN with cross-check, or 2NN with Lowe's ratio 0.7")
     fps: float = bounded(25.0, 1.0, 1000.0, "Hz")
     mm_per_px: float = bounded(1.0, 0.01, 100.0, "mm/px")
     calibration: str = text("", "camera calibration TOML written by `ecu calibrate`")
     subject_depth_cm: float = bounded(100.0, 1.0, 1000.0, "cm")
     crop_height_cm: float = bounded(0.0, 0.0, 300.0, "cm")
     crop_height_exponent: float = bounded(1.0918, 0.1, 3.0)
+    median_window: int = bounded(5, 1, 25, "frames",
+                                 "moving-median output smoothing of the thesis methods")
+    flow_median_window: int = bounded(3, 1, 25, "frames",
+                                      "moving-median output smoothing of default/flow/phase")
+    flow_coarse_downscale: int = bounded(4, 1, 8, "", "phase-correlation downscale factor")
+    flow_grid_cols: int = bounded(12, 2, 64, "", "Lucas-Kanade grid columns")
+    flow_grid_rows: int = bounded(9, 2, 64, "", "Lucas-Kanade grid rows")
+    flow_window_px: int = bounded(21, 5, 61, "px", "Lucas-Kanade window")
+    flow_pyramid_levels: int = bounded(2, 0, 5, "", "Lucas-Kanade pyramid levels above the base")
+    flow_min_inliers: int = bounded(20, 3, 4096, "", "fewer consistent vectors = invalid frame")
+    flow_agree_px: float = bounded(6.0, 0.5, 100.0, "px",
+                                   "max distance between fine and coarse shift")
+    bounce_compensation: bool = flag(True, "integrate the frame-to-frame scale to undo bounce")
+    bounce_time_constant_s: float = bounded(1.0, 0.05, 60.0, "s", "high-pass of the bounce estimate")
+
+    def cross_check(self) -> list[str]:
+        if self.flow_window_px % 2 == 0:
+            return [f"flow_window_px: expected an odd number, got {self.flow_window_px}"]
+        return []

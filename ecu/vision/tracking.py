@@ -1,0 +1,609 @@
+"""Optical ground speed from a downward camera: frame-to-frame ground tracking.
+
+Methods (``make_tracker(method, cfg, calibration)``):
+
+``clorb``
+    The thesis pipeline, exactly: grey (0.299 R + 0.587 G + 0.114 B) -> CLAHE (clip 2, 8 x 8)
+    -> undistort (remap tables) -> ORB (500 features, FAST-9, edge threshold 31, patch 31,
+    8 levels, WTA_K 2) -> Hamming matching to the previous frame (1NN cross-check, or 2NN with
+    Lowe's ratio 0.7) -> polar displacement vectors -> 360-bin histogram of the integer angles,
+    dominant angle = argmax of the second-order gradient of the cumulative histogram, vectors
+    within +-1 deg kept (0/360 wrap) -> speed = median(r) x fps x mm/px, heading = circular mean
+    of the kept angles.  Output: 5-point moving median.
+``orb``, ``sift``, ``surf``
+    The same without CLAHE, with ORB / SIFT / SURF features (SURF needs opencv-contrib's
+    ``xfeatures2d``; without it :class:`~ecu.errors.UnsupportedError`).
+``phase``
+    Phase correlation (Hanning window) of the whole frame, cropped to the predicted overlap.
+``default`` (= ``flow``)
+    Coarse-to-fine: phase correlation on a 4x downscaled frame (cropped to the overlap
+    predicted from the previous motion) gives a global shift that seeds pyramidal Lucas-Kanade
+    on a grid of points; a similarity (shift, rotation, scale) is fitted robustly to the flow
+    vectors, gated by the inlier count (median + MAD residual test) and by agreement with the
+    coarse shift.  Frames that fail the gate are reported invalid, never guessed.  The fitted
+    frame-to-frame scale is integrated (high-pass, time constant ``bounce_time_constant_s``) to
+    compensate camera bounce.
+
+Image conventions: angles in degrees from image +x towards +y, 0..360; a vehicle driving
+forward makes the ground move down the image (90 deg).  ``SpeedSample.speed_mps`` is the
+smoothed speed (NaN when the frame is invalid), ``raw_speed_mps`` the unsmoothed one.  Speed
+uses the real frame interval from the timestamps when they increase (equal to x fps for a
+steady stream), else ``1 / cfg.fps``.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections import deque
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from ecu.errors import InputError, UnsupportedError
+from ecu.vision.calibration import CameraCalibration, crop_height_factor
+from ecu.vision.ground_config import GroundConfig
+
+log = logging.getLogger(__name__)
+
+METHODS: tuple[str, ...] = ("default", "flow", "phase", "clorb", "orb", "sift", "surf")
+MATCHERS: tuple[str, ...] = ("crosscheck", "ratio")
+NAN = float("nan")
+
+
+@dataclass(frozen=True)
+class SpeedSample:
+    """One tracker output: the motion from the previous frame to this one.
+
+    ``speed_mps`` smoothed (NaN when invalid), ``raw_speed_mps`` unsmoothed (NaN when invalid),
+    ``heading_deg`` direction of ground motion in the image (0..360, NaN when invalid),
+    ``inliers`` consistent vectors used, ``valid`` an estimate was made, ``fault`` the tracker
+    could not process the input at all (bad frame, internal error) as opposed to merely having
+    no estimate.
+    """
+
+    t_s: float
+    speed_mps: float
+    raw_speed_mps: float
+    heading_deg: float
+    inliers: int
+    valid: bool
+    fault: bool = False
+
+
+@dataclass
+class TrackerStats:
+    """Counters since the last reset."""
+
+    frames: int = 0
+    valid: int = 0
+    no_estimate: int = 0
+    """Frames with no speed (NaN): no matches, gate rejected, first frame."""
+    faults: int = 0
+
+
+# ------------------------------------------------------------------ thesis histogram filter
+
+def circular_mean_deg(angles_deg: np.ndarray) -> float:
+    """Circular mean of angles (deg) in 0..360; NaN for an empty input."""
+    a = np.radians(np.asarray(angles_deg, np.float64))
+    if a.size == 0:
+        return NAN
+    return math.degrees(math.atan2(float(np.sin(a).sum()), float(np.cos(a).sum()))) % 360.0
+
+
+def dominant_angle(theta_deg: np.ndarray) -> int | None:
+    """Dominant direction (integer deg) of displacement angles by the thesis rule.
+
+    360-bin histogram of the integer angles (rounded, mod 360); the dominant angle is the
+    argmax of the second-order gradient of the cumulative histogram.  The gradients are taken
+    circularly (the cumulative histogram continues past 360 as C + N), so a peak at 0/360 is
+    found like any other.  None when there are no angles.
+    """
+    t = np.asarray(theta_deg, np.float64)
+    if t.size == 0:
+        return None
+    bins = np.rint(t).astype(np.int64) % 360
+    h = np.bincount(bins, minlength=360).astype(np.float64)
+    # np.gradient(cumsum(h)) with circular extension: g1[i] = (C[i+1] - C[i-1]) / 2
+    #   = (h[i] + h[i+1]) / 2 ; g2[i] = (g1[i+1] - g1[i-1]) / 2
+    g1 = 0.5 * (h + np.roll(h, -1))
+    g2 = 0.5 * (np.roll(g1, -1) - np.roll(g1, 1))
+    return int(np.argmax(g2))
+
+
+def histogram_filter(dx: np.ndarray, dy: np.ndarray, tol_deg: float = 1.0
+                     ) -> tuple[np.ndarray, int | None]:
+    """Keep displacement vectors within ``tol_deg`` of the dominant angle (0/360 wrap).
+
+    ``dx, dy`` in pixels; returns (boolean mask of kept vectors, dominant angle or None).
+    """
+    dx = np.asarray(dx, np.float64)
+    dy = np.asarray(dy, np.float64)
+    theta = np.degrees(np.arctan2(dy, dx)) % 360.0
+    dom = dominant_angle(theta)
+    if dom is None:
+        return np.zeros(0, bool), None
+    ib = np.rint(theta).astype(np.int64) % 360
+    diff = np.abs((ib - dom + 180) % 360 - 180)
+    return diff <= tol_deg, dom
+
+
+def polar_speed(dx: np.ndarray, dy: np.ndarray) -> tuple[float, float, int]:
+    """Thesis estimate from matched vectors: (median r px, heading deg, kept count).
+
+    (NaN, NaN, 0) when there are no vectors.
+    """
+    mask, dom = histogram_filter(dx, dy)
+    if dom is None or not mask.any():
+        return NAN, NAN, 0
+    r = np.hypot(np.asarray(dx)[mask], np.asarray(dy)[mask])
+    heading = circular_mean_deg(np.degrees(np.arctan2(np.asarray(dy)[mask], np.asarray(dx)[mask])))
+    return float(np.median(r)), heading, int(mask.sum())
+
+
+# ------------------------------------------------------------------ base class
+
+class Tracker:
+    """Common part: input checks, preprocessing hooks, timing, scaling to m/s, smoothing.
+
+    Subclasses implement ``_measure(grey) -> (shift_px, heading_deg, inliers, scale_corr)``
+    where ``shift_px`` is the ground displacement in (undistorted) pixels or NaN.
+    """
+
+    name = "base"
+
+    def __init__(self, cfg: GroundConfig, calibration: CameraCalibration | None = None) -> None:
+        self.cfg = cfg
+        self.calibration = calibration
+        self.stats = TrackerStats()
+        self.stage_ms: dict[str, float] = {}
+        self._crop = crop_height_factor(cfg.crop_height_cm, cfg.subject_depth_cm,
+                                        cfg.crop_height_exponent)
+        self._mm_per_px = float(cfg.mm_per_px)
+        self._window: deque[float] = deque(maxlen=int(self._median_window(cfg)))
+        self._prev_t: float | None = None
+        self._size: tuple[int, int] | None = None
+
+    @staticmethod
+    def _median_window(cfg: GroundConfig) -> int:
+        return cfg.median_window
+
+    # --------------------------------------------------------------- public API
+    def reset(self) -> None:
+        """Forget the previous frame, the smoothing window and the counters."""
+        self.stats = TrackerStats()
+        self._window.clear()
+        self._prev_t = None
+        self._size = None
+        self._reset_state()
+
+    def update(self, frame: np.ndarray, t_s: float) -> SpeedSample:
+        """Track one frame (uint8 BGR (h, w, 3) or grey (h, w)) taken at ``t_s`` seconds."""
+        self.stats.frames += 1
+        try:
+            grey = self._to_grey(frame)
+        except InputError as e:
+            log.warning("%s: bad frame at t=%.3f s: %s", self.name, t_s, e)
+            self._drop_previous()
+            return self._fault(t_s)
+        try:
+            dt = self._frame_interval(t_s)
+            shift_px, heading, inliers, scale_corr = self._measure(grey)
+        except (cv2.error, ValueError, FloatingPointError) as e:  # never crash the ECU
+            log.warning("%s: tracker fault at t=%.3f s: %s", self.name, t_s, e)
+            self._drop_previous()
+            return self._fault(t_s)
+        self._prev_t = float(t_s)
+        if not math.isfinite(shift_px):
+            self.stats.no_estimate += 1
+            return SpeedSample(float(t_s), NAN, NAN, NAN, int(inliers), False, False)
+        raw = shift_px * scale_corr * self._mm_per_px / 1000.0 / dt * self._crop
+        self._window.append(raw)
+        smooth = float(np.median(np.fromiter(self._window, float)))
+        self.stats.valid += 1
+        return SpeedSample(float(t_s), smooth, float(raw), float(heading), int(inliers), True, False)
+
+    # --------------------------------------------------------------- helpers
+    def _fault(self, t_s: float) -> SpeedSample:
+        self.stats.faults += 1
+        return SpeedSample(float(t_s), NAN, NAN, NAN, 0, False, True)
+
+    def _frame_interval(self, t_s: float) -> float:
+        if not math.isfinite(t_s):
+            raise ValueError(f"t_s: expected a finite time, got {t_s!r}")
+        if self._prev_t is not None and t_s > self._prev_t:
+            dt = t_s - self._prev_t
+            if dt < 5.0 / self.cfg.fps:  # a plausible interval (not after a long gap)
+                return dt
+        return 1.0 / self.cfg.fps
+
+    def _to_grey(self, frame: np.ndarray) -> np.ndarray:
+        if not isinstance(frame, np.ndarray):
+            raise InputError(f"frame: expected a numpy array, got {type(frame).__name__}")
+        if frame.dtype != np.uint8:
+            raise InputError(f"frame.dtype: expected uint8, got {frame.dtype}")
+        if frame.ndim == 3 and frame.shape[2] == 3:
+            t0 = time.perf_counter()
+            grey = cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)  # 0.299 R + 0.587 G + 0.114 B
+            self._stage("grey", t0)
+        elif frame.ndim == 2:
+            grey = frame
+        else:
+            raise InputError(f"frame.shape: expected (h, w) or (h, w, 3), got {frame.shape}")
+        h, w = grey.shape
+        if not (32 <= w <= 4096 and 32 <= h <= 4096):
+            raise InputError(f"frame size: expected 32..4096 x 32..4096 px, got {w}x{h}")
+        if self._size is not None and (w, h) != self._size:
+            raise InputError(f"frame size: expected {self._size[0]}x{self._size[1]} px "
+                             f"(as before), got {w}x{h}")
+        if self._size is None:
+            self._size = (w, h)
+            self._on_size((w, h))
+        return grey
+
+    def _stage(self, name: str, t0: float) -> float:
+        t1 = time.perf_counter()
+        self.stage_ms[name] = (t1 - t0) * 1000.0
+        return t1
+
+    def _on_size(self, size: tuple[int, int]) -> None:
+        """First frame seen: build size-dependent tables."""
+
+    def _reset_state(self) -> None:
+        """Forget the previous frame."""
+
+    def _drop_previous(self) -> None:
+        self._reset_state()
+        self._prev_t = None
+
+    def _measure(self, grey: np.ndarray) -> tuple[float, float, int, float]:
+        raise NotImplementedError
+
+
+def _textureless(grey: np.ndarray) -> bool:
+    """True for a black, saturated or flat frame (nothing to track)."""
+    small = grey[::8, ::8]
+    return float(small.std()) < 1.0
+
+
+# ------------------------------------------------------------------ feature methods
+
+class FeatureTracker(Tracker):
+    """Thesis feature pipeline (clorb / orb / sift / surf)."""
+
+    def __init__(self, cfg: GroundConfig, calibration: CameraCalibration | None = None, *,
+                 detector: str = "orb", clahe: bool = True, match: str = "crosscheck") -> None:
+        super().__init__(cfg, calibration)
+        if match not in MATCHERS:
+            raise InputError(f"match: expected one of {', '.join(MATCHERS)}, got {match!r}")
+        self.name = ("cl" if clahe else "") + detector
+        self.match = match
+        self._clahe = cv2.createCLAHE(clipLimit=2.0, tileGridSize=(8, 8)) if clahe else None
+        if detector == "orb":
+            self._det = cv2.ORB_create(nfeatures=500, scaleFactor=1.2, nlevels=8, edgeThreshold=31,
+                                       firstLevel=0, WTA_K=2, scoreType=cv2.ORB_HARRIS_SCORE,
+                                       patchSize=31, fastThreshold=20)
+            norm = cv2.NORM_HAMMING
+        elif detector == "sift":
+            self._det = cv2.SIFT_create(nfeatures=500)
+            norm = cv2.NORM_L2
+        elif detector == "surf":
+            xf = getattr(cv2, "xfeatures2d", None)
+            if xf is None or not hasattr(xf, "SURF_create"):
+                raise UnsupportedError(
+                    f"method surf: this OpenCV build ({cv2.__version__}) has no xfeatures2d."
+                    "SURF_create (SURF is patented/non-free: it needs opencv-contrib built with "
+                    "OPENCV_ENABLE_NONFREE); use clorb, orb, sift or default")
+            try:
+                self._det = xf.SURF_create(400)
+            except cv2.error as e:
+                raise UnsupportedError(f"method surf: not available in this OpenCV build: {e}") from None
+            norm = cv2.NORM_L2
+        else:
+            raise InputError(f"detector: expected orb, sift or surf, got {detector!r}")
+        self._bf = cv2.BFMatcher(norm, crossCheck=(match == "crosscheck"))
+        self._und = None
+        self._prev: tuple[np.ndarray, np.ndarray] | None = None
+
+    def _on_size(self, size: tuple[int, int]) -> None:
+        self._und = self.calibration.undistorter(size) if self.calibration is not None else None
+
+    def _reset_state(self) -> None:
+        self._prev = None
+
+    def _measure(self, grey: np.ndarray) -> tuple[float, float, int, float]:
+        t = time.perf_counter()
+        if self._clahe is not None:
+            grey = self._clahe.apply(grey)
+            t = self._stage("clahe", t)
+        if self._und is not None:
+            grey = self._und(grey)
+            t = self._stage("undistort", t)
+        kps, des = self._det.detectAndCompute(grey, None)
+        t = self._stage("features", t)
+        pts = np.array([k.pt for k in kps], np.float32).reshape(-1, 2)
+        prev = self._prev
+        self._prev = (pts, des) if des is not None and len(kps) > 0 else None  # reused next frame
+        if prev is None or self._prev is None:
+            self.stage_ms["match"] = 0.0
+            self.stage_ms["filter"] = 0.0
+            return NAN, NAN, 0, 1.0
+        ppts, pdes = prev
+        if self.match == "crosscheck":
+            matches = self._bf.match(pdes, des)
+            qi = np.array([m.queryIdx for m in matches], np.int64)
+            ti = np.array([m.trainIdx for m in matches], np.int64)
+        else:
+            knn = self._bf.knnMatch(pdes, des, k=2)
+            good = [m[0] for m in knn if len(m) == 2 and m[0].distance < 0.7 * m[1].distance]
+            qi = np.array([m.queryIdx for m in good], np.int64)
+            ti = np.array([m.trainIdx for m in good], np.int64)
+        t = self._stage("match", t)
+        if qi.size == 0:
+            self.stage_ms["filter"] = 0.0
+            return NAN, NAN, 0, 1.0
+        d = pts[ti] - ppts[qi]
+        r, heading, kept = polar_speed(d[:, 0], d[:, 1])
+        self._stage("filter", t)
+        return r, heading, kept, 1.0
+
+
+# ------------------------------------------------------------------ phase correlation helpers
+
+_HANN: dict[tuple[int, int], np.ndarray] = {}
+
+
+def _hann(w: int, h: int) -> np.ndarray:
+    win = _HANN.get((w, h))
+    if win is None:
+        win = cv2.createHanningWindow((w, h), cv2.CV_32F)
+        _HANN[(w, h)] = win
+    return win
+
+
+def phase_shift(prev: np.ndarray, cur: np.ndarray, predict: tuple[float, float] | None,
+                min_overlap: float = 0.3) -> tuple[float, float, float]:
+    """Shift (dx, dy) px of ``cur`` relative to ``prev`` (float32 same size) and the response.
+
+    With ``predict`` the two images are first cropped to the overlap that the predicted shift
+    leaves, so that large shifts are measured on common content only.
+    """
+    h, w = prev.shape
+    ox = oy = 0
+    if predict is not None:
+        ox = int(round(predict[0]))
+        oy = int(round(predict[1]))
+        if abs(ox) > w * (1 - min_overlap) or abs(oy) > h * (1 - min_overlap):
+            ox = oy = 0
+    a = prev[max(0, -oy):h - max(0, oy), max(0, -ox):w - max(0, ox)]
+    b = cur[max(0, oy):h - max(0, -oy), max(0, ox):w - max(0, -ox)]
+    hh, ww = a.shape
+    (sx, sy), resp = cv2.phaseCorrelate(a, b, _hann(ww, hh))
+    return sx + ox, sy + oy, float(resp)
+
+
+class PhaseTracker(Tracker):
+    """Phase correlation with a Hanning window on the full frame (baseline)."""
+
+    name = "phase"
+
+    @staticmethod
+    def _median_window(cfg: GroundConfig) -> int:
+        return cfg.flow_median_window
+
+    def __init__(self, cfg: GroundConfig, calibration: CameraCalibration | None = None,
+                 downscale: int = 1) -> None:
+        super().__init__(cfg, calibration)
+        self._ds = int(downscale)
+        self._und = None
+        self._reset_state()
+
+    def _on_size(self, size: tuple[int, int]) -> None:
+        self._und = self.calibration.undistorter(size) if self.calibration is not None else None
+
+    def _reset_state(self) -> None:
+        self._prev: np.ndarray | None = None
+        self._pred: tuple[float, float] | None = None
+
+    def _measure(self, grey: np.ndarray) -> tuple[float, float, int, float]:
+        t = time.perf_counter()
+        if self._und is not None:
+            grey = self._und(grey)
+            t = self._stage("undistort", t)
+        if self._ds > 1:
+            grey = cv2.resize(grey, None, fx=1 / self._ds, fy=1 / self._ds,
+                              interpolation=cv2.INTER_AREA)
+        cur = grey.astype(np.float32)
+        prev, self._prev = self._prev, cur
+        if prev is None or _textureless(grey):
+            self._pred = None
+            return NAN, NAN, 0, 1.0
+        sx, sy, resp = phase_shift(prev, cur, self._pred)
+        self._stage("phase", t)
+        if resp < 0.03:
+            self._pred = None
+            return NAN, NAN, 0, 1.0
+        self._pred = (sx, sy)
+        return math.hypot(sx, sy) * self._ds, math.degrees(math.atan2(sy, sx)) % 360.0, 1, 1.0
+
+
+# ------------------------------------------------------------------ default: coarse-to-fine flow
+
+class FlowTracker(Tracker):
+    """Phase-correlation seed + pyramidal Lucas-Kanade on a grid + gated similarity fit."""
+
+    name = "default"
+
+    @staticmethod
+    def _median_window(cfg: GroundConfig) -> int:
+        return cfg.flow_median_window
+
+    def __init__(self, cfg: GroundConfig, calibration: CameraCalibration | None = None) -> None:
+        super().__init__(cfg, calibration)
+        self._ds = int(cfg.flow_coarse_downscale)
+        self._win = (int(cfg.flow_window_px), int(cfg.flow_window_px))
+        self._levels = int(cfg.flow_pyramid_levels)
+        self._min_inliers = int(cfg.flow_min_inliers)
+        self._agree_px = float(cfg.flow_agree_px)
+        self._tau = float(cfg.bounce_time_constant_s)
+        self._bounce = bool(cfg.bounce_compensation)
+        self._crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, 0.03)
+        self._grid: np.ndarray | None = None
+        self._grid_ideal: np.ndarray | None = None
+        self._centre = np.zeros(2, np.float32)
+        self._last_vec = (0.0, 0.0)
+        self._reset_state()
+
+    def _reset_state(self) -> None:
+        self._prev_small: np.ndarray | None = None
+        self._prev_pyr = None
+        self._pred: tuple[float, float] | None = None
+        self._misses = 0
+        self._log_scale = 0.0
+
+    def _on_size(self, size: tuple[int, int]) -> None:
+        w, h = size
+        nx, ny = int(self.cfg.flow_grid_cols), int(self.cfg.flow_grid_rows)
+        m = self._win[0] // 2 + 4
+        xs = np.linspace(m, w - 1 - m, nx, dtype=np.float32)
+        ys = np.linspace(m, h - 1 - m, ny, dtype=np.float32)
+        gx, gy = np.meshgrid(xs, ys)
+        self._grid = np.stack([gx.ravel(), gy.ravel()], axis=1).astype(np.float32)
+        self._cal = self.calibration.scaled(size) if self.calibration is not None else None
+        if self._cal is not None:
+            self._grid_ideal = self._cal.undistort_points(self._grid)
+            self._centre = np.array([self._cal.cx, self._cal.cy], np.float32)
+        else:
+            self._grid_ideal = self._grid
+            self._centre = np.array([(w - 1) / 2.0, (h - 1) / 2.0], np.float32)
+
+    def _measure(self, grey: np.ndarray) -> tuple[float, float, int, float]:
+        t = time.perf_counter()
+        ds = self._ds
+        small = cv2.resize(grey, (grey.shape[1] // ds, grey.shape[0] // ds),
+                           interpolation=cv2.INTER_AREA).astype(np.float32)
+        t = self._stage("downscale", t)
+        pyr = grey  # OpenCV 5's Python binding takes no prebuilt pyramid; LK builds its own
+        prev_small, prev_pyr = self._prev_small, self._prev_pyr
+        self._prev_small, self._prev_pyr = small, pyr  # reused as the previous frame next time
+        flat = _textureless(grey)
+        if prev_small is None or flat:
+            self._pred = None
+            for k in ("phase", "lk", "fit"):
+                self.stage_ms[k] = 0.0
+            return NAN, NAN, 0, 1.0
+        pred = None
+        if self._pred is not None:
+            pred = (self._pred[0] / ds, self._pred[1] / ds)
+        sx, sy, resp = phase_shift(prev_small, small, pred)
+        coarse = np.array([sx * ds, sy * ds], np.float32)
+        t = self._stage("phase", t)
+        p0 = self._grid
+        guess = (p0 + coarse[None, :]).astype(np.float32)
+        p1, st, _err = cv2.calcOpticalFlowPyrLK(
+            prev_pyr, pyr, p0, guess.copy(), winSize=self._win, maxLevel=self._levels,
+            criteria=self._crit, flags=cv2.OPTFLOW_USE_INITIAL_FLOW, minEigThreshold=1e-3)
+        t = self._stage("lk", t)
+        ok = st.ravel() == 1
+        h, w = grey.shape
+        inside = (p1[:, 0] >= 0) & (p1[:, 0] < w) & (p1[:, 1] >= 0) & (p1[:, 1] < h)
+        ok &= inside
+        result = self._fit(ok, p1, coarse)
+        self._stage("fit", t)
+        if result is None:
+            self._misses += 1
+            if self._misses > 2:
+                self._pred = None
+            return NAN, NAN, int(ok.sum()), 1.0
+        shift, heading, n_in, ratio = result
+        self._misses = 0
+        self._pred = self._last_vec
+        corr = 1.0
+        if self._bounce:
+            # scale_k = scale_{k-1} / ratio ; high-pass towards the calibrated height
+            alpha = min(1.0, (1.0 / self.cfg.fps) / self._tau)
+            self._log_scale = (1.0 - alpha) * (self._log_scale - math.log(ratio))
+            corr = math.exp(self._log_scale)
+        return shift, heading, n_in, corr
+
+    def _fit(self, ok: np.ndarray, p1: np.ndarray, coarse: np.ndarray
+             ) -> tuple[float, float, int, float] | None:
+        """Robust similarity fit; None when the gate rejects the frame."""
+        if ok.sum() < self._min_inliers:
+            return None
+        a = self._grid_ideal[ok]
+        b = p1[ok]
+        if self._cal is not None:
+            b = self._cal.undistort_points(b)
+        c = self._centre
+        pa = (a - c).astype(np.float64)
+        pb = (b - c).astype(np.float64)
+        flow = pb - pa
+        # initial inliers: flow near its median (median + MAD, per component)
+        med = np.median(flow, axis=0)
+        dev = np.linalg.norm(flow - med, axis=1)
+        mad = np.median(dev)
+        inl = dev <= max(3.0, 4.0 * 1.4826 * mad)
+        params = None
+        for _ in range(3):
+            if inl.sum() < self._min_inliers:
+                return None
+            # pb = t + [[s, -r], [r, s]] pa  ->  unknowns (tx, ty, s, r)
+            x, y = pa[inl, 0], pa[inl, 1]
+            n = x.size
+            A = np.zeros((2 * n, 4))
+            A[0::2, 0] = 1.0
+            A[1::2, 1] = 1.0
+            A[0::2, 2] = x
+            A[0::2, 3] = -y
+            A[1::2, 2] = y
+            A[1::2, 3] = x
+            rhs = pb[inl].reshape(-1)
+            params, *_ = np.linalg.lstsq(A, rhs, rcond=None)
+            tx, ty, s, r = params
+            pred_b = np.stack([tx + s * pa[:, 0] - r * pa[:, 1], ty + r * pa[:, 0] + s * pa[:, 1]], 1)
+            res = np.linalg.norm(pred_b - pb, axis=1)
+            mad = np.median(res[inl])
+            new = res <= max(0.5, 3.0 * 1.4826 * mad)
+            if np.array_equal(new, inl):
+                break
+            inl = new
+        assert params is not None
+        tx, ty, s, r = params
+        n_in = int(inl.sum())
+        if n_in < self._min_inliers or n_in < 0.25 * len(pa):
+            return None
+        ratio = math.hypot(s, r)
+        if not (0.8 < ratio < 1.25) or abs(math.degrees(math.atan2(r, s))) > 10.0:
+            return None
+        # agreement with the coarse global shift (allow for rotation about the centre)
+        if math.hypot(tx - coarse[0], ty - coarse[1]) > self._agree_px + 0.05 * math.hypot(tx, ty):
+            return None
+        self._last_vec = (float(tx), float(ty))
+        return math.hypot(tx, ty), math.degrees(math.atan2(ty, tx)) % 360.0, n_in, ratio
+
+
+# ------------------------------------------------------------------ factory
+
+def make_tracker(method: str, cfg: GroundConfig | None = None,
+                 calibration: CameraCalibration | None = None, match: str | None = None
+                 ) -> Tracker:
+    """Build a tracker by name (see :data:`METHODS`); ``match`` overrides ``cfg.match``."""
+    cfg = cfg or GroundConfig()
+    m = match or cfg.match
+    if m not in MATCHERS:
+        raise InputError(f"match: expected one of {', '.join(MATCHERS)}, got {m!r}")
+    if method in ("default", "flow"):
+        tr: Tracker = FlowTracker(cfg, calibration)
+        tr.name = method
+        return tr
+    if method == "phase":
+        return PhaseTracker(cfg, calibration)
+    if method == "clorb":
+        return FeatureTracker(cfg, calibration, detector="orb", clahe=True, match=m)
+    if method in ("orb", "sift", "surf"):
+        return FeatureTracker(cfg, calibration, detector=method, clahe=False, match=m)
+    raise InputError(f"method: expected one of {', '.join(METHODS)}, got {method!r}")
