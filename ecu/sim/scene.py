@@ -5,3 +5,4 @@ from ecu.sim.rowscene import *  # noqa: F401,F403
 from ecu.sim.rowscene import __all__ as _row_all
 
 __all__ = list(_row_all)
+from ecu.sim.groundscene import SURFACES, THESIS_PROFILE, GroundScene, GroundTruth, Profile, ground_sequence  # noqa: F401,E501
