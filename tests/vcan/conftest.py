@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 
@@ -17,7 +18,10 @@ def vcan_vm() -> VcanVM:
                        timeout=600, stdin=subprocess.DEVNULL)
     out = p.stdout.strip().splitlines()
     if p.returncode != 0:
-        pytest.skip("tools/vcan-vm cannot run here: %s %s" % (" ".join(out), p.stderr.strip()))
+        reason = "tools/vcan-vm cannot run here: %s %s" % (" ".join(out), p.stderr.strip())
+        if os.environ.get("VCAN_VM_REQUIRED") == "1":  # CI: a VM that cannot start is a failure
+            pytest.fail(reason)
+        pytest.skip(reason)
     return VcanVM(mode=out[-1])
 
 
