@@ -15,7 +15,7 @@ $(STAMP): pyproject.toml
 	touch $@
 
 demo: $(STAMP)
-	$(BIN)/ecu rows --demo
+	$(BIN)/ecu simulate
 
 # The AVR toolchain and simavr for the firmware tests (installed with apt when root).
 toolchain:
