@@ -34,6 +34,8 @@ class GroundConfig(Section):
     flow_min_inliers: int = bounded(20, 3, 4096, "", "fewer consistent vectors = invalid frame")
     flow_agree_px: float = bounded(6.0, 0.5, 100.0, "px",
                                    "max distance between fine and coarse shift")
+    flow_max_residual_px: float = bounded(1.5, 0.1, 20.0, "px",
+                                          "an inlier fits the similarity within this")
     bounce_compensation: bool = flag(True, "integrate the frame-to-frame scale to undo bounce")
     bounce_time_constant_s: float = bounded(1.0, 0.05, 60.0, "s", "high-pass of the bounce estimate")
 

@@ -364,6 +364,20 @@ def _hann(w: int, h: int) -> np.ndarray:
     return win
 
 
+_NICE = sorted({2 ** a * 3 ** b * 5 ** c for a in range(13) for b in range(4) for c in range(3)
+                if 8 <= 2 ** a * 3 ** b * 5 ** c <= 4096})
+
+
+def _nice(n: int) -> int:
+    """Largest 2^a 3^b 5^c <= n (a fast DFT length), at least 8 when n >= 8."""
+    best = min(n, 8)
+    for v in _NICE:
+        if v > n:
+            break
+        best = v
+    return best
+
+
 def phase_shift(prev: np.ndarray, cur: np.ndarray, predict: tuple[float, float] | None,
                 min_overlap: float = 0.3) -> tuple[float, float, float]:
     """Shift (dx, dy) px of ``cur`` relative to ``prev`` (float32 same size) and the response.
@@ -380,7 +394,11 @@ def phase_shift(prev: np.ndarray, cur: np.ndarray, predict: tuple[float, float] 
             ox = oy = 0
     a = prev[max(0, -oy):h - max(0, oy), max(0, -ox):w - max(0, ox)]
     b = cur[max(0, oy):h - max(0, -oy), max(0, ox):w - max(0, -ox)]
-    hh, ww = a.shape
+    # trim to a fast DFT size (few distinct sizes -> cached windows, fast transforms)
+    hh, ww = _nice(a.shape[0]), _nice(a.shape[1])
+    y0, x0 = (a.shape[0] - hh) // 2, (a.shape[1] - ww) // 2
+    a = a[y0:y0 + hh, x0:x0 + ww]
+    b = b[y0:y0 + hh, x0:x0 + ww]
     (sx, sy), resp = cv2.phaseCorrelate(a, b, _hann(ww, hh))
     return sx + ox, sy + oy, float(resp)
 
@@ -448,6 +466,7 @@ class FlowTracker(Tracker):
         self._levels = int(cfg.flow_pyramid_levels)
         self._min_inliers = int(cfg.flow_min_inliers)
         self._agree_px = float(cfg.flow_agree_px)
+        self._max_resid = float(cfg.flow_max_residual_px)
         self._tau = float(cfg.bounce_time_constant_s)
         self._bounce = bool(cfg.bounce_compensation)
         self._crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, 0.03)
@@ -546,7 +565,7 @@ class FlowTracker(Tracker):
         med = np.median(flow, axis=0)
         dev = np.linalg.norm(flow - med, axis=1)
         mad = np.median(dev)
-        inl = dev <= max(3.0, 4.0 * 1.4826 * mad)
+        inl = dev <= min(15.0, max(3.0, 4.0 * 1.4826 * mad))  # rotation spreads the flow
         params = None
         for _ in range(3):
             if inl.sum() < self._min_inliers:
@@ -567,14 +586,14 @@ class FlowTracker(Tracker):
             pred_b = np.stack([tx + s * pa[:, 0] - r * pa[:, 1], ty + r * pa[:, 0] + s * pa[:, 1]], 1)
             res = np.linalg.norm(pred_b - pb, axis=1)
             mad = np.median(res[inl])
-            new = res <= max(0.5, 3.0 * 1.4826 * mad)
+            new = res <= min(self._max_resid, max(0.5, 3.0 * 1.4826 * mad))
             if np.array_equal(new, inl):
                 break
             inl = new
         assert params is not None
         tx, ty, s, r = params
         n_in = int(inl.sum())
-        if n_in < self._min_inliers or n_in < 0.25 * len(pa):
+        if n_in < self._min_inliers or n_in < 0.5 * len(pa):
             return None
         ratio = math.hypot(s, r)
         if not (0.8 < ratio < 1.25) or abs(math.degrees(math.atan2(r, s))) > 10.0:

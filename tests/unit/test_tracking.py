@@ -1,0 +1,153 @@
+"""Ground tracking: thesis histogram filter, every method on short rendered sequences, bad input."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+from ecu.errors import InputError, UnsupportedError
+from ecu.sim.groundscene import GroundScene, Profile, ground_sequence
+from ecu.vision.ground_config import GroundConfig
+from ecu.vision.tracking import (SpeedSample, circular_mean_deg, dominant_angle,
+                                 histogram_filter, make_tracker, polar_speed)
+
+
+def _vec(angles_deg, r=10.0):
+    a = np.radians(np.asarray(angles_deg, float))
+    return r * np.cos(a), r * np.sin(a)
+
+
+def test_dominant_angle_is_argmax_of_second_gradient_of_cumulative_histogram():
+    # bins 43:2 44:4 45:6 46:4 47:2 -> the rule picks the steepest rise of the histogram (43),
+    # which is what np.gradient(np.gradient(cumsum(h))) gives; computed here independently
+    angles = [43] * 2 + [44] * 4 + [45] * 6 + [46] * 4 + [47] * 2 + [200]
+    h = np.bincount(np.array(angles), minlength=360).astype(float)
+    expect = int(np.argmax(np.gradient(np.gradient(np.cumsum(h)))))
+    assert dominant_angle(np.array(angles, float)) == expect == 43
+    dx, dy = _vec(np.array(angles, float))
+    mask, dom = histogram_filter(dx, dy)
+    assert dom == 43
+    theta = np.rint(np.degrees(np.arctan2(dy, dx)) % 360)
+    assert set(theta[mask]) == {43.0, 44.0} and mask.sum() == 6
+
+
+def test_histogram_wraps_around_0_and_360():
+    # steepest rise at bin 0 -> keep 359, 0 and 1 (the 359 vector is one degree away)
+    angles = [359.2, 0.1] + [1.0] * 8 + [2.0] * 8 + [180.0]
+    dx, dy = _vec(angles)
+    mask, dom = histogram_filter(dx, dy)
+    assert dom == 0
+    assert mask[0] and mask[1] and mask[2:10].all()
+    assert not mask[10:].any()
+    r, heading, kept = polar_speed(dx, dy)
+    assert kept == 10 and r == pytest.approx(10.0)
+    assert 0.5 < heading < 1.0  # circular mean across the wrap, not ~180
+    # a cluster straddling 0/360 is found like one in the middle
+    shifted = dominant_angle((np.array(angles) + 180.0) % 360.0)
+    assert shifted == 180
+
+
+def test_histogram_empty_case_gives_nan_not_an_error():
+    mask, dom = histogram_filter(np.zeros(0), np.zeros(0))
+    assert dom is None and mask.size == 0
+    assert dominant_angle(np.zeros(0)) is None
+    r, heading, kept = polar_speed(np.zeros(0), np.zeros(0))
+    assert math.isnan(r) and math.isnan(heading) and kept == 0
+    assert math.isnan(circular_mean_deg(np.zeros(0)))
+
+
+def test_speed_is_median_radius_of_kept_vectors():
+    # rule picks 88 (steepest rise) -> keeps the 89 deg vectors only
+    ang = np.array([89, 89, 90, 90, 90, 90, 91, 91, 200], float)
+    rad = np.array([8, 12, 10, 10, 10, 10, 30, 30, 50], float)
+    dx, dy = _vec(ang, 1.0)
+    r, heading, kept = polar_speed(dx * rad, dy * rad)
+    assert kept == 2 and r == pytest.approx(10.0) and heading == pytest.approx(89.0, abs=1e-6)
+
+
+@pytest.fixture(scope="module")
+def seq():
+    """12 frames of turf at ~1.5 m/s, 25 fps, 1 mm/px, 640x480, yaw/bounce/blur/exposure on."""
+    return list(ground_sequence("turf", Profile(1.5, 6.0, 0.25), 25.0, 3, n_frames=12,
+                                texture_px=1024))
+
+
+@pytest.mark.parametrize("method,match", [("default", None), ("phase", None),
+                                          ("clorb", "crosscheck"), ("clorb", "ratio"),
+                                          ("orb", "crosscheck"), ("sift", "ratio")])
+def test_each_method_tracks_a_rendered_sequence(seq, method, match):
+    tr = make_tracker(method, GroundConfig(), match=match)
+    out = [tr.update(f, g.t_s) for f, g in seq]
+    assert not out[0].valid and not out[0].fault and math.isnan(out[0].speed_mps)
+    errs = [abs(s.raw_speed_mps - g.speed_mps) for s, (_, g) in zip(out[1:], seq[1:]) if s.valid]
+    assert len(errs) >= 9
+    tol = 0.05 if method == "default" else 0.15
+    assert np.median(errs) < tol
+    valid = [s for s in out if s.valid]
+    assert all(60 < s.heading_deg < 120 for s in valid)  # ground moves down the image
+    assert tr.stats.frames == 12 and tr.stats.valid == len(valid)
+
+
+def test_surf_is_unsupported_without_contrib():
+    if hasattr(cv2, "xfeatures2d"):
+        pytest.skip("this OpenCV build has xfeatures2d; SURF may be available")
+    with pytest.raises(UnsupportedError, match="surf.*xfeatures2d"):
+        make_tracker("surf", GroundConfig())
+
+
+def test_unknown_method_and_matcher_are_named():
+    with pytest.raises(InputError, match="method: expected one of .*got 'fast'"):
+        make_tracker("fast", GroundConfig())
+    with pytest.raises(InputError, match="match: expected"):
+        make_tracker("clorb", GroundConfig(), match="knn")
+
+
+@pytest.mark.parametrize("method", ["default", "clorb", "phase"])
+def test_bad_input_gives_invalid_samples_without_crashing(seq, method):
+    tr = make_tracker(method, GroundConfig())
+    f0, f1 = seq[0][0], seq[1][0]
+    assert not tr.update(f0, 0.0).valid
+    s = tr.update(f1.astype(np.float32), 0.04)
+    assert s.fault and not s.valid and math.isnan(s.speed_mps)
+    s = tr.update(f1[:, :, :2].copy(), 0.08)
+    assert s.fault
+    s = tr.update(cv2.resize(f1, (320, 240)), 0.12)  # size changed mid-stream
+    assert s.fault
+    black = np.zeros_like(f1)
+    tr.update(f0, 0.16)
+    s = tr.update(black, 0.20)
+    assert not s.valid and not s.fault  # no estimate, but not a tracker fault
+    assert tr.stats.faults == 3 and tr.stats.no_estimate >= 2
+    tr.reset()
+    assert tr.stats.frames == 0
+
+
+def test_default_gate_rejects_frames_that_do_not_match():
+    a = GroundScene("gravel", 1, texture_px=1024)
+    b = GroundScene("pasture", 2, texture_px=1024)
+    tr = make_tracker("default", GroundConfig())
+    out = []
+    for i in range(8):
+        sc = a if i % 2 == 0 else b
+        out.append(tr.update(sc.frame(0.04 * i, 0.0, 0.0), i / 25.0))
+    assert not any(s.valid for s in out), "unrelated frames must be invalid, never guessed"
+
+
+def test_crop_height_scales_the_speed(seq):
+    base = make_tracker("default", GroundConfig())
+    crop = make_tracker("default", GroundConfig(crop_height_cm=20.0))
+    for f, g in seq[:4]:
+        s0 = base.update(f, g.t_s)
+        s1 = crop.update(f, g.t_s)
+    factor = (100.0 - 20.0 ** 1.0918) / 100.0
+    assert s1.raw_speed_mps == pytest.approx(s0.raw_speed_mps * factor, rel=1e-9)
+
+
+def test_speed_sample_is_frozen():
+    s = SpeedSample(0.0, 1.0, 1.0, 90.0, 10, True)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        s.speed_mps = 2.0  # type: ignore[misc]
