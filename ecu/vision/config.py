@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from ecu.configlib import Section, bounded, choice, section, text
+from ecu.configlib import Section, bounded, choice, flag, section, text
 
 
 @dataclass(frozen=True)
@@ -15,7 +15,9 @@ class PlantConfig(Section):
     hue_min_deg: float = bounded(45.0, 0.0, 360.0, "deg")
     hue_max_deg: float = bounded(105.0, 0.0, 360.0, "deg")
     sat_lo_pct: float = bounded(33.0, 0.0, 100.0, "%")
-    sat_hi_pct: float = bounded(99.0, 0.0, 100.0, "%")
+    sat_hi_pct: float = bounded(100.0, 0.0, 100.0, "%", "thesis/issue value 99; 100 by default "
+                                "because with plants under 1 % of the frame (corn 0-5 cm) the "
+                                "99th percentile lies inside the plant pixels and removes them")
     val_lo_pct: float = bounded(15.0, 0.0, 100.0, "%")
     val_hi_pct: float = bounded(95.0, 0.0, 100.0, "%")
     opening_kernel_px: int = bounded(3, 1, 15, "px", "elliptical opening kernel size (1 = off)")
@@ -50,14 +52,33 @@ class RowConfig(Section):
     peak_percentile: float = bounded(95.0, 0.0, 100.0, "%")
     agree_px: float = bounded(30.0, 0.0, 4096.0, "px",
                               "offsets closer than this are averaged; else the stronger camera wins")
-    min_plant_px: int = bounded(20, 1, 1_000_000, "px", "fewer mask pixels than this = no row")
-    centroid: str = choice("band", ("thesis", "peak", "band"),
+    min_plant_px: int = bounded(60, 1, 1_000_000, "px", "fewer mask pixels than this = no row "
+                                "(60 px = 2.4 cm^2 at 0.2 cm/px: about one corn leaf at 0-5 cm)")
+    centroid: str = choice("occupancy", ("thesis", "peak", "band", "occupancy"),
                            "thesis: centroid of all indices >= the percentile; peak: only those "
-                           "within peak_band_px of the strongest smoothed column")
+                           "within peak_band_px of the strongest smoothed column; band: "
+                           "contiguous band above band_frac of the peak; occupancy: peak of the "
+                           "segment-occupancy profile, then the median of per-segment centroids")
     peak_band_px: int = bounded(40, 1, 4096, "px", "band width around the peak ('peak' method)")
-    band_frac: float = bounded(0.5, 0.0, 1.0, "", "band method: keep the contiguous band where "
+    band_frac: float = bounded(0.25, 0.0, 1.0, "", "band method: keep the contiguous band where "
                                "the smoothed sums are >= this fraction of their peak")
     smooth_px: int = bounded(9, 1, 255, "px", "box smoothing of the sums to find the peak")
+    segments: int = bounded(16, 1, 256, "", "occupancy: travel-axis segments of the window")
+    occ_dilate_px: int = bounded(9, 1, 255, "px", "occupancy: a segment counts for a lateral "
+                                 "index when it has plant pixels within +-occ_dilate_px/2")
+    line_band_px: int = bounded(40, 1, 4096, "px", "occupancy: band around the occupancy peak "
+                                "in which the per-segment centroids are taken")
+    line_min_px: int = bounded(3, 1, 100000, "px", "occupancy: a segment needs this many plant "
+                               "pixels in the band to give a centroid")
+    line_estimator: str = choice("band", ("median", "wmedian", "mean", "band"), "occupancy: "
+                                 "median / count-weighted median of per-segment centroids, mean "
+                                 "of the band, or the band method around the occupancy peak")
+    joint_peak: bool = flag(True, "occupancy: locate the row on the sum of both cameras' "
+                            "occupancy profiles (the row recurs in both, weeds do not)")
+    fusion_strength: str = choice("occupancy", ("column_sum", "occupancy"),
+                                  "disagreeing cameras: the winner has the larger column_sum "
+                                  "(thesis: plant pixels in the column at the centroid) or the "
+                                  "larger occupancy (segments with plants at the centroid)")
     full_coverage: float = bounded(0.5, 0.01, 1.0, "", "plant fraction of the travel length at "
                                    "the row that counts as confidence 1")
     left: RowCameraConfig = section(RowCameraConfig)

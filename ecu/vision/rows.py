@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import enum
 import logging
+import math
 from dataclasses import dataclass
 
 import cv2
@@ -63,7 +64,8 @@ class RowEstimate:
     ``centroid_px``: lateral pixel index of the row (None when no row); ``offset_px`` =
     centroid - lateral size / 2; ``offset_cm`` = offset_px * cm_per_px + mount_offset_cm;
     ``peak_sum``: plant pixels in the column at the centroid; ``plant_px``: mask pixels;
-    ``confidence`` 0..1 (see module doc).
+    ``confidence`` 0..1 (see module doc); ``occupancy``: travel segments with plant pixels
+    within ``occ_dilate_px / 2`` of the centroid (0 when not computed).
     """
 
     valid: bool
@@ -74,6 +76,7 @@ class RowEstimate:
     plant_px: int
     confidence: float
     cm_per_px: float
+    occupancy: int = 0
 
     @staticmethod
     def none(cm_per_px: float, plant_px: int = 0) -> "RowEstimate":
@@ -168,11 +171,13 @@ def row_centroid(sums: np.ndarray, cfg: RowConfig | None = None) -> float | None
     return float(np.dot(w, np.arange(sums.size, dtype=np.float64)) / ws)
 
 
-def _band_centroid(sums: np.ndarray, cfg: RowConfig) -> float | None:
+def _band_centroid(sums: np.ndarray, cfg: RowConfig, peak: int | None = None) -> float | None:
     """Centroid of ``sums - median(sums)`` over the contiguous band around the strongest
-    smoothed column where the smoothed sums stay >= ``band_frac`` of their peak."""
+    smoothed column (or ``peak``) where the smoothed sums stay >= ``band_frac`` of the value
+    there."""
     sm = _box(sums, cfg.smooth_px)
-    peak = int(np.argmax(sm))
+    if peak is None:
+        peak = int(np.argmax(sm))
     thr = cfg.band_frac * sm[peak]
     above = sm >= thr
     lo = peak
@@ -187,6 +192,98 @@ def _band_centroid(sums: np.ndarray, cfg: RowConfig) -> float | None:
     if ws <= 0:
         return None
     return float(lo + np.dot(w, np.arange(w.size, dtype=np.float64)) / ws)
+
+
+def segment_counts(mask: np.ndarray, segments: int = 16, travel_axis: str = "x") -> np.ndarray:
+    """Plant pixels per (lateral index, travel segment): ``int32`` array (lateral, segments).
+
+    The travel length is cut into ``segments`` equal pieces of ``travel // segments`` px (the
+    remainder at the far end is dropped); element ``[i, k]`` counts the plant pixels of lateral
+    index ``i`` in piece ``k``.  Summing over the segments gives :func:`lateral_sums` (up to the
+    dropped remainder).
+    """
+    if mask.ndim != 2 or mask.size == 0:
+        raise InputError(f"mask.shape: expected a non-empty (H, W) mask, got {tuple(mask.shape)}")
+    if mask.dtype == np.bool_:
+        m, scale = mask.view(np.uint8), 1
+    elif mask.dtype == np.uint8:
+        m, scale = mask, 255
+    else:
+        raise InputError(f"mask.dtype: expected uint8 (0/255) or bool, got {mask.dtype}")
+    if travel_axis == "y":
+        m = m.T
+    elif travel_axis != "x":
+        raise InputError(f"rows.travel_axis: expected one of x, y, got {travel_axis!r}")
+    lat, trav = m.shape
+    k = max(1, min(int(segments), trav))
+    seg = trav // k
+    m = np.ascontiguousarray(m[:, :seg * k]).reshape(lat * k, seg)
+    c = cv2.reduce(m, 1, cv2.REDUCE_SUM, dtype=cv2.CV_32S).reshape(lat, k)
+    if scale != 1:
+        c //= scale
+    return c
+
+
+def occupancy_profile(counts: np.ndarray, dilate_px: int = 9) -> np.ndarray:
+    """Per lateral index, the number of travel segments with a plant pixel within
+    ``+-dilate_px // 2`` lateral pixels (``int32``, 0..segments).
+
+    Crop plants recur along the whole window at the row line; a weed, however large, fills only
+    the few segments it spans, so it cannot outvote a row that recurs along the window.
+    """
+    occ = (counts > 0).astype(np.uint8)
+    if dilate_px > 1:
+        occ = cv2.dilate(occ, np.ones((int(dilate_px), 1), np.uint8))
+    return occ.sum(axis=1, dtype=np.int32)
+
+
+def occupancy_line(counts: np.ndarray, cfg: RowConfig | None = None,
+                   prior: np.ndarray | None = None) -> tuple[float, int] | None:
+    """(lateral centroid px, occupancy at it) of the row from segment counts, or None.
+
+    1. The peak of the occupancy profile (ties broken by the smoothed plant sums).
+    2. Per segment, the plant-pixel centroid inside ``line_band_px`` around the peak (segments
+       with fewer than ``line_min_px`` pixels there are skipped).
+    3. The row line is the median of those per-segment centroids: a stem-line estimate that a
+       long leaf pointing sideways in one plant, or a weed touching the band in one segment,
+       moves by at most one rank.  Steps 2-3 are repeated once around the first estimate.
+    """
+    cfg = cfg or RowConfig()
+    lat = counts.shape[0]
+    occ = occupancy_profile(counts, cfg.occ_dilate_px)
+    if int(occ.max()) <= 0:
+        return None
+    sums = counts.sum(axis=1, dtype=np.int64)
+    sm = _box(sums, cfg.smooth_px)
+    score = _box(occ, cfg.smooth_px) + 0.5 * sm / max(float(sm.max()), 1.0)
+    if prior is not None:
+        score = score + prior
+    centre = float(np.argmax(score))
+    idx = np.arange(lat, dtype=np.float64)
+    half = cfg.line_band_px / 2.0
+    if cfg.line_estimator == "band":
+        c = _band_centroid(sums, cfg, int(centre))
+        i = min(lat - 1, max(0, int(round(c if c is not None else centre))))
+        return (centre if c is None else c), int(occ[i])
+    for _ in range(2):
+        lo = max(0, int(math.floor(centre - half)))
+        hi = min(lat, int(math.ceil(centre + half)) + 1)
+        c = counts[lo:hi].astype(np.float64)
+        n = c.sum(axis=0)
+        ok = n >= cfg.line_min_px
+        if not np.any(ok):
+            break
+        cents = (idx[lo:hi] @ c[:, ok]) / n[ok]
+        if cfg.line_estimator == "median":
+            centre = float(np.median(cents))
+        elif cfg.line_estimator == "wmedian":
+            o = np.argsort(cents)
+            cw = np.cumsum(n[ok][o])
+            centre = float(cents[o][np.searchsorted(cw, cw[-1] / 2.0)])
+        else:  # mean of the band
+            centre = float(idx[lo:hi] @ c.sum(axis=1) / max(c.sum(), 1.0))
+    i = min(lat - 1, max(0, int(round(centre))))
+    return centre, int(occ[i])
 
 
 def offset_cm(centroid_px: float, lateral_size_px: int, cam: RowCameraConfig) -> float:
@@ -207,21 +304,39 @@ def camera_confidence(sums: np.ndarray, centroid_px: float, travel_len_px: int,
     return peak, float(coverage * contrast)
 
 
-def estimate_camera(mask: np.ndarray, cam: RowCameraConfig, cfg: RowConfig | None = None) -> RowEstimate:
-    """Row estimate of one camera from its 0/255 plant mask."""
+def estimate_camera(mask: np.ndarray, cam: RowCameraConfig, cfg: RowConfig | None = None,
+                    counts: np.ndarray | None = None, prior: np.ndarray | None = None) -> RowEstimate:
+    """Row estimate of one camera from its 0/255 plant mask.
+
+    Occupancy method only: ``counts`` are this mask's :func:`segment_counts` if already
+    computed; ``prior`` is added to the occupancy score that locates the row (the fused
+    detector passes the other camera's occupancy profile, moved into this camera's frame).
+    """
     cfg = cfg or RowConfig()
     sums = lateral_sums(mask, cfg.travel_axis)
     plant_px = int(sums.sum())
     if plant_px < cfg.min_plant_px:
         return RowEstimate.none(cam.cm_per_px, plant_px)
-    c = row_centroid(sums, cfg)
+    occ = 0
+    if cfg.centroid == "occupancy":
+        if counts is None:
+            counts = segment_counts(mask, cfg.segments, cfg.travel_axis)
+        line = occupancy_line(counts, cfg, prior)
+        c = None if line is None else line[0]
+        if line is not None:
+            occ = line[1]
+    else:
+        c = row_centroid(sums, cfg)
     if c is None:
         return RowEstimate.none(cam.cm_per_px, plant_px)
+    if counts is None and cfg.fusion_strength == "occupancy":
+        counts = segment_counts(mask, cfg.segments, cfg.travel_axis)
+        occ = int(occupancy_profile(counts, cfg.occ_dilate_px)[min(sums.size - 1, max(0, int(round(c))))])
     travel_len = mask.shape[1] if cfg.travel_axis == "x" else mask.shape[0]
     peak, conf = camera_confidence(sums, c, travel_len, cfg)
     off_px = c - sums.size / 2.0
     return RowEstimate(True, offset_cm(c, sums.size, cam), off_px, c, peak, plant_px, conf,
-                       cam.cm_per_px)
+                       cam.cm_per_px, occ)
 
 
 def fuse(left: RowEstimate | None, right: RowEstimate | None, cfg: RowConfig | None = None) -> FusedRow:
@@ -239,7 +354,11 @@ def fuse(left: RowEstimate | None, right: RowEstimate | None, cfg: RowConfig | N
             agree = 1.0 - 0.5 * d_px / cfg.agree_px if cfg.agree_px > 0 else 1.0
             conf = (1.0 - (1.0 - left.confidence) * (1.0 - right.confidence)) * agree
             return FusedRow((lo + ro) / 2.0, lo, ro, FusionCase.MEAN, conf, True, left, right)
-        if left.peak_sum >= right.peak_sum:
+        if cfg.fusion_strength == "occupancy" and left.occupancy != right.occupancy:
+            left_wins = left.occupancy > right.occupancy
+        else:
+            left_wins = left.peak_sum >= right.peak_sum
+        if left_wins:
             return FusedRow(lo, lo, ro, FusionCase.LEFT, 0.5 * left.confidence, True, left, right)
         return FusedRow(ro, lo, ro, FusionCase.RIGHT, 0.5 * right.confidence, True, left, right)
     if lv:
@@ -275,6 +394,36 @@ class RowDetector:
 
     def estimate(self, left_frame: np.ndarray | None, right_frame: np.ndarray | None) -> FusedRow:
         """Fused row offset of a left/right frame pair."""
-        left = self.estimate_one(left_frame, self.rows.left)
-        right = self.estimate_one(right_frame, self.rows.right)
-        return fuse(left, right, self.rows)
+        cfg = self.rows
+        if (cfg.centroid != "occupancy" or not cfg.joint_peak or left_frame is None
+                or right_frame is None):
+            left = self.estimate_one(left_frame, cfg.left)
+            right = self.estimate_one(right_frame, cfg.right)
+            return fuse(left, right, cfg)
+        ml, mr = plant_mask(left_frame, self.plants), plant_mask(right_frame, self.plants)
+        cl = segment_counts(ml, cfg.segments, cfg.travel_axis)
+        cr = segment_counts(mr, cfg.segments, cfg.travel_axis)
+        pl, pr = None, None
+        if cl.shape[0] == cr.shape[0] and cfg.left.cm_per_px == cfg.right.cm_per_px:
+            # the other camera's occupancy, moved into this camera's pixel frame through the
+            # mount offsets: one row offset shows at centroid = lat/2 + (off - mount) / cm_per_px,
+            # so right index j sees what left index j + shift sees
+            shift = int(round((cfg.right.mount_offset_cm - cfg.left.mount_offset_cm)
+                              / cfg.left.cm_per_px))
+            ol = _box(occupancy_profile(cl, cfg.occ_dilate_px), cfg.smooth_px)
+            orr = _box(occupancy_profile(cr, cfg.occ_dilate_px), cfg.smooth_px)
+            pl, pr = _shifted(orr, -shift), _shifted(ol, shift)
+        left = estimate_camera(ml, cfg.left, cfg, counts=cl, prior=pl)
+        right = estimate_camera(mr, cfg.right, cfg, counts=cr, prior=pr)
+        return fuse(left, right, cfg)
+
+
+def _shifted(profile: np.ndarray, shift: int) -> np.ndarray:
+    """``out[i] = profile[i + shift]`` (zero outside)."""
+    out = np.zeros_like(profile)
+    n = profile.size
+    if shift >= 0:
+        out[:max(0, n - shift)] = profile[shift:]
+    else:
+        out[-shift:] = profile[:n + shift]
+    return out

@@ -54,7 +54,7 @@ def test_to_hsv_colour_order():
 def test_hsv_bounds_are_frame_percentiles():
     rng = np.random.default_rng(1)
     hsv = rng.integers(0, 256, (60, 80, 3), dtype=np.uint8)
-    cfg = PlantConfig()
+    cfg = PlantConfig(sat_hi_pct=99.0)  # the thesis / issue value
     lo, hi = P.hsv_bounds(hsv, cfg)
     assert lo[0] == 23 and hi[0] == 52
     assert lo[1] == np.ceil(np.percentile(hsv[..., 1], 33))
@@ -117,3 +117,15 @@ def test_plant_mask_wrong_order_misses_leaf():
 def test_plant_mask_bad_input(frame, match):
     with pytest.raises(InputError, match=match):
         P.plant_mask(frame)
+
+
+def test_default_sat_upper_bound_keeps_sparse_plants():
+    """With plants under 1 % of the frame the thesis 99th saturation percentile lies inside the
+    plant pixels and drops them; the default (100) keeps them."""
+    rng = np.random.default_rng(2)
+    img = np.clip(rng.normal((88, 117, 148), 6, (240, 320, 3)), 0, 255).astype(np.uint8)
+    img[100:106, 50:60] = (55, 150, 105)  # 60 px of leaf = 0.08 % of the frame
+    thesis = P.plant_mask(img, PlantConfig(sat_hi_pct=99.0))
+    default = P.plant_mask(img, PlantConfig())
+    assert int(np.count_nonzero(thesis[100:106, 50:60])) == 0
+    assert int(np.count_nonzero(default[100:106, 50:60])) >= 40

@@ -122,7 +122,7 @@ def test_fusion_boundary_30px():
 
 
 def test_fusion_disagree_takes_stronger_camera():
-    cfg = RowConfig()
+    cfg = RowConfig(fusion_strength="column_sum")  # the thesis rule
     f = R.fuse(_est(-8.0, 80), _est(4.0, 20), cfg)
     assert f.case is R.FusionCase.LEFT and f.offset_cm == -8.0
     f = R.fuse(_est(-8.0, 20), _est(4.0, 80), cfg)
@@ -155,10 +155,65 @@ def test_detector_mount_offsets_are_per_camera():
 
     field = RowField("soy", "10-15", "low", seed=5, length_m=1.0)
     frame, truth = field.frame(4.0, 0.3)
-    rows = RowConfig()
+    rows = RowConfig(joint_peak=False)  # each camera on its own: same frame, same centroid
     rows = dataclasses.replace(rows, right=dataclasses.replace(rows.right, mount_offset_cm=2.0))
     f = R.RowDetector(PlantConfig(), rows).estimate(frame, frame)
     assert f.right_offset_cm - f.left_offset_cm == pytest.approx(2.0)
     assert f.case is R.FusionCase.MEAN
     assert f.offset_cm == pytest.approx(f.left_offset_cm + 1.0)
     assert abs(f.left_offset_cm - truth) < 1.5
+
+
+def test_fusion_occupancy_strength_and_fallback():
+    cfg = RowConfig()  # default: occupancy decides, the column sum breaks ties
+    a = dataclasses.replace(_est(-8.0, 80), occupancy=5)
+    b = dataclasses.replace(_est(4.0, 20), occupancy=12)
+    f = R.fuse(a, b, cfg)
+    assert f.case is R.FusionCase.RIGHT and f.offset_cm == 4.0
+    assert R.fuse(a, b, RowConfig(fusion_strength="column_sum")).case is R.FusionCase.LEFT
+    b = dataclasses.replace(b, occupancy=5)
+    assert R.fuse(a, b, cfg).case is R.FusionCase.LEFT
+
+
+def test_segment_counts_and_occupancy_profile():
+    m = np.zeros((240, 320), np.uint8)
+    for k in range(16):
+        m[100:104, 20 * k + 8:20 * k + 11] = 255   # small row plants recurring in every segment
+    m[180:200, 0:60] = 255               # one big weed blob in 3 of 16 segments
+    c = R.segment_counts(m, 16)
+    assert c.shape == (240, 16) and c.sum(axis=1).tolist() == R.lateral_sums(m).tolist()
+    assert c[101].tolist() == [3] * 16 and c[190, :3].tolist() == [20, 20, 20]
+    occ = R.occupancy_profile(c, 1)
+    assert occ[101] == 16 and occ[190] == 3 and occ[50] == 0
+    assert R.lateral_sums(m)[190] > R.lateral_sums(m)[101]   # raw sums: the weed is stronger
+    est = R.estimate_camera(m, RowCameraConfig(), RowConfig())
+    assert est.centroid_px == pytest.approx(101.5, abs=0.6) and est.occupancy == 16
+    thesis = R.estimate_camera(m, RowCameraConfig(), RowConfig(centroid="thesis"))
+    assert thesis.centroid_px > 150                           # pulled to the weed blob
+    cy = R.segment_counts(np.ascontiguousarray(m.T), 16, "y")
+    assert np.array_equal(cy, c)
+
+
+def test_occupancy_line_robust_to_sideways_leaf():
+    m = np.zeros((240, 320), np.uint8)
+    m[118:123, :] = 255                  # stem line at 120
+    m[123:150, 60:75] = 255              # one long leaf pointing to one side
+    est = R.estimate_camera(m, RowCameraConfig(), RowConfig())
+    assert abs(est.centroid_px - 120.0) < 1.5
+
+
+def test_joint_peak_uses_other_camera_and_mount_offsets():
+    from ecu.sim.rowscene import RowField
+
+    fl = RowField("corn", "0-5", "high", seed=11, length_m=1.5, meander_phase=0.0)
+    fr = RowField("corn", "0-5", "high", seed=12, length_m=1.5, meander_phase=0.0)
+    rows = RowConfig()
+    rows = dataclasses.replace(rows, right=dataclasses.replace(rows.right, mount_offset_cm=2.0))
+    det = R.RowDetector(PlantConfig(), rows)
+    for along in (0.1, 0.6, 1.1):
+        left, truth = fl.frame(4.0, along, 1.0)
+        right, truth_r = fr.frame(6.0, along, 1.0)    # mounted 2 cm further: sees the row 2 cm lower
+        assert truth_r == pytest.approx(truth - 2.0, abs=1e-6)
+        f = det.estimate(left, right)
+        assert f.valid and abs(f.offset_cm - truth) < 1.5
+        assert abs(f.right_offset_cm - truth) < 2.0 and abs(f.left_offset_cm - truth) < 2.0
