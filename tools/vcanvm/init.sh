@@ -20,6 +20,9 @@ mount -t sysfs sys /sys
 mount -t devtmpfs dev /dev
 
 say() { echo "vcan-vm-init: $*" >/dev/console; }
+timing=""
+stamp() { timing="$timing $1=$(cut -d' ' -f1 /proc/uptime)"; }  # guest uptime per stage, for -v
+stamp init
 die() { say "FATAL: $*"; sync; reboot -f; sleep 10; }
 
 # virtio_mmio takes its devices from the kernel command line; modprobe would
@@ -39,6 +42,7 @@ while read -r mod; do
     esac || say "insmod $mod failed"
 done </lib/modules/load.list
 
+stamp modules
 P9OPTS=trans=virtio,version=9p2000.L,msize=512000
 
 # The first 9p mount sometimes fails with "no channels available" while the
@@ -76,11 +80,14 @@ if [ -f /ctl/mounts ]; then
     done </ctl/mounts
 fi
 
+stamp mounts
 hostname vcan-vm
 ip link set lo up
 ip link add dev vcan0 type vcan || die "cannot create vcan0"
 ip link set up vcan0 || die "cannot bring up vcan0"
 
+stamp vcan0
+echo "guest uptime (s):$timing" >/ctl/timing
 : >/ctl/started
 chroot /newroot /bin/sh /run/vcan-vm/run.sh
 rc=$?
