@@ -1,0 +1,69 @@
+"""`ecu speed` on an image-sequence video, `ecu evaluate speed` quick mode, `ecu bench speed`."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+
+import cv2
+import pytest
+
+from ecu.cli import main
+from ecu.commands.speed import COLUMNS
+from ecu.sim.groundscene import Profile, ground_sequence
+
+
+@pytest.fixture(scope="module")
+def video(tmp_path_factory):
+    d = tmp_path_factory.mktemp("vid")
+    truth = []
+    for f, g in ground_sequence("pasture", Profile(2.0, 6.0, 0.25), 25.0, 4, n_frames=10,
+                                texture_px=1024):
+        cv2.imwrite(str(d / f"img_{g.frame:03d}.png"), f)
+        truth.append(g)
+    return str(d / "img_%03d.png"), truth
+
+
+@pytest.mark.parametrize("method", ["default", "clorb"])
+def test_speed_csv(video, tmp_path, method, capsys):
+    pattern, truth = video
+    out = tmp_path / "s.csv"
+    assert main(["speed", pattern, "--fps", "25", "--mm-per-px", "1.0", "--csv", str(out),
+                 "--method", method, "--match", "ratio"]) == 0
+    rows = list(csv.DictReader(out.open()))
+    assert tuple(rows[0].keys()) == COLUMNS
+    assert len(rows) == 10
+    assert rows[0]["valid"] == "0" and rows[0]["speed_mps"] == "nan"
+    good = [(r, g) for r, g in zip(rows[1:], truth[1:]) if r["valid"] == "1"]
+    assert len(good) >= 8
+    tol = 0.05 if method == "default" else 0.2
+    errs = sorted(abs(float(r["raw_speed_mps"]) - g.speed_mps) for r, g in good)
+    assert errs[len(errs) // 2] < tol
+    assert "10 frames" in capsys.readouterr().out
+
+
+def test_speed_errors_exit_2(tmp_path, capsys):
+    assert main(["speed", str(tmp_path / "none_%03d.png"), "--csv", str(tmp_path / "o.csv")]) == 2
+    assert "none_%03d.png: cannot open video" in capsys.readouterr().err
+    assert main(["speed", "x.avi", "--csv", str(tmp_path / "o.csv"), "--fps", "0"]) == 2
+    assert "fps: expected 1..1000" in capsys.readouterr().err
+
+
+def test_evaluate_quick_json(capsys, monkeypatch):
+    import ecu.commands.evaluate as ev
+
+    calls = {}
+    real = ev.evaluate_speed
+
+    def small(methods, frames, seed, fps):
+        calls["methods"] = methods
+        return real(["default", "phase"], frames=8, seed=seed, fps=fps,
+                    surfaces=("gravel",), texture_px=1024)
+
+    monkeypatch.setattr(ev, "evaluate_speed", small)
+    assert main(["evaluate", "speed", "--quick", "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert "sift" not in calls["methods"] and "clorb" in calls["methods"]
+    r = res["results"]["default"]
+    assert r["frames"] > 0 and math.isfinite(r["total"]["p95_mps"]) and r["fps"] > 0
