@@ -33,7 +33,7 @@ from ecu.errors import InputError
 log = logging.getLogger(__name__)
 
 __all__ = ["CROPS", "STAGES", "WEEDS", "LIGHTS", "SceneParams", "RowField", "render_row_scene",
-           "row_test_set", "stage_name", "Light"]
+           "row_test_set", "row_pair_test_set", "stage_name", "Light"]
 
 CROPS = ("soy", "corn")
 STAGES = ("0-5", "5-10", "10-15", ">15")
@@ -440,13 +440,15 @@ def _pt(p: tuple[float, float]) -> tuple[int, int]:
 _FIELD_CACHE: dict[tuple, RowField] = {}
 
 
-def _field(crop: str, stage: str, weeds: str, seed: int, length_m: float = 3.0) -> RowField:
-    key = (crop, stage, weeds, seed, length_m)
+def _field(crop: str, stage: str, weeds: str, seed: int, length_m: float = 3.0,
+           meander_phase: float | None = None) -> RowField:
+    key = (crop, stage, weeds, seed, length_m, meander_phase)
     f = _FIELD_CACHE.get(key)
     if f is None:
         if len(_FIELD_CACHE) > 64:
             _FIELD_CACHE.clear()
-        f = _FIELD_CACHE[key] = RowField(crop, stage, weeds, seed=seed, length_m=length_m)
+        f = _FIELD_CACHE[key] = RowField(crop, stage, weeds, seed=seed, length_m=length_m,
+                                         meander_phase=meander_phase)
     return f
 
 
@@ -488,3 +490,33 @@ def row_test_set(frames_per_condition: int = 4, seed: int = 0, crops: tuple[str,
                         img, truth = f.frame(p.camera_lateral_cm, p.along_m, p.speed_mps, lt,
                                              rng=rng, exposure_s=p.exposure_s)
                         yield p, img, truth
+
+
+def row_pair_test_set(frames_per_condition: int = 1, seed: int = 0, crops: tuple[str, ...] = CROPS,
+                      stages: tuple[str, ...] = STAGES,
+                      weeds: tuple[str, ...] = ("low", "medium", "high"),
+                      lights: tuple[str, ...] = LIGHTS, max_lateral_cm: float = 12.0,
+                      ) -> Iterator[tuple[SceneParams, np.ndarray, np.ndarray, float]]:
+    """Two-camera scenes: yields (params, left frame, right frame, true offset cm).
+
+    The left and right cameras look at two different rows (two fields of the same crop, stage
+    and weeds with their own seeds, so plants, gaps and weeds differ) from the same implement
+    pose; the rows are parallel (shared meander phase), so both frames show the same true
+    offset (returned: their mean, equal to within rounding).
+    """
+    rng = np.random.default_rng(seed)
+    for crop in crops:
+        for st in stages:
+            for wd in weeds:
+                s1, s2 = int(rng.integers(1 << 30)), int(rng.integers(1 << 30))
+                ph = float(rng.uniform(0.0, 2.0 * math.pi))
+                fl, fr = _field(crop, st, wd, s1, meander_phase=ph), _field(crop, st, wd, s2, meander_phase=ph)
+                for lt in lights:
+                    for _ in range(frames_per_condition):
+                        p = SceneParams(crop, st, wd, lt, float(rng.uniform(-max_lateral_cm, max_lateral_cm)),
+                                        float(rng.uniform(0, fl.length_m)), float(rng.uniform(0.5, 3.5)))
+                        li, tl = fl.frame(p.camera_lateral_cm, p.along_m, p.speed_mps, lt,
+                                          rng=rng, exposure_s=p.exposure_s)
+                        ri, tr = fr.frame(p.camera_lateral_cm, p.along_m, p.speed_mps, lt,
+                                          rng=rng, exposure_s=p.exposure_s)
+                        yield p, li, ri, (tl + tr) / 2.0

@@ -1,46 +1,62 @@
 """Row offset accuracy on rendered scenes across all crop stages, weed densities and lights.
 
-Target of issue 2: 95th percentile |offset error| <= 1.0 cm.  Measured on seed 7 (band
-method): see the xfail reason; the median and the easy conditions are asserted hard.
+Target of issue 2: 95th percentile |offset error| <= 1.0 cm of the fused two-camera estimate.
+Fixed seed 7, one frame pair per condition (2 crops x 4 stages x 3 weed densities x 6 lights =
+144 pairs).
 """
 
 import numpy as np
 import pytest
 
-from ecu.sim.rowscene import LIGHTS, STAGES, row_test_set
+from ecu.sim.rowscene import LIGHTS, STAGES, row_pair_test_set
 from ecu.vision.config import PlantConfig, RowConfig
 from ecu.vision.rows import RowDetector
 
 
-@pytest.fixture(scope="module")
-def errors():
-    det = RowDetector(PlantConfig(), RowConfig())
+def _errors(rows: RowConfig, plants: PlantConfig | None = None):
+    det = RowDetector(plants or PlantConfig(), rows)
     out = []
-    for p, img, truth in row_test_set(1, seed=7):
-        e = det.estimate_one(img, det.rows.left)
-        out.append((p, abs(e.offset_cm - truth) if e.valid else np.inf))
+    for p, left, right, truth in row_pair_test_set(1, seed=7):
+        f = det.estimate(left, right)
+        out.append((p, abs(f.offset_cm - truth) if f.valid else np.inf))
     return out
 
 
+@pytest.fixture(scope="module")
+def errors():
+    return _errors(RowConfig())
+
+
+def _p95(errs):
+    e = np.array([v for _, v in errs])
+    return float(np.percentile(np.where(np.isfinite(e), e, 1e9), 95))
+
+
 def test_covers_all_conditions(errors):
+    assert len(errors) == 144
     assert {p.stage for p, _ in errors} == set(STAGES)
     assert {p.light for p, _ in errors} == set(LIGHTS)
     assert {p.weeds for p, _ in errors} == {"low", "medium", "high"}
 
 
-def test_median_error_below_1cm(errors):
-    e = np.array([v for _, v in errors])
-    assert np.median(e) <= 1.0
-    assert np.isfinite(e).mean() >= 0.97
+def test_every_pair_has_a_row(errors):
+    assert all(np.isfinite(v) for _, v in errors)
 
 
-def test_soy_later_stages_p95(errors):
-    e = [v for p, v in errors if p.crop == "soy" and p.stage in ("10-15", ">15")]
-    assert np.percentile(e, 95) <= 1.5
+def test_median_error(errors):
+    assert np.median([v for _, v in errors]) <= 0.5
 
 
-@pytest.mark.xfail(strict=True, reason="issue 2 target not reached yet: p95 |err| ~8 cm overall "
-                   "(gaps + weeds at early stages, corn leaf asymmetry); see report")
+def test_soy_p95(errors):
+    assert _p95([x for x in errors if x[0].crop == "soy"]) <= 1.2
+
+
+def test_p95_overall_measured_bound(errors):
+    """The reached level (seed 7: 1.84 cm, corn >15 cm 3.9 cm); guards against regressions."""
+    assert _p95(errors) <= 2.0
+
+
+@pytest.mark.xfail(strict=True, reason="issue 2 target not reached: fused p95 |err| 1.84 cm on "
+                   "seed 7, dominated by corn >15 cm (leaf asymmetry about the stem); see report")
 def test_p95_error_at_most_1cm(errors):
-    e = np.array([v for _, v in errors])
-    assert np.percentile(np.where(np.isfinite(e), e, 1e9), 95) <= 1.0
+    assert _p95(errors) <= 1.0
