@@ -3,6 +3,8 @@
 #   make flash PORT=/dev/ttyUSB0    flash an Arduino Uno (optiboot) with avrdude
 #   make host-test  portable logic on the host, gcc + ASan/UBSan, unit + golden tests
 #   make sim-test   the real ELF in simavr (UART, PD3 frequency/duty, watchdog timing)
+#   make cosim      build/cosim: the real ELF in simavr stepped by a parent process
+#                   (ecu/sim/simavr_port.py); run as: build/cosim build/rowsight-pwm.elf
 #   make clean
 # Toolchain: ../tools/install-avr-toolchain (Debian: gcc-avr avr-libc simavr libsimavr-dev libelf-dev)
 
@@ -34,7 +36,7 @@ GOLDEN   := protocol-golden.txt
 SIMAVR_CFLAGS := $(shell pkg-config --cflags simavr 2>/dev/null)
 SIMAVR_LIBS   := $(shell pkg-config --libs simavr 2>/dev/null) -lelf
 
-.PHONY: all flash host-test sim-test clean size
+.PHONY: all flash host-test sim-test cosim clean size
 
 all: $(ELF) $(HEX) size
 
@@ -67,6 +69,12 @@ $(BUILD)/sim_harness: sim/sim_harness.c | $(BUILD)
 
 sim-test: $(ELF) $(BUILD)/sim_harness
 	$(BUILD)/sim_harness $(ELF) $(GOLDEN)
+
+$(BUILD)/cosim: sim/cosim.c | $(BUILD)
+	@pkg-config --exists simavr || { echo "simavr pkg-config missing: run tools/install-avr-toolchain" >&2; exit 3; }
+	$(HOST_CC) -std=gnu11 -O2 -g -Wall -Wextra -Werror $(SIMAVR_CFLAGS) -o $@ $< $(SIMAVR_LIBS)
+
+cosim: $(ELF) $(BUILD)/cosim
 
 clean:
 	rm -rf $(BUILD)
