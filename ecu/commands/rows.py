@@ -109,7 +109,7 @@ def demo(args: argparse.Namespace) -> int:
     """Synthetic accuracy table: 95th percentile |offset error| (cm) per condition."""
     import cv2
 
-    from ecu.sim.rowscene import row_test_set
+    from ecu.sim.rowscene import row_pair_test_set
     from ecu.vision.rows import RowDetector
 
     cv2.setNumThreads(1)
@@ -119,15 +119,15 @@ def demo(args: argparse.Namespace) -> int:
     t_det = 0.0
     n = 0
     t0 = time.perf_counter()
-    for p, img, truth in row_test_set(max(1, args.frames), seed=args.seed):
+    for p, left, right, truth in row_pair_test_set(max(1, args.frames), seed=args.seed):
         t1 = time.perf_counter()
-        est = det.estimate_one(img, rows.left)
+        est = det.estimate(left, right)
         t_det += time.perf_counter() - t1
         n += 1
         e = abs(est.offset_cm - truth) if est is not None and est.valid else float("inf")
         for key in (f"crop {p.crop} {p.stage} cm", f"weeds {p.weeds}", f"light {p.light}", "all"):
             errs[key].append(e)
-    print(f"row detection on {n} synthetic frames (seed {args.seed}, method {rows.centroid}), "
+    print(f"fused two-camera row detection on {n} synthetic frame pairs (seed {args.seed}, method {rows.centroid}), "
           f"{time.perf_counter() - t0:.1f} s")
     print(f"{'condition':<24} {'frames':>6} {'p95 |err| cm':>13} {'median cm':>10} {'no row':>7}")
     for key in sorted(errs, key=lambda k: (k == "all", k)):
@@ -135,5 +135,5 @@ def demo(args: argparse.Namespace) -> int:
         fin = np.isfinite(v)
         print(f"{key:<24} {v.size:>6} {np.percentile(np.where(fin, v, 1e9), 95):>13.2f} "
               f"{np.median(v):>10.2f} {int((~fin).sum()):>7}")
-    print(f"detector: {1000.0 * t_det / max(n, 1):.3f} ms/frame (one camera, mask + offset)")
+    print(f"detector: {1000.0 * t_det / max(n, 1):.3f} ms/frame pair (two cameras, masks + fused offset)")
     return 0
