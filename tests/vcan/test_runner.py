@@ -136,7 +136,7 @@ def _children(pid: int) -> list[int]:
     return kids
 
 
-@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
 def test_signal_stops_the_vm(vm_only, sig):
     runner = subprocess.Popen([sys.executable, str(VCAN_VM), "--", "sh", "-c", "echo ready; sleep 120"],
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL)
