@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import logging
 import math
+import threading
 import time
 import uuid
 from dataclasses import dataclass, field
@@ -272,6 +273,13 @@ class Simulation:
                               clock=self.clock,
                               listeners=listeners, on_step=self._on_step,
                               rng=random.Random(s.seed))
+        self._barrier = None
+        if getattr(self, "_canopen_spy", None) is not None:
+            ecu_net = getattr(getattr(self.ecu.hitch, "network", None), "notifier", None)
+            emu_net = getattr(getattr(self.hitch_emu, "network", None), "notifier", None)
+            if ecu_net is not None and emu_net is not None:
+                self._barrier = CanopenBarrier(self._canopen_spy, ecu_net, emu_net,
+                                               self.ecu_cfg.hitch.canopen_node_id)
         self.tractor = None
         self._tractor_runner = None
         if not self.external_tractor:
@@ -339,6 +347,8 @@ class Simulation:
                 self._extra_runners.append(_Ticker(emu, self.clock))
             if hasattr(emu, "close"):
                 self._closers.append(emu.close)
+            self._canopen_spy = self._open()
+            self._buses.append(self._canopen_spy)
 
             def step_canopen(dt: float, ty: float, v: float) -> float:
                 pct = float(getattr(emu, "actual_pct", getattr(emu, "position_pct", 0.0)))
@@ -493,6 +503,8 @@ class Simulation:
                     self._rogue[1].pump()
                 for r in getattr(self, "_extra_runners", ()):
                     r.pump()
+                if self._barrier is not None:
+                    self._barrier.sync()
                 if progress is not None and t - last_prog >= 1.0:
                     last_prog = t
                     progress(t / s.duration_s)
@@ -605,6 +617,70 @@ def make_sim_tracker(cfg: EcuConfig) -> Any:
     except Exception as e:  # the tracker package is missing or does not fit this config
         log.warning("ecu.vision.tracking not usable (%s): using a phase-correlation stand-in", e)
         return _PhaseCorrTracker(cfg.ground.mm_per_px)
+
+
+class _Counter(can.Listener):
+    """Counts the 11-bit (CANopen) frames a notifier thread has finished dispatching."""
+
+    def __init__(self, cond: threading.Condition) -> None:
+        self.cond = cond
+        self.count = 0
+
+    def on_message_received(self, msg: can.Message) -> None:
+        if not msg.is_extended_id:
+            with self.cond:
+                self.count += 1
+                self.cond.notify_all()
+
+
+class CanopenBarrier:
+    """Makes the CANopen path independent of thread timing.
+
+    The ``canopen`` networks of the ECU's valve output and of the valve emulator read their
+    buses in notifier threads; the simulated clock runs much faster than wall time, so without
+    a barrier how many simulated ms a frame takes to arrive would depend on the CPU load.
+    :meth:`sync` (called once per simulated step) counts, on a spy bus of the same channel, every
+    11-bit frame each side has sent so far and waits until the other side's notifier has
+    dispatched as many (counting listeners are added after the canopen listeners, so a count
+    means "handled").  The wait is on a condition with a generous timeout, never a fixed sleep.
+    """
+
+    TIMEOUT_S = 5.0
+
+    def __init__(self, spy: can.BusABC, ecu_notifier: can.Notifier, emu_notifier: can.Notifier,
+                 node_id: int) -> None:
+        self.spy = spy
+        self.node_id = node_id
+        self.cond = threading.Condition()
+        self.at_ecu = _Counter(self.cond)
+        self.at_emu = _Counter(self.cond)
+        ecu_notifier.add_listener(self.at_ecu)
+        emu_notifier.add_listener(self.at_emu)
+        self.from_ecu = 0      # NMT, SDO requests, RPDOs
+        self.from_emu = 0      # boot-up / heartbeat, SDO responses, TPDOs
+        self.timeouts = 0
+
+    def _from_emu(self, can_id: int) -> bool:
+        fn = can_id - self.node_id     # function code of a CiA 301 default COB-ID
+        return fn in (0x700, 0x580, 0x180, 0x280, 0x380, 0x480)
+
+    def sync(self) -> None:
+        """Wait until both notifiers have handled every CANopen frame sent so far."""
+        while (m := self.spy.recv(0)) is not None:
+            if m.is_extended_id:
+                continue
+            if self._from_emu(m.arbitration_id):
+                self.from_emu += 1
+            else:
+                self.from_ecu += 1
+        with self.cond:
+            ok = self.cond.wait_for(lambda: self.at_emu.count >= self.from_ecu and
+                                    self.at_ecu.count >= self.from_emu, self.TIMEOUT_S)
+        if not ok:
+            self.timeouts += 1
+            log.warning("CANopen barrier: notifier threads did not catch up within %.0f s "
+                        "(ecu %d/%d, valve %d/%d)", self.TIMEOUT_S, self.at_ecu.count,
+                        self.from_emu, self.at_emu.count, self.from_ecu)
 
 
 class _Ticker:

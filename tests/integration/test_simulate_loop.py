@@ -77,6 +77,9 @@ FAULTS = [
 @pytest.mark.parametrize("kind,target,component,state,reason", FAULTS,
                          ids=[f"{f[0]}-{f[1]}" for f in FAULTS])
 def test_fault_is_reported_and_recovers(channel, kind, target, component, state, reason):
+    # The fault is active 1.5..2.5 s (simulated).  The run is deterministic (simulated clock,
+    # seeded noise); the checks are about this fault only: a later, unrelated degradation of the
+    # same component (e.g. the hitch going neutral on a hard row frame) must not fail it.
     s = Simulation(_sim(5.0), _cfg("pwm"), channel=channel,
                    faults=(Fault(kind, 1.5, 2.5, target),))
     r = s.run()
@@ -86,9 +89,13 @@ def test_fault_is_reported_and_recovers(channel, kind, target, component, state,
     if state == "failed":
         assert any(e["state"] == "failed" for e in during)
     assert any(reason in e["reason"] for e in during), during
-    after = [e for e in evs if e["t_s"] > during[0]["t_s"]]
-    assert after and after[-1]["state"] == "ok", f"{component} did not recover: {evs}"
-    assert after[-1]["t_s"] < 4.5
+    # (a self-configurable node may recover while the fault lasts: it claims another address)
+    recovered = [e for e in evs if e["t_s"] > during[0]["t_s"] and e["state"] == "ok"]
+    assert recovered, f"{component} did not recover: {evs}"
+    t_ok = recovered[0]["t_s"]
+    assert t_ok < 4.0, f"{component} recovered only at {t_ok} s: {evs}"
+    assert not [e for e in evs if e["t_s"] > t_ok and reason in e["reason"]], \
+        f"{kind} reported again after recovery: {evs}"
     assert r.runtime["errors"] == 0
 
 
