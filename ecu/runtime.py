@@ -32,6 +32,7 @@ from __future__ import annotations
 import logging
 import math
 import random
+import threading
 import time
 from collections import deque
 from dataclasses import dataclass, field
@@ -46,7 +47,8 @@ from ecu.health import Health, State, worst
 
 log = logging.getLogger(__name__)
 
-DEAD_AFTER_PERIODS = 5       # no frame for this many frame periods -> camera failed ("dead")
+STALE_AFTER_PERIODS = 5      # no new frame for this many frame periods -> degraded ("stale")
+DEAD_AFTER_S = 1.0           # no new frame for this long (and >= STALE) -> failed ("dead")
 FROZEN_AFTER_FRAMES = 3      # identical consecutive frames -> camera degraded ("frozen")
 BLACK_MEAN = 12.0            # mean grey level below -> "black frame"
 SATURATED_FRACTION = 0.85    # share of pixels at >= 250 -> "saturated frame"
@@ -105,6 +107,102 @@ class StepRecord:
     hitch_neutral: bool
 
 
+class ThreadedCamera:
+    """A :class:`FrameSource` that grabs in its own thread, so a slow camera never blocks the
+    control loop.
+
+    ``source`` has ``read() -> (frame | None, t_capture_s)`` and ``close()`` (an
+    :func:`ecu.vision.camera.open_source` source; its clock must be the runtime's clock).  The
+    thread keeps only the latest frame, its capture time and a sequence number; :meth:`grab`
+    returns it once (``[]`` when nothing new arrived: a frozen or slow camera shows as stale
+    frames, which the runtime's :class:`CameraMonitor` turns into degraded, then failed health).
+    When ``read`` raises or returns no frame (device gone, end of a file) the thread stops and
+    :meth:`grab` raises :class:`~ecu.errors.SourceError` with the reason.
+
+    :param period_s: nominal frame period (s).
+    :param pace_s: minimum interval between reads (s), for files that would otherwise be read
+        as fast as the disk allows; 0 for live cameras (their read waits for the next frame).
+    :param sleep: the pause used for pacing (``time.sleep``).
+    """
+
+    def __init__(self, source: Any, period_s: float, name: str = "camera", *,
+                 pace_s: float = 0.0, sleep: Callable[[float], None] = time.sleep,
+                 start: bool = True) -> None:
+        self.source = source
+        self.period_s = period_s
+        self.name = name
+        self.pace_s = pace_s
+        self._sleep = sleep
+        self._cond = threading.Condition()
+        self._latest: CapturedFrame | None = None
+        self._seq = 0
+        self._given = 0
+        self._error: str | None = None
+        self._stop = threading.Event()
+        self.reads = 0
+        self._thread = threading.Thread(target=self._loop, name=f"grab-{name}", daemon=True)
+        if start:
+            self._thread.start()
+
+    @property
+    def seq(self) -> int:
+        """Number of frames captured so far."""
+        with self._cond:
+            return self._seq
+
+    def _loop(self) -> None:
+        while not self._stop.is_set():
+            try:
+                img, t = self.source.read()
+            except Exception as e:  # a broken driver ends this camera, not the ECU
+                self._finish(f"read failed: {type(e).__name__}: {e}")
+                return
+            if img is None:
+                self._finish("no frame (device gone or end of file)")
+                return
+            with self._cond:
+                self._seq += 1
+                self.reads += 1
+                self._latest = CapturedFrame(img, float(t), self._seq)
+                self._cond.notify_all()
+            if self.pace_s > 0:
+                self._sleep(self.pace_s)
+
+    def _finish(self, reason: str) -> None:
+        log.warning("camera %s: %s", self.name, reason)
+        with self._cond:
+            self._error = f"{self.name}: {reason}"
+            self._cond.notify_all()
+
+    def grab(self, now: float) -> list[CapturedFrame]:
+        """The latest frame if it is new since the last call (never blocks)."""
+        with self._cond:
+            fr, err = self._latest, self._error
+            if fr is not None and fr.seq != self._given:
+                self._given = fr.seq
+                return [fr]
+        if err is not None:
+            raise SourceError(err)
+        return []
+
+    def wait_for(self, seq: int, timeout_s: float = 5.0) -> bool:
+        """Block until ``seq`` frames were captured or the thread ended (tests, start-up)."""
+        with self._cond:
+            return self._cond.wait_for(lambda: self._seq >= seq or self._error is not None,
+                                       timeout_s) and self._seq >= seq
+
+    def close(self, timeout_s: float = 1.0) -> None:
+        """Stop the thread (a read that hangs is abandoned: the thread is a daemon) and close
+        the source."""
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout_s)
+        try:
+            self.source.close()
+        except Exception as e:  # closing a dead device may fail; it is gone either way
+            log.warning("camera %s: close failed: %s", self.name, e)
+
+
 class CameraMonitor:
     """Health of one camera from the frames it delivers (dead, frozen, black, saturated)."""
 
@@ -133,14 +231,15 @@ class CameraMonitor:
         self._same = self._same + 1 if sig == self._prev_sig else 0
         self._prev_sig = sig
         mean = float(sub.mean())
-        if self._same >= FROZEN_AFTER_FRAMES - 1:
-            self.frame_health = Health.degraded("frozen camera (identical frames)")
-            return False
+        # black / saturated first: uniform frames are identical too, but that is not "frozen"
         if mean < BLACK_MEAN:
             self.frame_health = Health.degraded(f"black frame (mean {mean:.0f})")
             return False
         if float(np.mean(sub >= 250)) >= SATURATED_FRACTION:
             self.frame_health = Health.degraded("saturated frame")
+            return False
+        if self._same >= FROZEN_AFTER_FRAMES - 1:
+            self.frame_health = Health.degraded("frozen camera (identical frames)")
             return False
         self.frame_health = Health.good()
         return True
@@ -149,8 +248,12 @@ class CameraMonitor:
         if self.error:
             return Health.failed(f"camera error: {self.error}")
         ref = self.last_t if self.last_t is not None else self.started
-        if ref is not None and now - ref > DEAD_AFTER_PERIODS * self.period_s:
-            return Health.failed(f"dead camera (no frame for {now - ref:.2f} s)")
+        if ref is not None:
+            age = now - ref
+            if age > max(DEAD_AFTER_S, STALE_AFTER_PERIODS * self.period_s):
+                return Health.failed(f"dead camera (no frame for {age:.2f} s)")
+            if age > STALE_AFTER_PERIODS * self.period_s:
+                return Health.degraded(f"stale frames (no new frame for {age:.2f} s)")
         return self.frame_health
 
 
@@ -233,6 +336,7 @@ class EcuRuntime:
         self.on_step = on_step
         self.events: list[HealthEvent] = []
         self.errors = 0
+        self.claim_retries = 0
         self.steps = 0
         self.latency = _Stat()
         self.speed_latency = _Stat()
@@ -270,7 +374,9 @@ class EcuRuntime:
 
             self.runner = BusRunner(bus, clock=clock, listeners=listeners)
             self.node = Node(Name.from_config(cfg.isobus.name), cfg.isobus.preferred_address,
-                             self.runner.send, rng=rng or random.Random(), label="ecu")
+                             self.runner.send, rng=rng or random.Random(),
+                             address_range=(cfg.isobus.address_min, cfg.isobus.address_max),
+                             heartbeat=cfg.isobus.heartbeat, label="ecu")
             self.speed_sender = GroundSpeedSender(
                 self.node, machine_selected_speed=cfg.isobus.send_machine_selected_speed)
             self.node.add_app(self.speed_sender)
@@ -314,9 +420,13 @@ class EcuRuntime:
         log.info("ECU shut down at %.3f s", now)
 
     def close(self) -> None:
-        """Close the hitch output and flush the bus listeners (the bus stays the caller's)."""
+        """Close the hitch output and the frame sources that have ``close`` and flush the bus
+        listeners (the bus stays the caller's)."""
         if self.hitch is not None and hasattr(self.hitch, "close"):
             self._safe(self.hitch.close, "hitch close")
+        for src in self.sources.values():
+            if src is not None and hasattr(src, "close"):
+                self._safe(src.close, "camera close")
         if self.runner is not None:
             self.runner.stop_listeners()
 
@@ -536,9 +646,15 @@ class EcuRuntime:
             self._claim_lost_since = now
         if st is ClaimState.CANNOT_CLAIM:
             if now - self._claim_lost_since >= CLAIM_RETRY_S:
-                log.warning("no address for %.1f s: claiming again", now - self._claim_lost_since)
+                # forget who held which address (a holder may have left the bus without a
+                # word) and claim again: the Request for Address Claimed makes every node
+                # that is still there answer, which refills the table
+                log.warning("no address for %.1f s: clearing the address table and claiming "
+                            "again", now - self._claim_lost_since)
                 self._claim_lost_since = now
+                self.node.address_table.clear()
                 self.node.start(now)
+                self.claim_retries += 1
             return Health.failed("address claim lost (cannot claim)")
         if st is ClaimState.STOPPED:
             return Health.failed("stopped")

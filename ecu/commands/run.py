@@ -20,32 +20,19 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-class _CvSource:
-    """A cv2.VideoCapture source timestamped at capture (monotonic clock)."""
+def _is_device(spec: str) -> bool:
+    """A camera index ("0") or a device node, as opposed to a video file / image sequence."""
+    return spec.strip().lstrip("-").isdigit() or spec.startswith("/dev/")
 
-    def __init__(self, spec: str, fps: float) -> None:
-        import cv2
 
-        from ecu.errors import SourceError
+def open_camera(spec: str, fps: float, name: str, clock=time.monotonic):
+    """A threaded camera (:class:`ecu.runtime.ThreadedCamera`) on
+    :func:`ecu.vision.camera.open_source`; files and image sequences are paced at ``fps``."""
+    from ecu.runtime import ThreadedCamera
+    from ecu.vision.camera import open_source
 
-        self.spec = spec
-        self.period_s = 1.0 / fps
-        src: int | str = int(spec) if spec.isdigit() else spec
-        self.cap = cv2.VideoCapture(src)
-        if not self.cap.isOpened():
-            raise SourceError(f"camera {spec!r}: cannot open")
-        self._seq = 0
-
-    def grab(self, now: float):
-        from ecu.errors import SourceError
-        from ecu.runtime import CapturedFrame
-
-        ok, img = self.cap.read()
-        t = time.monotonic()
-        if not ok or img is None:
-            raise SourceError(f"camera {self.spec!r}: no frame")
-        self._seq += 1
-        return [CapturedFrame(img, t, self._seq)]
+    src = open_source(spec, clock)
+    return ThreadedCamera(src, 1.0 / fps, name, pace_s=0.0 if _is_device(spec) else 1.0 / fps)
 
 
 def _check(cfg) -> list[tuple[str, bool, str]]:
@@ -60,9 +47,10 @@ def _check(cfg) -> list[tuple[str, bool, str]]:
             out.append((name, True, "not fitted (no source)"))
             continue
         try:
-            s = _CvSource(spec, fps)
-            s.grab(0.0)
-            s.cap.release()
+            from ecu.vision.camera import open_source
+
+            src = open_source(spec)     # raises SourceError unless a first frame was read
+            src.close()
             out.append((name, True, f"{spec}: opened, frame read"))
         except Exception as e:
             out.append((name, False, str(e)))
@@ -112,7 +100,7 @@ def run(args: argparse.Namespace) -> int:
     for key, spec, fps in (("left", cfg.rows.left.source, 25.0),
                            ("right", cfg.rows.right.source, 25.0),
                            ("ground", cfg.ground.source, cfg.ground.fps)):
-        srcs[key] = _CvSource(spec, fps) if spec else None
+        srcs[key] = open_camera(spec, fps, f"{key}_camera") if spec else None
     rows = []
     ecu = EcuRuntime(cfg, bus, left=srcs["left"], right=srcs["right"], ground=srcs["ground"],
                      hitch="auto", listeners=listeners,

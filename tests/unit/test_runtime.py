@@ -1,0 +1,546 @@
+"""EcuRuntime health logic with fake sources and outputs on a fake clock.
+
+Each fault: the degraded state and its reason, what goes out (ground-based speed "not
+available" on the bus, hitch at neutral, PID frozen) and the recovery when the cause goes away.
+The threaded camera grabber is tested with a fake capture (a real thread, synchronised by
+conditions; the health logic only sees the fake clock).
+"""
+
+from __future__ import annotations
+
+import random
+import threading
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+from ecu.config import EcuConfig
+from ecu.dbc import load
+from ecu.errors import SourceError
+from ecu.health import State
+from ecu.runtime import (CLAIM_RETRY_S, CapturedFrame, EcuRuntime, ErrorInjectingBus,
+                         ThreadedCamera)
+
+DT = 0.01          # runtime step (s)
+FPS = 25.0
+DB = load("isobus")
+NA_SPEED = 64.255  # the largest valid GroundBasedSpeed; above it = not available / error
+
+
+# ---------------------------------------------------------------------------- fakes
+class FakeCamera:
+    """Frames on demand: ``mode`` picks what the next frames look like."""
+
+    def __init__(self, seed: int) -> None:
+        self.period_s = 1.0 / FPS
+        self.rng = np.random.default_rng(seed)
+        self.mode = "ok"          # ok | dead | frozen | black | saturated
+        self._queue: list[CapturedFrame] = []
+        self._seq = 0
+        self._frozen: np.ndarray | None = None
+
+    def capture(self, t: float) -> None:
+        if self.mode == "dead":
+            return
+        if self.mode == "frozen" and self._frozen is not None:
+            img = self._frozen
+        elif self.mode == "black":
+            img = np.zeros((48, 64, 3), np.uint8)
+        elif self.mode == "saturated":
+            img = np.full((48, 64, 3), 255, np.uint8)
+        else:
+            img = self.rng.integers(40, 200, (48, 64, 3), dtype=np.uint8)
+        self._frozen = img
+        self._seq += 1
+        self._queue.append(CapturedFrame(img, t, self._seq))
+
+    def grab(self, now: float) -> list[CapturedFrame]:
+        if self.mode == "dead":
+            raise SourceError("camera not responding (fake)")
+        out, self._queue = self._queue, []
+        return out
+
+
+@dataclass
+class _Est:
+    valid: bool
+    offset_cm: float | None
+    case: None = None
+
+
+class FakeDetector:
+    """Row offset 1.0 cm from any frame unless ``row_lost``."""
+
+    def __init__(self) -> None:
+        self.row_lost = False
+
+    def estimate(self, left, right) -> _Est:
+        if self.row_lost:
+            return _Est(False, None)
+        return _Est(True, 1.0)
+
+
+@dataclass
+class _Sample:
+    speed_mps: float
+    valid: bool = True
+    fault: bool = False
+
+
+class FakeTracker:
+    def update(self, frame, t_s) -> _Sample:
+        return _Sample(1.7)
+
+
+class FakeHitch:
+    """Records what the runtime asks for (neutral / command)."""
+
+    def __init__(self) -> None:
+        self.neutral_reasons: list[str] = []
+        self.commands: list[float] = []
+        self.at_neutral = True
+
+    def command(self, u: float, now: float) -> float:
+        self.commands.append(u)
+        self.at_neutral = False
+        return u
+
+    def neutral(self, now: float, reason: str) -> None:
+        self.neutral_reasons.append(reason)
+        self.at_neutral = True
+
+    def tick(self, now: float) -> None:
+        pass
+
+    def health(self, now: float):
+        from ecu.health import Health
+
+        return Health.good()
+
+
+class Rig:
+    """A runtime on a fake clock with fake cameras, detector, tracker and hitch; ``spy`` sees
+    the bus."""
+
+    def __init__(self, bus_factory, output: str = "j1939", hitch=None, hitch_port=None,
+                 self_configurable: bool = True, wrap_bus: bool = True) -> None:
+        cfg = EcuConfig()
+        cfg = cfg.replace(hitch=cfg.hitch.replace(output=output),
+                          isobus=cfg.isobus.replace(name=cfg.isobus.name.replace(
+                              self_configurable=self_configurable)))
+        self.raw = bus_factory()
+        self.spy = bus_factory()
+        self.bus = ErrorInjectingBus(self.raw) if wrap_bus else self.raw
+        self.t = 0.0
+        self.cams = {k: FakeCamera(i) for i, k in enumerate(("left", "right", "ground"))}
+        self.detector = FakeDetector()
+        self.hitch = FakeHitch() if hitch is None else hitch
+        self.ecu = EcuRuntime(cfg, self.bus, left=self.cams["left"], right=self.cams["right"],
+                              ground=self.cams["ground"], hitch=self.hitch,
+                              hitch_port=hitch_port, tracker=FakeTracker(),
+                              detector=self.detector, clock=lambda: self.t,
+                              rng=random.Random(3))
+        self._next_frame = 0.0
+
+    def run(self, seconds: float) -> None:
+        end = self.t + seconds
+        while self.t < end - 1e-9:
+            self.t = round(self.t + DT, 6)
+            if self.t + 1e-9 >= self._next_frame:
+                for c in self.cams.values():
+                    c.capture(self.t)
+                self._next_frame += 1.0 / FPS
+            self.ecu.step(self.t)
+
+    def health(self, key: str):
+        return self.ecu.health()[key]
+
+    def speeds(self) -> list[float]:
+        """GroundBasedSpeed values broadcast since the last call."""
+        out = []
+        while (m := self.spy.recv(0)) is not None:
+            d = DB.decode(m)
+            if d is not None and d.name == "GroundBasedSpeedAndDistance":
+                out.append(d.signals["GroundBasedSpeed"])
+        return out
+
+    def close(self) -> None:
+        self.ecu.shutdown(self.t)
+        self.ecu.close()
+        self.bus.shutdown()
+        self.raw.shutdown()
+        self.spy.shutdown()
+
+
+@pytest.fixture
+def rig(bus_factory):
+    r = Rig(bus_factory)
+    r.run(1.0)                      # address claimed, cameras streaming
+    assert r.ecu.node.claimed
+    assert all(h.state is State.OK for h in r.ecu.health().values()), r.ecu.health()
+    r.speeds()
+    yield r
+    r.close()
+
+
+def _assert_all_ok(r: Rig) -> None:
+    bad = {k: h for k, h in r.ecu.health().items() if h.state is not State.OK}
+    assert not bad, bad
+
+
+# ---------------------------------------------------------------------------- cameras
+@pytest.mark.parametrize("cam,mode,component,state,reason", [
+    ("left", "dead", "left_camera", State.FAILED, "camera error"),
+    ("left", "frozen", "left_camera", State.DEGRADED, "frozen"),
+    ("right", "black", "right_camera", State.DEGRADED, "black frame"),
+    ("right", "saturated", "right_camera", State.DEGRADED, "saturated"),
+])
+def test_row_camera_fault_degrades_and_recovers(rig, cam, mode, component, state, reason):
+    rig.cams[cam].mode = mode
+    rig.run(0.5)
+    h = rig.health(component)
+    assert h.state is state and reason in h.reason, h
+    # the other camera still sees the row: the PID keeps running, the hitch is commanded
+    assert rig.health("row").state is State.OK
+    assert not rig.ecu.pid.frozen and not rig.hitch.at_neutral
+    rig.cams[cam].mode = "ok"
+    rig.run(0.3)
+    _assert_all_ok(rig)
+
+
+def test_both_row_cameras_black_freeze_pid_then_neutral(rig):
+    rig.cams["left"].mode = rig.cams["right"].mode = "black"
+    rig.run(0.2)
+    assert rig.health("row").state is State.DEGRADED
+    assert rig.ecu.pid.frozen
+    assert not rig.hitch.at_neutral             # held for less than ROW_LOST_NEUTRAL_S
+    rig.run(0.5)
+    assert rig.hitch.at_neutral and rig.hitch.neutral_reasons[-1] == "no row frames"
+    assert rig.health("hitch").state is State.DEGRADED
+    rig.cams["left"].mode = rig.cams["right"].mode = "ok"
+    n = len(rig.hitch.commands)
+    rig.run(0.3)
+    assert not rig.ecu.pid.frozen and len(rig.hitch.commands) > n
+    _assert_all_ok(rig)
+
+
+def test_lost_row_freezes_pid_and_sends_hitch_to_neutral(rig):
+    rig.detector.row_lost = True
+    rig.run(0.3)
+    assert rig.health("row").state is State.DEGRADED and rig.health("row").reason == "row lost"
+    assert rig.ecu.pid.frozen and not rig.hitch.at_neutral
+    rig.run(0.3)                                # > ROW_LOST_NEUTRAL_S in all
+    assert rig.hitch.at_neutral and rig.hitch.neutral_reasons[-1] == "row lost"
+    h = rig.health("hitch")
+    assert h.state is State.DEGRADED and "neutral: row lost" in h.reason
+    rig.detector.row_lost = False
+    rig.run(0.2)
+    assert not rig.ecu.pid.frozen and not rig.hitch.at_neutral
+    _assert_all_ok(rig)
+
+
+@pytest.mark.parametrize("mode,state,reason", [
+    ("dead", State.FAILED, "camera error"),
+    ("frozen", State.DEGRADED, "frozen"),
+    ("black", State.DEGRADED, "black"),
+    ("saturated", State.DEGRADED, "saturated"),
+])
+def test_ground_camera_fault_sends_speed_not_available(rig, mode, state, reason):
+    assert all(abs(v - 1.7) < 1e-9 for v in rig.speeds())
+    rig.cams["ground"].mode = mode
+    rig.run(0.5)                               # > the sender's 300 ms stale limit
+    h = rig.health("ground_speed")
+    assert h.state is state and reason in h.reason, h
+    sent = rig.speeds()
+    assert sent and sent[-1] > NA_SPEED        # "not available" on the bus
+    # the row side is not affected
+    assert rig.health("row").state is State.OK and not rig.hitch.at_neutral
+    rig.cams["ground"].mode = "ok"
+    rig.run(0.4)
+    _assert_all_ok(rig)
+    sent = rig.speeds()
+    assert sent and abs(sent[-1] - 1.7) < 1e-9
+
+
+def test_camera_that_stops_delivering_goes_stale_then_dead(rig):
+    """No exception, just no new frames (a hung driver): stale -> degraded, later failed."""
+    cam = rig.cams["left"]
+    cam.capture = lambda t: None
+    rig.run(0.3)
+    h = rig.health("left_camera")
+    assert h.state is State.DEGRADED and "stale frames" in h.reason, h
+    rig.run(1.0)
+    h = rig.health("left_camera")
+    assert h.state is State.FAILED and "dead camera" in h.reason, h
+    del cam.capture                               # back to the class method
+    rig.run(0.2)
+    assert rig.health("left_camera").state is State.OK
+
+
+# ---------------------------------------------------------------------------- bus
+def test_bus_off_is_flagged_and_recovers(rig):
+    rig.bus.bus_off = True
+    rig.run(0.5)
+    h = rig.health("bus")
+    assert h.state is State.FAILED and "bus-off" in h.reason
+    assert rig.speeds() == []                   # nothing goes out while bus-off
+    rig.bus.bus_off = False
+    rig.run(1.5)                                # BUS_ERROR_HOLD_S after the last error
+    assert rig.health("bus").state is State.OK
+    sent = rig.speeds()
+    assert sent and abs(sent[-1] - 1.7) < 1e-9
+    assert rig.ecu.errors == 0
+
+
+def test_send_errors_are_flagged_and_recover(rig):
+    rig.bus.fail_sends = True
+    rig.run(0.3)
+    h = rig.health("bus")
+    assert h.state is State.FAILED and "send failed" in h.reason, h
+    rig.bus.fail_sends = False
+    rig.run(1.5)
+    assert rig.health("bus").state is State.OK
+    assert rig.speeds()
+    assert rig.ecu.errors == 0
+
+
+# ---------------------------------------------------------------------------- serial
+def test_serial_unplug_fails_the_hitch_and_recovers(bus_factory):
+    import serial
+
+    from ecu.sim.firmware_emu import FakeSerialPort, FirmwareEmu
+
+    fw = FirmwareEmu()
+    clock = {"t": 0.0}
+    port = FakeSerialPort(fw, clock=lambda: clock["t"])
+
+    def opener():
+        if port.unplugged:
+            raise serial.SerialException("no such device (fake unplug)")
+        port.is_open = True
+        port.reset_input_buffer()
+        return port
+
+    r = Rig(bus_factory, output="pwm", hitch="pwm", hitch_port=opener)
+    try:
+        def run(s):
+            end = r.t + s
+            while r.t < end - 1e-9:
+                r.run(DT)
+                clock["t"] = r.t
+                fw.tick(r.t)
+
+        run(1.0)
+        assert r.health("hitch").state is State.OK
+        out = r.ecu.hitch
+        assert not out.in_neutral and r.ecu.hitch is not None
+        port.unplug()
+        run(0.5)
+        h = r.health("hitch")
+        assert h.state is State.FAILED and "serial" in h.reason, h
+        assert fw.duty == fw.neutral                 # the firmware's own watchdog
+        # speed over the bus is not affected by the hitch link
+        assert r.health("ground_speed").state is State.OK and r.speeds()
+        port.unplugged = False
+        run(1.5)                                     # reconnect_s 1 s + $CFG handshake
+        assert r.health("hitch").state is State.OK
+        assert out.link.up
+        assert r.ecu.errors == 0
+    finally:
+        r.close()
+
+
+# ---------------------------------------------------------------------------- address claim
+def _rogue(bus_factory, address: int, t: float):
+    """A node with a lower (better) NAME that is not self-configurable, on our address."""
+    from ecu.isobus.name import Name
+    from ecu.isobus.node import Node
+    from ecu.isobus.runner import BusRunner
+
+    bus = bus_factory()
+    clock = {"t": t}
+    runner = BusRunner(bus, clock=lambda: clock["t"])
+    node = Node(Name(identity_number=0, manufacturer_code=0, ecu_instance=0,
+                     function_instance=0, function=0, device_class=0, device_class_instance=0,
+                     industry_group=2, self_configurable=False),
+                address, runner.send, rng=random.Random(1), heartbeat=False, label="rogue")
+    runner.add(node)
+    node.start(t)
+    return bus, runner, node, clock
+
+
+def _run_with(r: Rig, rogue, seconds: float) -> None:
+    end = r.t + seconds
+    while r.t < end - 1e-9:
+        r.run(DT)
+        if rogue is not None:
+            rogue[3]["t"] = r.t
+            rogue[1].pump()
+
+
+def _run_until(r: Rig, rogue, pred, max_s: float) -> float:
+    """Step until ``pred()`` (at most ``max_s`` fake seconds); returns the time it took."""
+    t0 = r.t
+    while not pred():
+        assert r.t - t0 < max_s, "condition not reached"
+        _run_with(r, rogue, DT)
+    return r.t - t0
+
+
+def test_address_claim_lost_neutral_and_retry_after_5_s(bus_factory):
+    from ecu.isobus.node import ClaimState
+
+    r = Rig(bus_factory, output="j1939", self_configurable=False)
+    rogue = None
+    try:
+        _run_with(r, None, 1.0)
+        assert r.ecu.node.claimed and not r.hitch.at_neutral
+        addr = r.ecu.node.address
+        rogue = _rogue(bus_factory, addr, r.t)
+        _run_until(r, rogue, lambda: rogue[2].claimed, 1.0)
+        _run_with(r, rogue, 0.1)
+        assert r.ecu.node.state is ClaimState.CANNOT_CLAIM
+        h = r.health("network")
+        assert h.state is State.FAILED and "cannot claim" in h.reason
+        assert r.hitch.at_neutral and r.hitch.neutral_reasons[-1] == "no address claimed"
+        r.speeds()
+        _run_with(r, rogue, 1.0)
+        assert r.speeds() == []                      # no address: no speed from us
+        # the rogue is still there at the first retry: cannot claim again, table refilled
+        _run_with(r, rogue, CLAIM_RETRY_S)
+        assert r.ecu.claim_retries == 1
+        assert r.ecu.node.state is ClaimState.CANNOT_CLAIM
+        assert addr in r.ecu.node.address_table
+        # the rogue leaves without a word; its entry is stale until the next retry clears it
+        rogue[0].shutdown()
+        _run_with(r, None, CLAIM_RETRY_S + 1.0)
+        assert r.ecu.claim_retries == 2
+        assert r.ecu.node.claimed and r.ecu.node.address == addr
+        assert r.health("network").state is State.OK
+        assert not r.hitch.at_neutral
+        assert r.speeds()
+        assert r.ecu.errors == 0
+    finally:
+        if rogue is not None:
+            rogue[0].shutdown()
+        r.close()
+
+
+def test_self_configurable_node_moves_to_another_address(bus_factory):
+    r = Rig(bus_factory, output="j1939", self_configurable=True)
+    try:
+        _run_with(r, None, 1.0)
+        addr = r.ecu.node.address
+        rogue = _rogue(bus_factory, addr, r.t)
+        _run_until(r, rogue, lambda: not r.ecu.node.claimed, 1.0)
+        _run_with(r, rogue, DT)
+        assert r.health("network").state is not State.OK
+        took = _run_until(r, rogue, lambda: r.ecu.node.claimed, 1.0)
+        assert took < CLAIM_RETRY_S and r.ecu.node.address != addr
+        _run_with(r, rogue, 0.1)
+        assert r.health("network").state is State.OK and not r.hitch.at_neutral
+        assert r.ecu.claim_retries == 0
+        rogue[0].shutdown()
+    finally:
+        r.close()
+
+
+# ---------------------------------------------------------------------------- threaded camera
+class FakeCapture:
+    """A capture whose ``read`` blocks until the test releases a frame (``give``)."""
+
+    def __init__(self) -> None:
+        self._sem = threading.Semaphore(0)
+        self.t = 0.0
+        self.fail: Exception | None = None
+        self.closed = False
+        self.n = 0
+
+    def give(self, n: int = 1) -> None:
+        for _ in range(n):
+            self._sem.release()
+
+    def read(self):
+        self._sem.acquire()
+        if self.fail is not None:
+            raise self.fail
+        self.n += 1
+        img = np.random.default_rng(self.n).integers(40, 200, (48, 64, 3), dtype=np.uint8)
+        img[0, 0, 0] = self.n
+        return img, self.t + self.n * 0.04
+
+    def close(self) -> None:
+        self.closed = True
+        self.give(10)
+
+
+def test_threaded_camera_never_blocks_and_keeps_the_latest_frame():
+    cap = FakeCapture()
+    cam = ThreadedCamera(cap, 0.04, "fake")
+    try:
+        assert cam.grab(0.0) == []                   # read() is blocked: grab returns at once
+        cap.give(3)
+        assert cam.wait_for(3)
+        got = cam.grab(0.2)
+        assert len(got) == 1 and got[0].seq == 3     # only the latest, with its capture time
+        assert got[0].t_s == pytest.approx(0.12) and int(got[0].image[0, 0, 0]) == 3
+        assert cam.grab(0.2) == []                   # not given twice
+    finally:
+        cam.close(timeout_s=0.0)   # read() is blocked; closing the source releases it
+    assert cap.closed
+
+
+def test_threaded_camera_read_error_becomes_source_error():
+    cap = FakeCapture()
+    cam = ThreadedCamera(cap, 0.04, "fake")
+    try:
+        cap.fail = OSError("device unplugged")
+        cap.give()
+        cam.wait_for(1)
+        with pytest.raises(SourceError, match="fake: read failed: OSError: device unplugged"):
+            cam.grab(0.1)
+    finally:
+        cam.close(timeout_s=0.0)   # read() is blocked; closing the source releases it
+
+
+def test_runtime_with_a_hanging_threaded_camera_degrades_then_recovers(bus_factory):
+    """A camera whose read hangs: the loop keeps stepping, the camera goes stale/dead, the
+    other camera keeps the PID running; frames again -> ok."""
+    cap = FakeCapture()
+    cam = ThreadedCamera(cap, 0.04, "left")
+    cfg = EcuConfig()
+    right = FakeCamera(5)
+    det = FakeDetector()
+    hitch = FakeHitch()
+    t = {"t": 0.0}
+    ecu = EcuRuntime(cfg, None, left=cam, right=right, hitch=hitch, detector=det,
+                     clock=lambda: t["t"])
+    try:
+        def run(seconds, frames_left):
+            end = t["t"] + seconds
+            k = 0
+            while t["t"] < end - 1e-9:
+                t["t"] = round(t["t"] + 0.04, 6)
+                right.capture(t["t"])
+                if frames_left:
+                    cap.t = t["t"] - cap.n * 0.04 - 0.04   # next capture stamped "now"
+                    k += 1
+                    cap.give()
+                    assert cam.wait_for(cam.seq + 1)
+                ecu.step(t["t"])
+
+        run(0.4, True)
+        assert ecu.health()["left_camera"].state is State.OK
+        run(0.4, False)                              # read() hangs
+        assert ecu.health()["left_camera"].state is State.DEGRADED
+        assert "stale" in ecu.health()["left_camera"].reason
+        run(1.0, False)
+        assert ecu.health()["left_camera"].state is State.FAILED
+        assert ecu.health()["row"].state is State.OK and not ecu.pid.frozen
+        run(0.3, True)
+        assert ecu.health()["left_camera"].state is State.OK
+        assert ecu.errors == 0
+    finally:
+        ecu.shutdown(t["t"])
+        ecu.close()
