@@ -574,49 +574,12 @@ class Simulation:
             runtime=self.ecu.stats(), trial=rows)
 
 
-@dataclass
-class _Sample:
-    t_s: float
-    speed_mps: float
-    valid: bool
-    fault: bool = False
-
-
-class _PhaseCorrTracker:
-    """Stand-in ground tracker (phase correlation, Hanning window) used only while
-    ``ecu.vision.tracking`` is not installed; speed = |shift| x fps x mm/px."""
-
-    def __init__(self, mm_per_px: float) -> None:
-        self.mm = mm_per_px
-        self._prev: np.ndarray | None = None
-        self._t: float | None = None
-        self._win: np.ndarray | None = None
-
-    def update(self, frame: np.ndarray, t_s: float) -> _Sample:
-        import cv2
-
-        g = cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY).astype(np.float32)
-        if self._win is None or self._win.shape != g.shape[::-1]:
-            self._win = cv2.createHanningWindow(g.shape[::-1], cv2.CV_32F)
-        prev, t0 = self._prev, self._t
-        self._prev, self._t = g, t_s
-        if prev is None or t0 is None or t_s <= t0:
-            return _Sample(t_s, math.nan, False)
-        (dx, dy), resp = cv2.phaseCorrelate(prev, g, self._win)
-        ok = resp > 0.05
-        v = math.hypot(dx, dy) * self.mm / 1000.0 / (t_s - t0)
-        return _Sample(t_s, v if ok else math.nan, bool(ok))
-
-
 def make_sim_tracker(cfg: EcuConfig) -> Any:
-    """The configured tracker (``ecu.vision.tracking``), or the stand-in when absent."""
-    try:
-        from ecu.vision.tracking import make_tracker
+    """The configured ground tracker, :func:`ecu.vision.tracking.make_tracker` (errors raise:
+    the simulator never falls back to another tracker)."""
+    from ecu.vision.tracking import make_tracker
 
-        return make_tracker(cfg.ground.method, cfg.ground)
-    except Exception as e:  # the tracker package is missing or does not fit this config
-        log.warning("ecu.vision.tracking not usable (%s): using a phase-correlation stand-in", e)
-        return _PhaseCorrTracker(cfg.ground.mm_per_px)
+    return make_tracker(cfg.ground.method, cfg.ground)
 
 
 class _Counter(can.Listener):
