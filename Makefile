@@ -29,7 +29,7 @@ test-unit: $(STAMP)
 	$(BIN)/python -m pytest tests/unit
 
 test-vcan: $(STAMP)
-	$(BIN)/python -m pytest tests/vcan
+	$(BIN)/python -m pytest -p no:cacheprovider tests/vcan
 
 firmware: toolchain
 	$(MAKE) -C firmware
