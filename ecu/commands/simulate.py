@@ -35,6 +35,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="--matrix output directory (trial CSVs, tables, plots)")
     p.add_argument("--external-tractor", action="store_true",
                    help="do not emulate the tractor (one runs on the bus, e.g. `ecu tractor`)")
+    p.add_argument("--realtime", action="store_true",
+                   help="pace the simulated clock to wall time (for a tractor or other nodes in "
+                        "another process, e.g. on vcan0)")
+    p.add_argument("--firmware", choices=("emu", "simavr"), default="emu",
+                   help="PWM path: Python firmware emulator (emu) or the real ELF in simavr")
     p.set_defaults(func=run)
 
 
@@ -104,7 +109,8 @@ def run(args: argparse.Namespace) -> int:
     if args.matrix:
         return _matrix(args, cfg, sim)
     r = Simulation(sim, cfg, interface=args.interface, channel=args.channel,
-                   bus_log=args.bus_log, external_tractor=args.external_tractor).run()
+                   bus_log=args.bus_log, external_tractor=args.external_tractor,
+                   realtime=args.realtime, firmware=args.firmware).run()
     if args.trial_csv:
         from ecu.analysis import write_trial
 
@@ -130,7 +136,9 @@ def _matrix(args, cfg, sim) -> int:
               file=sys.stderr, flush=True)
         s = sim.replace(field=sim.field.replace(crop=crop, crop_height_cm=h),
                         driver=sim.driver.replace(speed_kmh=v))
-        r = Simulation(s, cfg, interface=args.interface, channel=args.channel).run()
+        r = Simulation(s, cfg, interface=args.interface, channel=args.channel,
+                       external_tractor=args.external_tractor, realtime=args.realtime,
+                       firmware=args.firmware).run()
         p = out / f"trial_{crop}_{h:g}cm_{v:g}kmh.csv"
         write_trial(p, r.trial)
         paths.append(p)

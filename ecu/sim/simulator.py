@@ -191,12 +191,23 @@ class Simulation:
     :param bus_log: can-utils ``.log`` file of the ECU's bus traffic.
     :param external_tractor: do not start the tractor emulator (one runs elsewhere).
     :param faults: scheduled faults.
+    :param realtime: pace the simulated clock to wall time (a tractor in another process runs
+        in real time); default: as fast as the CPU allows.
+    :param firmware: PWM path device: ``emu`` (the Python firmware emulator) or ``simavr`` (the
+        real firmware ELF in simavr, :class:`ecu.sim.simavr_port.SimavrFirmwarePort`).
     """
 
     def __init__(self, sim: SimConfig | None = None, ecu: EcuConfig | None = None, *,
                  interface: str = "virtual", channel: str | None = None,
                  bus_log: str | None = None, external_tractor: bool = False,
-                 faults: tuple[Fault, ...] = ()) -> None:
+                 faults: tuple[Fault, ...] = (), realtime: bool = False,
+                 firmware: str = "emu") -> None:
+        if firmware not in ("emu", "simavr"):
+            from ecu.errors import InputError
+
+            raise InputError(f"firmware: expected one of emu, simavr, got {firmware!r}")
+        self.realtime = realtime
+        self.firmware_kind = firmware
         self.sim = sim or SimConfig()
         self.ecu_cfg = ecu or EcuConfig()
         self.interface = interface
@@ -255,17 +266,7 @@ class Simulation:
             listeners.append(open_log(self.bus_log))
         import random
 
-        port = None
-        if hasattr(self, "serial_port"):
-            def port() -> Any:   # the USB port re-appears when plugged back in
-                import serial
-
-                p = self.serial_port
-                if p.unplugged:
-                    raise serial.SerialException("no such device (emulated unplug)")
-                p.is_open = True
-                p.reset_input_buffer()
-                return p
+        port = getattr(self, "_port_opener", None)
         self.ecu = EcuRuntime(cfg, self.ecu_bus, left=self.cams["left"], right=self.cams["right"],
                               ground=self.cams["ground"], hitch=self.hitch, hitch_port=port,
                               hitch_bus=getattr(self, "hitch_bus", None),
@@ -300,12 +301,26 @@ class Simulation:
         self._extra_runners: list[Any] = []
         rig = self.rig
         travel = self.sim.implement.travel_deg
+        if out == "pwm" and self.firmware_kind == "simavr":
+            return "pwm", self._make_simavr()
         if out == "pwm":
+            import serial
+
             from ecu.sim.firmware_emu import FakeSerialPort, FirmwareEmu
 
             self.firmware = FirmwareEmu()
             self.serial_port = FakeSerialPort(self.firmware, clock=self.clock)
             supply = self.ecu_cfg.hitch.pwm.supply_voltage
+
+            def opener() -> Any:   # the USB port re-appears when plugged back in
+                p = self.serial_port
+                if p.unplugged:
+                    raise serial.SerialException("no such device (emulated unplug)")
+                p.is_open = True
+                p.reset_input_buffer()
+                return p
+
+            self._port_opener = opener
 
             def step_pwm(dt: float, ty: float, v: float) -> float:
                 self.firmware.tick(self.t)
@@ -356,6 +371,52 @@ class Simulation:
 
             return "auto", step_canopen
         raise ValueError(out)
+
+    def _make_simavr(self) -> Callable[[float, float, float], float]:
+        """The PWM path through the real firmware ELF in simavr on the simulated clock.
+
+        Each (re)connect of the host link opens a new co-simulation (a USB-powered board
+        powers on when plugged in); the guidance voltage is the measured PD3 duty x supply, and
+        0 V (signal lost: the analog controller holds) while no board is connected.
+        """
+        import serial
+
+        from ecu.sim.simavr_port import SimavrFirmwarePort, build, unavailable_reason
+
+        why = unavailable_reason()
+        if why:
+            from ecu.errors import UnsupportedError
+
+            raise UnsupportedError(f"--firmware simavr: {why}")
+        build()
+        supply = self.ecu_cfg.hitch.pwm.supply_voltage
+        self.serial_port = None
+        state = {"volts": supply * 0.5}
+        self._closers.append(lambda: self.serial_port is not None and self.serial_port.close())
+
+        def opener() -> Any:
+            if self._fault("serial_unplug"):
+                raise serial.SerialException("no such device (emulated unplug)")
+            p = self.serial_port
+            if p is None or not p.is_open:
+                p = self.serial_port = SimavrFirmwarePort(clock=self.clock)
+            return p
+
+        self._port_opener = opener
+        rig = self.rig
+
+        def step_simavr(dt: float, ty: float, v: float) -> float:
+            p = self.serial_port
+            if p is None or not p.is_open or p.unplugged:
+                volts = 0.0
+            else:
+                d = p.pin_duty
+                if math.isfinite(d):
+                    state["volts"] = d * supply
+                volts = state["volts"]
+            return rig.step(dt, volts, ty, v)
+
+        return step_simavr
 
     def _make_tractor(self):
         """The tractor emulator (TECU + GNSS) on its own bus object on the same channel."""
@@ -439,8 +500,11 @@ class Simulation:
         self.ecu_bus.bus_off = self._fault("bus_off")
         self.ecu_bus.fail_sends = self._fault("send_fail")
         port = getattr(self, "serial_port", None)
-        if port is not None:
-            port.unplugged = self._fault("serial_unplug")
+        if port is not None and port.unplugged != self._fault("serial_unplug"):
+            if self._fault("serial_unplug"):
+                port.unplug()
+            else:
+                port.unplugged = False
         if self._fault("claim_lost"):
             if self._rogue is None:
                 self._rogue = self._start_rogue()
@@ -484,6 +548,7 @@ class Simulation:
         self._buses = []
         try:
             self._build()
+            pace0 = time.perf_counter()      # --realtime: simulated t=0 is now
             for i in range(1, n + 1):
                 self.t = t = i * dt
                 ty = self.path.lateral_m(t)
@@ -496,6 +561,10 @@ class Simulation:
                 if t + 1e-9 >= next_gnd:
                     self._render_ground(t, v)
                     next_gnd += gnd_p
+                if self.realtime:
+                    ahead = pace0 + t - time.perf_counter()
+                    if ahead > 0:
+                        time.sleep(ahead)
                 self.ecu.step(t)
                 if self._tractor_runner is not None:
                     self._tractor_runner.pump()
@@ -555,7 +624,9 @@ class Simulation:
                     "seed": self.sim.seed, "interface": self.interface, "channel": self.channel,
                     "row_fps": self.sim.row_fps, "ground_fps": self.sim.ground_fps,
                     "ground_frame": [self.sim.ground_width_px, self.sim.ground_height_px],
-                    "tractor": "external" if self.external_tractor else "emulated"}
+                    "tractor": "external" if self.external_tractor else "emulated",
+                    "realtime": self.realtime, "firmware": self.firmware_kind
+                    if self.ecu_cfg.hitch.output == "pwm" else None}
         bus = self.bus_stats.summary(self.sim.duration_s)
         bus.update(self.ecu.stats().get("bus", {}))
         finite = np.isfinite(opt)
