@@ -1,0 +1,57 @@
+"""Scenario run *inside* the vcan guest: the ECU, the tractor emulator and an independent
+python-can-j1939 node as separate processes on vcan0, recorded by ``candump -L``.
+
+    guest_ecu_tractor.py OUTDIR [--ecu-seconds S]
+
+Writes into OUTDIR: ``candump.out`` (the bus, can-utils log format), ``ecu.out/.err``,
+``tractor.out/.err``, ``j1939.out/.err`` (JSON lines) and ``timeline.json`` (what was started
+and stopped when; wall-clock seconds like candump's).  The host-side test
+(test_ecu_tractor.py) makes the assertions.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from guest_launch import CHANNEL, Launcher, preimport  # noqa: E402
+from guest_nodes import ecu_argv  # noqa: E402
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("outdir")
+    ap.add_argument("--ecu-seconds", type=float, default=12.0)
+    ap.add_argument("--tractor-kmh", type=float, default=6.0)
+    a = ap.parse_args()
+    t_import = time.monotonic()
+    preimport()
+    import guest_j1939_node
+
+    L = Launcher(a.outdir)
+    L.mark("preimported", seconds=time.monotonic() - t_import)
+    try:
+        dump = L.candump()
+        node = L.call("j1939", guest_j1939_node.run, CHANNEL, a.ecu_seconds + 2.0)
+        ecu = L.ecu("ecu", ecu_argv(a.ecu_seconds, speed_kmh=a.tractor_kmh))
+        time.sleep(0.3)
+        tractor = L.ecu("tractor", ["tractor", "-i", "socketcan", "-c", CHANNEL,
+                                    "--speed-kmh", str(a.tractor_kmh), "--seed", "7",
+                                    "--duration", str(a.ecu_seconds - 1.0)])
+        L.wait(tractor, a.ecu_seconds + 30.0)
+        L.wait(ecu, 30.0)
+        L.stop(node, signal.SIGTERM)
+        time.sleep(0.3)
+        L.stop(dump, signal.SIGTERM)
+    finally:
+        L.cleanup()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,60 @@
+"""Which command runs the ECU node in the vcan scenarios (inside the guest).
+
+The ECU runs the real runtime without image processing (Python in the VM is far too slow for
+the vision): ``ecu simulate --external-tractor --realtime --vision truth`` when that exists,
+else ``ecu ecunode`` (truth-based sensor models, :mod:`ecu.sim.sensors`).
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import tempfile
+
+CHANNEL = os.environ.get("VCAN_CHANNEL", "vcan0")
+
+
+def _simulate_has(option: str) -> bool:
+    import ecu.cli
+
+    parser = ecu.cli.build_parser()
+    sub = next(a for a in parser._actions if a.dest == "command")
+    sim = sub.choices.get("simulate")
+    return sim is not None and any(option in a.option_strings for a in sim._actions)
+
+
+def ecu_kind(hitch: str | None = None) -> str:
+    """'simulate', 'ecunode' or 'run' (plain `ecu run`, no sensors: speed not available)."""
+    forced = os.environ.get("VCAN_ECU_KIND")
+    if forced:
+        return forced
+    if hitch is None and _simulate_has("--vision"):
+        return "simulate"
+    if importlib.util.find_spec("ecu.commands.ecunode") is not None:
+        return "ecunode"
+    return "run"
+
+
+def ecu_argv(duration_s: float, speed_kmh: float = 6.0, hitch: str | None = None,
+             kind: str | None = None) -> list[str]:
+    """argv (after ``ecu``) of the ECU node on vcan0 for ``duration_s`` seconds."""
+    kind = kind or ecu_kind(hitch)
+    if kind == "simulate":
+        argv = ["simulate", "--external-tractor", "--realtime", "--vision", "truth",
+                "-i", "socketcan", "-c", CHANNEL, "--duration", str(duration_s),
+                "--speed-kmh", str(speed_kmh), "--json"]
+        if hitch:
+            argv += ["--hitch", hitch]
+        return argv
+    if kind == "ecunode":
+        argv = ["-v", "ecunode", "-i", "socketcan", "-c", CHANNEL, "--duration", str(duration_s),
+                "--speed-kmh", str(speed_kmh)]
+        if hitch:
+            argv += ["--hitch", hitch]
+        return argv
+    fd, path = tempfile.mkstemp(suffix=".toml")
+    with os.fdopen(fd, "w") as f:
+        f.write(f'[isobus.bus]\ninterface = "socketcan"\nchannel = "{CHANNEL}"\n')
+        if hitch:
+            f.write(f'[hitch]\noutput = "{hitch}"\n')
+    return ["-v", "--config", path, "run", "--duration", str(duration_s)]
