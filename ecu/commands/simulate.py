@@ -40,6 +40,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "another process, e.g. on vcan0)")
     p.add_argument("--firmware", choices=("emu", "simavr"), default="emu",
                    help="PWM path: Python firmware emulator (emu) or the real ELF in simavr")
+    p.add_argument("--vision", choices=("render", "truth"), default="render",
+                   help="render: scene renderers + the real vision (default); truth: truth-based "
+                        "sensor models, no image processing (bus-level runs on slow machines)")
     p.set_defaults(func=run)
 
 
@@ -110,7 +113,7 @@ def run(args: argparse.Namespace) -> int:
         return _matrix(args, cfg, sim)
     r = Simulation(sim, cfg, interface=args.interface, channel=args.channel,
                    bus_log=args.bus_log, external_tractor=args.external_tractor,
-                   realtime=args.realtime, firmware=args.firmware).run()
+                   realtime=args.realtime, firmware=args.firmware, vision=args.vision).run()
     if args.trial_csv:
         from ecu.analysis import write_trial
 
@@ -138,7 +141,7 @@ def _matrix(args, cfg, sim) -> int:
                         driver=sim.driver.replace(speed_kmh=v))
         r = Simulation(s, cfg, interface=args.interface, channel=args.channel,
                        external_tractor=args.external_tractor, realtime=args.realtime,
-                       firmware=args.firmware).run()
+                       firmware=args.firmware, vision=args.vision).run()
         p = out / f"trial_{crop}_{h:g}cm_{v:g}kmh.csv"
         write_trial(p, r.trial)
         paths.append(p)

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import logging
 import math
+import random
 import threading
 import time
 import uuid
@@ -195,19 +196,27 @@ class Simulation:
         in real time); default: as fast as the CPU allows.
     :param firmware: PWM path device: ``emu`` (the Python firmware emulator) or ``simavr`` (the
         real firmware ELF in simavr, :class:`ecu.sim.simavr_port.SimavrFirmwarePort`).
+    :param vision: ``render`` (scene renderers + the real row detector and ground tracker) or
+        ``truth`` (truth-based sensor models of :mod:`ecu.sim.sensors`, no image processing:
+        for bus-level runs on slow machines such as the vcan VM).
     """
 
     def __init__(self, sim: SimConfig | None = None, ecu: EcuConfig | None = None, *,
                  interface: str = "virtual", channel: str | None = None,
                  bus_log: str | None = None, external_tractor: bool = False,
                  faults: tuple[Fault, ...] = (), realtime: bool = False,
-                 firmware: str = "emu") -> None:
+                 firmware: str = "emu", vision: str = "render") -> None:
         if firmware not in ("emu", "simavr"):
             from ecu.errors import InputError
 
             raise InputError(f"firmware: expected one of emu, simavr, got {firmware!r}")
+        if vision not in ("render", "truth"):
+            from ecu.errors import InputError
+
+            raise InputError(f"vision: expected one of render, truth, got {vision!r}")
         self.realtime = realtime
         self.firmware_kind = firmware
+        self.vision = vision
         self.sim = sim or SimConfig()
         self.ecu_cfg = ecu or EcuConfig()
         self.interface = interface
@@ -249,14 +258,27 @@ class Simulation:
         self.cams = {"left": SimCamera(1.0 / s.row_fps), "right": SimCamera(1.0 / s.row_fps),
                      "ground": SimCamera(1.0 / s.ground_fps)}
         fc = s.field
-        cpp_l, cpp_r = cfg.rows.left.cm_per_px, cfg.rows.right.cm_per_px
-        self.row_left = _row_field(fc.crop, fc.crop_height_cm, fc.weeds, s.seed * 2 + 11,
-                                   fc.row_spacing_cm, cpp_l)
-        self.row_right = _row_field(fc.crop, fc.crop_height_cm, fc.weeds, s.seed * 2 + 12,
-                                    fc.row_spacing_cm, cpp_r)
-        size = (s.ground_width_px, s.ground_height_px)
-        self.ground_scene = _ground_scene(fc.surface, s.seed, cfg.ground.mm_per_px, size)
         self._rng = np.random.default_rng([s.seed, 5])
+        detector = tracker = None
+        if self.vision == "render":
+            cpp_l, cpp_r = cfg.rows.left.cm_per_px, cfg.rows.right.cm_per_px
+            self.row_left = _row_field(fc.crop, fc.crop_height_cm, fc.weeds, s.seed * 2 + 11,
+                                       fc.row_spacing_cm, cpp_l)
+            self.row_right = _row_field(fc.crop, fc.crop_height_cm, fc.weeds, s.seed * 2 + 12,
+                                        fc.row_spacing_cm, cpp_r)
+            size = (s.ground_width_px, s.ground_height_px)
+            self.ground_scene = _ground_scene(fc.surface, s.seed, cfg.ground.mm_per_px, size)
+            tracker = make_sim_tracker(cfg)
+        else:
+            from ecu.sim.sensors import TruthGroundTracker, TruthRowDetector
+
+            self.row_left = self.row_right = self.ground_scene = None
+            # the row offset from the cameras (row - camera, cm) is minus the tool-bar's
+            # lateral position: the row is at y = 0
+            detector = TruthRowDetector(lambda t: -self.rig.implement.y_m * 100.0, self.clock,
+                                        noise_cm=0.3, rng=random.Random(s.seed))
+            tracker = TruthGroundTracker(self.path.speed_mps, noise_mps=0.005,
+                                         rng=random.Random(s.seed + 1))
         self.hitch, self._hitch_sim = self._make_hitch()
         self.bus_stats = _BusStats()
         listeners: list[can.Listener] = [self.bus_stats]
@@ -264,13 +286,12 @@ class Simulation:
             from ecu.isobus.runner import open_log
 
             listeners.append(open_log(self.bus_log))
-        import random
 
         port = getattr(self, "_port_opener", None)
         self.ecu = EcuRuntime(cfg, self.ecu_bus, left=self.cams["left"], right=self.cams["right"],
                               ground=self.cams["ground"], hitch=self.hitch, hitch_port=port,
                               hitch_bus=getattr(self, "hitch_bus", None),
-                              tracker=make_sim_tracker(cfg),
+                              tracker=tracker, detector=detector,
                               clock=self.clock,
                               listeners=listeners, on_step=self._on_step,
                               rng=random.Random(s.seed))
@@ -435,6 +456,8 @@ class Simulation:
     # ------------------------------------------------------------------ per-step hooks
     def _true_error_cm(self) -> float:
         y_cm = self.rig.implement.y_m * 100.0
+        if self.vision == "truth":
+            return y_cm
         x = self.rig.implement.state.x_m
         c = max(-ROW_CAMERA_LATERAL_RANGE_CM, min(ROW_CAMERA_LATERAL_RANGE_CM, y_cm))
         # true offset (row - camera) in the renderer's convention; the tool-bar error is its
@@ -470,10 +493,17 @@ class Simulation:
             if self._fault("camera_frozen", name) and getattr(cam, "_frozen_img", None) is not None:
                 cam.push(cam._frozen_img, t)
                 continue
-            img, _ = rf.frame(c, x, speed, rng=self._rng, exposure_s=EXPOSURE_S)
+            if self.vision == "truth":
+                img = self._noise_frame()
+            else:
+                img, _ = rf.frame(c, x, speed, rng=self._rng, exposure_s=EXPOSURE_S)
             img = self._frame_faults(img, name)
             cam._frozen_img = img
             cam.push(img, t)
+
+    def _noise_frame(self) -> np.ndarray:
+        """--vision truth: a small live frame (mid-grey noise) for the camera health checks."""
+        return self._rng.integers(60, 200, (24, 32, 3), dtype=np.uint8)
 
     def _frame_faults(self, img: np.ndarray, name: str) -> np.ndarray:
         if self._fault("black_frame", name):
@@ -490,6 +520,9 @@ class Simulation:
         cam = self.cams["ground"]
         cam.dead = self._fault("camera_dead", "ground")
         if cam.dead:
+            return
+        if self.vision == "truth":
+            cam.push(self._frame_faults(self._noise_frame(), "ground"), t)
             return
         imp = self.rig.implement.state
         blur = speed * EXPOSURE_S * 1000.0 / self.ecu_cfg.ground.mm_per_px

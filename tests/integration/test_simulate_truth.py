@@ -1,0 +1,49 @@
+"""`ecu simulate --vision truth`: the real runtime, PID, hitch and bus with truth-based sensor
+models (no rendering, no image processing), closed loop."""
+
+from __future__ import annotations
+
+import pytest
+
+from ecu.errors import InputError
+from ecu.sim.config import SimConfig
+from ecu.sim.simulator import Simulation
+
+
+@pytest.mark.parametrize("hitch", ["pwm"])
+def test_truth_mode_guides_the_toolbar_and_broadcasts_speed_without_rendering(hitch):
+    from ecu.config import EcuConfig
+
+    cfg = EcuConfig()
+    cfg = cfg.replace(hitch=cfg.hitch.replace(output=hitch))
+    s = Simulation(SimConfig().replace(duration_s=8.0), cfg, vision="truth")
+    r = s.run()
+    assert s.row_left is None and s.ground_scene is None      # no scene was built
+    assert r.row_valid_pct > 95.0
+    assert r.lateral_p95_cm < 3.0                             # the loop closes through the hitch
+    assert r.speed_p95_mps is not None and r.speed_p95_mps < 0.03
+    counts = r.bus.get("counts") or r.bus.get("per_pgn") or {}
+    text = repr(r.bus)
+    assert "GroundBasedSpeedAndDistance" in text, counts
+
+
+def test_unknown_vision_mode_is_rejected():
+    with pytest.raises(InputError, match="vision: expected one of render, truth, got 'x'"):
+        Simulation(SimConfig(), vision="x")
+
+
+def test_truth_models_follow_their_truth():
+    from ecu.sim.sensors import TruthGroundTracker, TruthRowDetector
+
+    now = [0.0]
+    det = TruthRowDetector(lambda t: 2.0 * t, lambda: now[0])
+    img = object()
+    assert not det.estimate(None, None).valid
+    now[0] = 1.5
+    both = det.estimate(img, img)
+    assert both.valid and both.offset_cm == pytest.approx(3.0) and both.case.value == "mean"
+    left = det.estimate(img, None)
+    assert left.right_offset_cm is None and left.case.value == "left_only"
+    tr = TruthGroundTracker(lambda t: -1.0 - t)
+    s = tr.update(img, 0.5)
+    assert s.valid and s.speed_mps == pytest.approx(1.5)
