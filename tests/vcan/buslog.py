@@ -107,3 +107,32 @@ def periods(times: list[float]) -> dict:
 
 def claims(frames: list[Frame]) -> list[Frame]:
     return [f for f in frames if f.ext and f.pgn == PGN_ADDRESS_CLAIMED]
+
+
+def log_lines(path: str | Path) -> list[tuple[float, str]]:
+    """(epoch s, message) of the ECU's `logging` lines (``%(asctime)s LEVEL name: message``,
+    local time; host and guest share the clock and the zone files)."""
+    import datetime
+
+    out = []
+    p = Path(path)
+    if not p.exists():
+        return out
+    for line in p.read_text(errors="replace").splitlines():
+        try:
+            stamp = datetime.datetime.strptime(line[:23], "%Y-%m-%d %H:%M:%S,%f")
+        except ValueError:
+            continue
+        out.append((stamp.timestamp(), line[24:]))
+    return out
+
+
+def health_events(path: str | Path, component: str) -> list[tuple[float, str]]:
+    """(epoch s, "state reason") of the runtime's health changes of ``component``: JSON lines
+    (``{"event": "health", ...}``) on stdout, or ``health <component>: ...`` log lines."""
+    p = Path(path)
+    if p.suffix == ".out":
+        return [(e["wall"], f"{e['state']} {e['reason']}".strip()) for e in json_lines(p)
+                if e.get("event") == "health" and e.get("component") == component]
+    key = f"health {component}: "
+    return [(t, m.split(key, 1)[1]) for t, m in log_lines(p) if key in m]

@@ -22,6 +22,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from guest_launch import CHANNEL, Launcher, preimport  # noqa: E402
 from guest_nodes import ecu_argv  # noqa: E402
 
+OUR_NAME_HEX = "0100E0AF0081"  # first bytes of the ECU's default NAME, as candump shows them
+
 
 def main() -> int:
     ap = argparse.ArgumentParser()
@@ -39,10 +41,17 @@ def main() -> int:
         dump = L.candump()
         node = L.call("j1939", guest_j1939_node.run, CHANNEL, a.ecu_seconds + 2.0)
         ecu = L.ecu("ecu", ecu_argv(a.ecu_seconds, speed_kmh=a.tractor_kmh))
-        time.sleep(0.3)
+        # the tractor joins a running bus: once the ECU has claimed (its request for address
+        # claimed must then be answered)
+        deadline = time.monotonic() + 60.0
+        log = Path(a.outdir) / "candump.out"
+        while time.monotonic() < deadline and ecu.poll() is None and \
+                not any("18EEFF" in l and "#" + OUR_NAME_HEX in l for l in log.read_text().splitlines()):
+            time.sleep(0.05)
+        L.mark("ecu_claimed")
         tractor = L.ecu("tractor", ["tractor", "-i", "socketcan", "-c", CHANNEL,
                                     "--speed-kmh", str(a.tractor_kmh), "--seed", "7",
-                                    "--duration", str(a.ecu_seconds - 1.0)])
+                                    "--duration", str(a.ecu_seconds - 4.0)])
         L.wait(tractor, a.ecu_seconds + 30.0)
         L.wait(ecu, 30.0)
         L.stop(node, signal.SIGTERM)

@@ -7,7 +7,8 @@ ground-based speed (PGN 65097) from the raw bytes per ISO 11783-7 itself.
    claims *that* address with a lower NAME (not self-configurable): the ECU must move;
 3. once it holds the address, it requests 65097 from the ECU's new address ``requests`` times
    (each ~35 ms after a periodic frame, so an answer shows as an extra frame) and sends a
-   destination-specific request for a PGN the ECU does not produce (expects a NACK).
+   destination-specific request for a PGN the ECU does not produce (expects a NACK), then one
+   for Address Claimed (expects the ECU's claim).
 
 Everything it sees or does is one JSON line on stdout (``wall`` = epoch s, as candump).
 """
@@ -141,6 +142,9 @@ def run(channel: str = "vcan0", duration_s: float = 14.0, speed_frames: int = 15
             time.sleep(0.25)
         ca.send_request(0, UNSUPPORTED_PGN, new)
         emit("request", pgn=UNSUPPORTED_PGN, destination=new)
+        time.sleep(0.3)
+        ca.send_request(0, PGN_ADDRESS_CLAIMED, new)
+        emit("request", pgn=PGN_ADDRESS_CLAIMED, destination=new)
         while not stop.is_set() and time.monotonic() < t_end:
             time.sleep(0.05)
         return 0

@@ -168,14 +168,24 @@ def test_heartbeat(run):
     assert last and last[-1].data[0] == 255, [f.data[0] for f in last[-5:]]
 
 
-def test_request_for_address_claimed_is_answered(run):
+def test_requests_for_address_claimed_are_answered(run):
+    # the tractor joins after the ECU claimed and asks everyone (global request) ...
     reqs = [f for f in run.frames if f.sa == 240 and f.pgn == PGN_REQUEST
             and f.requested_pgn() == PGN_ADDRESS_CLAIMED]
     assert reqs, "the tractor did not request address claims"
     r = reqs[0]
+    assert r.da == 255 and r.t > run.ecu_frames(run.ecu_first)[0].t
     addr = run.ecu_first if r.t < run.contention_at() else run.ecu_second
     answer = [f for f in run.ecu_frames(addr, r.t, r.t + 1.0) if f.pgn == PGN_ADDRESS_CLAIMED]
     assert answer, "no claim from the ECU within 1 s of the tractor's request"
+    # ... and the j1939 node asks the ECU directly (destination-specific)
+    reqs = [f for f in run.frames if f.pgn == PGN_REQUEST and f.da == run.ecu_second
+            and f.requested_pgn() == PGN_ADDRESS_CLAIMED]
+    assert len(reqs) == 1
+    r = reqs[0]
+    answer = [f for f in run.ecu_frames(run.ecu_second, r.t, r.t + 1.0)
+              if f.pgn == PGN_ADDRESS_CLAIMED]
+    assert len(answer) == 1 and answer[0].name() == run.ecu_name
 
 
 def test_request_for_ground_speed_is_answered_at_once(run):

@@ -1,0 +1,77 @@
+"""Scenario run *inside* the vcan guest: the hitch paths across processes on vcan0.
+
+    guest_hitch_paths.py OUTDIR [--phase canopen|j1939]...
+
+Each phase: ``candump -L`` records the bus, a device emulator (``ecu emulate valve`` or
+``ecu emulate hitch``) and the ECU commanding it run as separate processes; the device process is
+SIGKILLed (the ECU must report it lost and go neutral) and restarted (the ECU must recover);
+in the J1939 phase the ECU is SIGKILLed at the end as well (command loss: the controller must
+go neutral by itself).  Files per phase ``<phase>-candump.out``, ``<phase>-ecu.out/.err``,
+``<phase>-dev1.out``, ``<phase>-dev2.out`` and ``timeline.json`` (wall-clock marks).
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from guest_launch import CHANNEL, Launcher, preimport  # noqa: E402
+from guest_nodes import ecu_argv  # noqa: E402
+
+# seconds after the ECU started
+KILL_AT = 6.0
+RESTART_AT = 9.0
+ECU_SECONDS = 15.0
+KILL_ECU_AT = 13.0      # j1939 phase: the ECU dies, the controller must go neutral alone
+
+
+def phase(L: Launcher, kind: str) -> None:
+    dev = ["emulate", "valve", "-i", "socketcan", "-c", CHANNEL, "--node-id", "16"] \
+        if kind == "canopen" else \
+        ["emulate", "hitch", "-i", "socketcan", "-c", CHANNEL, "--seed", "3"]
+    L.mark("phase", phase=kind)
+    dump = L.exec(f"{kind}-candump", ["candump", "-L", CHANNEL])
+    time.sleep(0.5)
+    d1 = L.ecu(f"{kind}-dev1", dev)
+    time.sleep(0.3)
+    ecu = L.ecu(f"{kind}-ecu", ecu_argv(ECU_SECONDS, hitch=kind))
+    t0 = time.monotonic()
+    time.sleep(max(0.0, t0 + KILL_AT - time.monotonic()))
+    L.stop(d1, signal.SIGKILL)
+    time.sleep(max(0.0, t0 + RESTART_AT - time.monotonic()))
+    d2 = L.ecu(f"{kind}-dev2", dev)
+    if kind == "j1939":
+        time.sleep(max(0.0, t0 + KILL_ECU_AT - time.monotonic()))
+        L.stop(ecu, signal.SIGKILL)
+        time.sleep(1.5)
+    else:
+        L.wait(ecu, ECU_SECONDS + 30.0)
+    L.stop(d2, signal.SIGTERM)
+    time.sleep(0.2)
+    L.stop(dump, signal.SIGTERM)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("outdir")
+    ap.add_argument("--phase", action="append", choices=("canopen", "j1939"))
+    a = ap.parse_args()
+    t_import = time.monotonic()
+    preimport()
+    L = Launcher(a.outdir)
+    L.mark("preimported", seconds=time.monotonic() - t_import)
+    try:
+        for kind in a.phase or ["canopen", "j1939"]:
+            phase(L, kind)
+    finally:
+        L.cleanup()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
