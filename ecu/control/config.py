@@ -100,5 +100,15 @@ class HitchConfig(Section):
                                       "digital outputs: % of full command per unit of PID output")
     j1939_mode: str = choice("lateral", ("lateral", "valve"),
                              "J1939 command: lateral position set-point or valve command in %")
+    # The J1939 lateral set-point is the stabilizer cylinder position in % of half stroke
+    # (+-100 % = +-75 deg on the thesis rig), a position the controller servos to: the same
+    # thing the analog Auto-Guide does with its guidance voltage.  So the J1939 gain is the
+    # analog path's: 0.04 V/unit (pwm.volts_per_unit) x 12.63 deg/V (sensitivity knob 5) =
+    # 0.505 deg/unit = 0.67 % of 75 deg.  1 %/unit (0.75 deg/unit, 1.5 x the analog loop gain)
+    # drives the 22 deg/s cylinder into rate saturation and the loop into a growing oscillation.
+    j1939_percent_per_unit: float = bounded(
+        0.67, 0.0, 100.0, "%",
+        "J1939 output: % per unit of PID output (lateral: % of half stroke, 0.67 = the analog "
+        "path's 0.505 deg/unit at 75 deg; valve: % of full flow)")
     status_timeout_s: float = bounded(0.5, 0.01, 10.0, "s",
                                       "J1939/CANopen: no status from the controller -> degraded")

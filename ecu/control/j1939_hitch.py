@@ -3,6 +3,18 @@
 * ``HitchCommand`` -- Proprietary A (PGN 0xEF00) addressed to the hitch controller's claimed
   address: set-point in % (lateral position or valve command, ``hitch.j1939_mode``), mode,
   rolling counter, checksum.  Sent every control period; neutral = mode Neutral, set-point 0.
+  What the set-point means (``hitch.j1939_mode``):
+
+  - ``lateral`` (mode 1, default): a *position* set-point, the actuator position in % of half
+    stroke (+ = right; on the stabilizer rig the cylinder, +-100 % = +-75 deg).  The controller
+    closes its own position loop (valve proportional to the position error, with a deadband)
+    and holds there: the same contract as the analog Auto-Guide, whose guidance voltage is an
+    angle set-point.  ``u`` maps to it at ``hitch.j1939_percent_per_unit`` (0.67 %/unit =
+    the analog path's 0.505 deg/unit), clamped to +-100 %.
+  - ``valve`` (mode 2): a *flow* command in % of full valve flow (+ = moving right); the
+    controller applies it as it is, so the actuator moves at that fraction of its full speed
+    and the ECU's loop must integrate (this needs other gains than the lateral mode).
+
 * ``HitchStatus`` -- Proprietary B (PGN 0xFF48) broadcast by the controller: position, mode,
   fault, valve, counter, checksum.
 
@@ -213,6 +225,10 @@ class J1939HitchOutput(HitchOutput):
         if not ok:
             self.unsent += 1
         return ok
+
+    def percent_for(self, u: float) -> float:
+        """u (PID units) -> set-point in %: ``u * hitch.j1939_percent_per_unit``, +-100 %."""
+        return max(-100.0, min(100.0, u * self.cfg.j1939_percent_per_unit))
 
     def _send_command(self, u: float, now: float) -> OutputCommand:
         pct = self.percent_for(u)

@@ -2,9 +2,21 @@
 
 It claims an address with a hitch-controller NAME (function 130 rear hitch control, device
 class 1, industry group 2) through :class:`ecu.isobus.node.Node`, acts on ``HitchCommand``
-frames addressed to it, moves a simulated lateral position with a rate limit, broadcasts
-``HitchStatus`` every period, and goes to neutral (holds, fault CommandTimeout) when no valid
-command arrives for ``timeout_s``.  Time is an argument (``tick(now)``, ``on_frame(frame, now)``).
+frames addressed to it, moves a simulated actuator, broadcasts ``HitchStatus`` every period,
+and goes to neutral (holds, fault CommandTimeout) when no valid command arrives for
+``timeout_s``.  Time is an argument (``tick(now)``, ``on_frame(frame, now)``).
+
+The actuator is a cylinder behind a proportional valve: ``position_pct`` (% of half stroke)
+moves at ``valve_pct / 100 * rate_pct_per_s``.  What sets the valve depends on the mode:
+
+* lateral set-point: the controller's own position loop, like a real digital hitch
+  controller: ``valve = clamp(gain_per_s * (target - position) / rate * 100, +-100 %)`` (full
+  flow beyond ``rate / gain_per_s`` % of error, proportional inside; the default 20/s with the
+  thesis cylinder's 29 %/s saturates beyond 1.5 % = 1.1 deg), with a deadband against
+  hunting: the valve opens when the error exceeds ``deadband_pct`` and closes again when it is
+  within ``deadband_pct / 10`` (the hysteresis of the analog Auto-Guide, 0.6 / 0.2 deg);
+* valve command: the commanded flow, as it is;
+* neutral: valve closed (the hitch holds).
 
 Use::
 
@@ -23,7 +35,7 @@ import can
 
 from ecu.control.j1939_hitch import (COMMAND, HitchFault, HitchMode, build_hitch_status,
                                      hitch_db, parse_hitch_command)
-from ecu.errors import ProtocolError
+from ecu.errors import ProtocolError, check_range
 from ecu.isobus.name import Name
 from ecu.isobus.node import Node
 
@@ -41,15 +53,25 @@ def hitch_controller_name(identity: int = 0x4A17) -> Name:
 class HitchControllerEmu:
     """The controller logic; frames in via :meth:`on_frame`, out via ``node.transmit``.
 
-    ``rate_pct_per_s``: fastest lateral movement (% of half stroke per s; also the speed at
-    100 % valve command); ``period_s``: status period; ``timeout_s``: command loss -> neutral.
+    ``rate_pct_per_s``: actuator speed at 100 % valve (% of half stroke per s);
+    ``gain_per_s``: position loop gain of the lateral mode (1/s: the error decays with time
+    constant ``1 / gain_per_s`` once the valve is out of saturation); ``deadband_pct``: the
+    lateral mode's valve opens beyond this position error (%) and closes within a tenth of it;
+    ``period_s``: status period; ``timeout_s``: command loss -> neutral.
     """
 
     def __init__(self, node: Node, rate_pct_per_s: float = 40.0, period_s: float = 1 / 16,
-                 timeout_s: float = 0.25) -> None:
+                 timeout_s: float = 0.25, gain_per_s: float = 20.0,
+                 deadband_pct: float = 0.5) -> None:
+        check_range("rate_pct_per_s", rate_pct_per_s, 0.1, 10_000.0, "%/s")
+        check_range("gain_per_s", gain_per_s, 0.1, 1_000.0, "1/s")
+        check_range("deadband_pct", deadband_pct, 0.0, 20.0, "%")
         self.node = node
         self.db = hitch_db()
         self.rate = rate_pct_per_s
+        self.gain_per_s = gain_per_s
+        self.deadband_pct = deadband_pct
+        self._servoing = False
         self.period_s = period_s
         self.timeout_s = timeout_s
         self.position_pct = 0.0
@@ -102,15 +124,31 @@ class HitchControllerEmu:
         else:
             self.valve_pct = 0.0
 
+    def _servo_valve(self) -> float:
+        """Lateral mode: the position loop's valve command (%) for the present error."""
+        err = self.target_pct - self.position_pct
+        if self._servoing and abs(err) <= self.deadband_pct / 10.0:
+            self._servoing = False
+        elif not self._servoing and abs(err) > self.deadband_pct:
+            self._servoing = True
+        if not self._servoing:
+            return 0.0
+        return max(-100.0, min(100.0, self.gain_per_s * err / self.rate * 100.0))
+
     def _move(self, dt: float) -> None:
+        """Set the valve for the mode and move the actuator for ``dt`` s (held at +-100 %)."""
         if self.mode is HitchMode.LATERAL_SETPOINT:
-            step = max(-self.rate * dt, min(self.rate * dt, self.target_pct - self.position_pct))
-            self.valve_pct = 0.0 if dt <= 0 else max(-100.0, min(100.0,
-                                                                 step / dt / self.rate * 100))
+            self.valve_pct = self._servo_valve()
+            step = self.valve_pct / 100.0 * self.rate * dt
+            if self._servoing:   # the position loop never overshoots its target within a step
+                err = self.target_pct - self.position_pct
+                step = max(-abs(err), min(abs(err), step))
             self.position_pct += step
         elif self.mode is HitchMode.VALVE_COMMAND:
+            self._servoing = False
             self.position_pct += self.valve_pct / 100.0 * self.rate * dt
         else:
+            self._servoing = False
             self.valve_pct = 0.0
         self.position_pct = max(-100.0, min(100.0, self.position_pct))
 

@@ -313,8 +313,10 @@ class Simulation:
 
         ``pwm``: the firmware emulator behind an in-memory serial port on the simulated clock;
         its duty becomes the guidance voltage of the analog controller.  ``j1939``: the hitch
-        controller emulator on its own bus object; its position (% of travel) is the
-        stabilizer cylinder position.  ``canopen``: the valve emulator; its actual value (%)
+        controller emulator on its own bus object; its actuator is the stabilizer cylinder:
+        position % of half stroke x ``implement.travel_deg`` = the stabilizer angle, moving at
+        most ``implement.rate_deg_s`` at full valve (the emulator runs its own position loop on
+        a lateral set-point, or applies a valve command as flow).  ``canopen``: the valve emulator; its actual value (%)
         likewise.
         """
         out = self.ecu_cfg.hitch.output

@@ -38,7 +38,7 @@ def rig(bus_factory):
     ecu_run.add(node)
     emu = HitchControllerEmu.on_bus(hitch_run.send, rng=random.Random(2), rate_pct_per_s=40.0)
     hitch_run.add(emu.node)
-    cfg = HitchConfig(output="j1939")
+    cfg = HitchConfig(output="j1939", j1939_percent_per_unit=1.0)   # u = % (transport tests)
     out = make_hitch_output(cfg, node=node)
     node.start(clock.t)
     emu.node.start(clock.t)
