@@ -54,7 +54,7 @@ def test_to_hsv_colour_order():
 def test_hsv_bounds_are_frame_percentiles():
     rng = np.random.default_rng(1)
     hsv = rng.integers(0, 256, (60, 80, 3), dtype=np.uint8)
-    cfg = PlantConfig(sat_hi_pct=99.0)  # the thesis / issue value
+    cfg = PlantConfig(sat_lo_pct=33.0, sat_hi_pct=99.0, val_lo_pct=15.0, val_hi_pct=95.0)  # thesis
     lo, hi = P.hsv_bounds(hsv, cfg)
     assert lo[0] == 23 and hi[0] == 52
     assert lo[1] == np.ceil(np.percentile(hsv[..., 1], 33))
@@ -129,3 +129,25 @@ def test_default_sat_upper_bound_keeps_sparse_plants():
     default = P.plant_mask(img, PlantConfig())
     assert int(np.count_nonzero(thesis[100:106, 50:60])) == 0
     assert int(np.count_nonzero(default[100:106, 50:60])) >= 40
+
+
+@pytest.mark.parametrize("leaf_bgr, soil_bgr", [
+    ((96, 230, 170), (245, 250, 255)),   # over-exposed: soil clipped near white, leaves darker
+    ((60, 245, 150), (80, 110, 140)),    # large bright canopy over darker soil
+])
+def test_default_value_bounds_keep_a_large_canopy(leaf_bgr, soil_bgr):
+    """With leaves over 15 % of the frame, darker than the soil (first case) or over 5 % and
+    brighter (second), the thesis 15th / 95th value percentiles lie inside the leaf pixels and
+    cut them; the default bounds (1 .. 100 %) keep the canopy."""
+    rng = np.random.default_rng(3)
+    img = np.clip(rng.normal(soil_bgr, 4, (240, 320, 3)), 0, 255).astype(np.uint8)
+    leaf = np.clip(rng.normal(leaf_bgr, 6, (60, 320, 3)), 0, 255).astype(np.uint8)
+    img[90:150] = leaf                    # 25 % of the frame
+    region = (slice(92, 148), slice(2, 318))
+    thesis = P.plant_mask(img, PlantConfig(sat_lo_pct=33, sat_hi_pct=99, val_lo_pct=15,
+                                           val_hi_pct=95))
+    default = P.plant_mask(img, PlantConfig())
+    n = 56 * 316
+    assert np.count_nonzero(default[region]) >= 0.95 * n
+    assert np.count_nonzero(thesis[region]) <= 0.9 * n
+    assert np.count_nonzero(default[:80]) <= 0.005 * 80 * 320   # the soil stays out
