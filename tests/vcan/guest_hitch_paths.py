@@ -51,6 +51,7 @@ def phase(L: Launcher, kind: str) -> None:
         time.sleep(1.5)
     else:
         L.wait(ecu, ECU_SECONDS + 30.0)
+        time.sleep(1.5)  # the valve alone: RPDO timeout -> neutral by itself
     L.stop(d2, signal.SIGTERM)
     time.sleep(0.2)
     L.stop(dump, signal.SIGTERM)
