@@ -11,8 +11,9 @@ moves at ``valve_pct / 100 * rate_pct_per_s``.  What sets the valve depends on t
 
 * lateral set-point: the controller's own position loop, like a real digital hitch
   controller: ``valve = clamp(gain_per_s * (target - position) / rate * 100, +-100 %)`` (full
-  flow beyond ``rate / gain_per_s`` % of error, proportional inside; the default 20/s with the
-  thesis cylinder's 29 %/s saturates beyond 1.5 % = 1.1 deg), with a deadband against
+  flow beyond ``rate / gain_per_s`` % of error, proportional inside; the default 40/s with the
+  thesis cylinder's 29 %/s saturates beyond 0.73 % = 0.55 deg, about where the analog
+  Auto-Guide opens its valve fully), with a deadband against
   hunting: the valve opens when the error exceeds ``deadband_pct`` and closes again when it is
   within ``deadband_pct / 10`` (the hysteresis of the analog Auto-Guide, 0.6 / 0.2 deg);
 * valve command: the commanded flow, as it is;
@@ -61,7 +62,7 @@ class HitchControllerEmu:
     """
 
     def __init__(self, node: Node, rate_pct_per_s: float = 40.0, period_s: float = 1 / 16,
-                 timeout_s: float = 0.25, gain_per_s: float = 20.0,
+                 timeout_s: float = 0.25, gain_per_s: float = 40.0,
                  deadband_pct: float = 0.5) -> None:
         check_range("rate_pct_per_s", rate_pct_per_s, 0.1, 10_000.0, "%/s")
         check_range("gain_per_s", gain_per_s, 0.1, 1_000.0, "1/s")

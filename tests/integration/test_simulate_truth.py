@@ -10,7 +10,7 @@ from ecu.sim.config import SimConfig
 from ecu.sim.simulator import Simulation
 
 
-@pytest.mark.parametrize("hitch", ["pwm"])
+@pytest.mark.parametrize("hitch", ["pwm", "j1939", "canopen"])
 def test_truth_mode_guides_the_toolbar_and_broadcasts_speed_without_rendering(hitch):
     from ecu.config import EcuConfig
 
@@ -25,6 +25,30 @@ def test_truth_mode_guides_the_toolbar_and_broadcasts_speed_without_rendering(hi
     counts = r.bus.get("counts") or r.bus.get("per_pgn") or {}
     text = repr(r.bus)
     assert "GroundBasedSpeedAndDistance" in text, counts
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3, 4, 5])
+def test_j1939_loop_is_stable_across_seeds(seed):
+    """Regression: at 1 %/unit (1.5 x the analog path's gain) the J1939 loop rate-saturated the
+    22 deg/s cylinder and grew into a +-20 cm oscillation on seeds 1 and 2 (truth mode)."""
+    from ecu.config import EcuConfig
+
+    cfg = EcuConfig()
+    cfg = cfg.replace(hitch=cfg.hitch.replace(output="j1939"))
+    r = Simulation(SimConfig().replace(duration_s=30.0, seed=seed), cfg, vision="truth").run()
+    assert r.lateral_p95_cm < 2.5, r.lateral_p95_cm
+    late = [abs(row["true_error_cm"]) for row in r.trial if row["t_s"] >= 20.0]
+    assert max(late) < 4.0                    # no oscillation building up late in the run
+
+
+def test_j1939_at_one_percent_per_unit_oscillates():
+    """The failure the default gain avoids (shows the test above can fail)."""
+    from ecu.config import EcuConfig
+
+    cfg = EcuConfig()
+    cfg = cfg.replace(hitch=cfg.hitch.replace(output="j1939", j1939_percent_per_unit=1.0))
+    r = Simulation(SimConfig().replace(duration_s=30.0, seed=2), cfg, vision="truth").run()
+    assert r.lateral_p95_cm > 5.0
 
 
 def test_unknown_vision_mode_is_rejected():
