@@ -95,6 +95,23 @@ def test_processes_ran_and_exited_cleanly(run):
     print(f"vcan ecu+tractor scenario: {run.wall_s:.1f} s wall, {len(run.frames)} frames")
 
 
+def test_ecu_process_ran_real_time_and_heard_the_tractor(run):
+    argv = next(e["argv"] for e in run.timeline if e.get("proc") == "ecu" and "argv" in e)
+    if argv[1] != "simulate":
+        pytest.skip(f"the ECU ran as {argv[1]!r} (no `ecu simulate --vision truth` here)")
+    r = json.loads(run.text("ecu.out"))
+    assert r["settings"]["tractor"] == "external" and r["settings"]["realtime"] is True
+    assert r["settings"]["interface"] == "socketcan"
+    # paced to wall time and kept up in the VM
+    assert ECU_SECONDS <= r["wall_s"] <= 1.5 * ECU_SECONDS, r["wall_s"]
+    assert r["runtime"]["errors"] == 0
+    # the tractor's GNSS speed (another process) reached the ECU's receiver
+    assert r["gnss_speed_p95_mps"] is not None and r["gnss_speed_p95_mps"] < 0.3
+    # losing the address showed in the health table, and it recovered
+    net = [e for e in r["health_events"] if e["component"] == "network"]
+    assert net[-1]["state"] == "ok" and any(e["state"] != "ok" and e["t_s"] > 1.0 for e in net), net
+
+
 def test_every_source_address_claims_before_any_other_traffic(run):
     first: dict[int, Frame] = {}
     for f in run.frames:
