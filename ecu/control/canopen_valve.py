@@ -8,6 +8,20 @@ word ``0x6041`` and actual value ``0x6301.1`` come back by TPDO1; the valve's he
 consumed: none for ``hitch.heartbeat_timeout_s`` -> FAILED and neutral (set-point 0), and the
 setup runs again when the valve comes back.  Scaling: 16384 = 100 % (``dbc/valve.eds``).
 
+What the set-point means (the contract, also in the header of ``dbc/valve.eds``): CiA 408
+valve electronics can close a spool position, a flow or an axis position loop.  This output
+uses **axis (cylinder) position control**: ``0x6300.1`` is the cylinder position demand in %
+of half stroke (+ = right; on the stabilizer rig +-100 % = +-75 deg), and the valve
+electronics servo the cylinder to it with their own position loop (proportional valve, small
+deadband, the cylinder's full speed at full flow; the rig's 22 deg/s).  ``0x6301.1`` is the
+measured cylinder position.  That is what the PID output is: a position demand, like the
+analog Auto-Guide's guidance voltage (an angle set-point) and the J1939 lateral set-point.
+``u`` maps to it at ``hitch.canopen_percent_per_unit`` (0.67 %/unit = the analog path's
+0.505 deg/unit), clamped to +-100 %.  Neutral (set-point 0) therefore means "centre the
+cylinder", as the analog path's centre voltage does; the valve's own fault reaction on RPDO
+loss does the same.  A spool-position (flow) contract would make the actuator integrate the
+command and need other PID gains.
+
 Received frames arrive in the ``canopen`` notifier thread; they are only counted there and
 taken over in :meth:`tick` with the caller's ``now``, so all timeouts run on the caller's clock.
 """
@@ -127,6 +141,11 @@ class CanopenValveOutput(HitchOutput):
             self.last_error = f"RPDO send failed: {e}"
             return False
         return True
+
+    def percent_for(self, u: float) -> float:
+        """u (PID units) -> cylinder position set-point in % of half stroke:
+        ``u * hitch.canopen_percent_per_unit``, clamped to +-100 %."""
+        return max(-100.0, min(100.0, u * self.cfg.canopen_percent_per_unit))
 
     def _send_command(self, u: float, now: float) -> OutputCommand:
         pct = self.percent_for(u)

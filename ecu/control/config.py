@@ -112,3 +112,11 @@ class HitchConfig(Section):
         "path's 0.505 deg/unit at 75 deg; valve: % of full flow)")
     status_timeout_s: float = bounded(0.5, 0.01, 10.0, "s",
                                       "J1939/CANopen: no status from the controller -> degraded")
+    # The CANopen valve runs axis (cylinder) position control (dbc/valve.eds): its set-point
+    # 0x6300.1 is the cylinder position in % of half stroke, a position it servos to, like the
+    # J1939 lateral set-point and the analog Auto-Guide's guidance voltage.  So its gain is the
+    # analog path's too: 0.505 deg/unit = 0.67 % of 75 deg (see j1939_percent_per_unit).
+    canopen_percent_per_unit: float = bounded(
+        0.67, 0.0, 100.0, "%",
+        "CANopen output: cylinder position set-point in % of half stroke per unit of PID "
+        "output (0.67 = the analog path's 0.505 deg/unit at 75 deg)")

@@ -316,8 +316,10 @@ class Simulation:
         controller emulator on its own bus object; its actuator is the stabilizer cylinder:
         position % of half stroke x ``implement.travel_deg`` = the stabilizer angle, moving at
         most ``implement.rate_deg_s`` at full valve (the emulator runs its own position loop on
-        a lateral set-point, or applies a valve command as flow).  ``canopen``: the valve emulator; its actual value (%)
-        likewise.
+        a lateral set-point, or applies a valve command as flow).  ``canopen``: the valve emulator
+        in axis position control (``dbc/valve.eds``): its actual value is the measured cylinder
+        position, % of half stroke x ``implement.travel_deg`` = the stabilizer angle, servoed to
+        the set-point at most ``implement.rate_deg_s``.
         """
         out = self.ecu_cfg.hitch.output
         self._closers: list[Callable[[], None]] = []
@@ -377,7 +379,9 @@ class Simulation:
 
             bus = self._open()
             self._buses.append(bus)
-            emu = valve_canopen.ValveEmu(bus, node_id=self.ecu_cfg.hitch.canopen_node_id)
+            emu = valve_canopen.ValveEmu(bus, node_id=self.ecu_cfg.hitch.canopen_node_id,
+                                         rate_pct_per_s=100.0 * self.sim.implement.rate_deg_s
+                                         / travel)
             self.hitch_bus = self._open()
             self._buses.append(self.hitch_bus)
             self.hitch_emu = emu
@@ -389,8 +393,7 @@ class Simulation:
             self._buses.append(self._canopen_spy)
 
             def step_canopen(dt: float, ty: float, v: float) -> float:
-                pct = float(getattr(emu, "actual_pct", getattr(emu, "position_pct", 0.0)))
-                return rig.step_angle(dt, pct / 100.0 * travel, ty, v)
+                return rig.step_angle(dt, emu.actual_pct / 100.0 * travel, ty, v)
 
             return "auto", step_canopen
         raise ValueError(out)

@@ -1,13 +1,23 @@
 """Emulated CiA 408 style proportional valve: a ``canopen`` LocalNode with ``dbc/valve.eds``.
 
+The contract (see ``dbc/valve.eds`` and :mod:`ecu.control.canopen_valve`): the valve
+electronics run *axis (cylinder) position* closed-loop control.  The set-point ``0x6300.1``
+is the cylinder position demand in % of half stroke (16384 = 100 %, + = right; on the thesis
+rig +-100 % = +-75 deg of stabilizer angle), the actual value ``0x6301.1`` the measured
+cylinder position.  The cylinder is :class:`ecu.sim.actuator.ServoCylinder`: a proportional
+position loop (``gain_per_s``, with a ``deadband_pct`` against hunting) on a valve whose full
+flow moves the cylinder at ``rate_pct_per_s`` (default the rig's 22 deg/s = 29.3 %/s).
+
 It answers SDO and NMT (in the ``canopen`` notifier thread), takes RPDO1 (control word +
 set-point; per canopen-python #145 the RPDO callback sees the new values but the object
 dictionary is not updated for us, so the callback writes them into the OD itself), and on
-``tick(now)``: goes neutral (set-point 0, fault bit) when no RPDO arrived for the RPDO1 event
-timer (0x1400.5, 250 ms), moves its actual value toward the set-point with a slew limit, sends
-TPDO1 (status word + actual value) every 0x1800.5 ms and its heartbeat every 0x1017 ms.
-The set-point acts only when the device is ACTIVE (control word D|H|M) and device mode
-0x6042 = 1.  ``silent = True`` stops every transmission (a lost valve).
+``tick(now)``: goes neutral (fault bit; the fault reaction drives the cylinder to the centre,
+set-point 0, like the analog path's centre voltage) when no RPDO arrived for the RPDO1 event
+timer (0x1400.5, 250 ms), moves the cylinder, sends TPDO1 (status word + actual value) every
+0x1800.5 ms and its heartbeat every 0x1017 ms.  The set-point acts only when the device is
+ACTIVE (control word D|H|M) and device mode 0x6042 = 1; otherwise (pre-operational, disabled,
+hold) the valve is closed and the cylinder holds where it is.  ``silent = True`` stops every
+transmission (a lost valve).
 """
 
 from __future__ import annotations
@@ -22,8 +32,11 @@ import canopen
 from ecu.control.canopen_valve import (CW_ACTIVE, CW_RESET_FAULT, FULL_SCALE, SW_FAULT,
                                        SW_SETPOINT_ACTIVE)
 from ecu.dbc import dbc_dir
+from ecu.sim.actuator import ServoCylinder
 
 log = logging.getLogger(__name__)
+
+RIG_RATE_PCT_PER_S = 100.0 * 22.0 / 75.0   # thesis rig: 22 deg/s over +-75 deg of travel
 
 NMT_CODE = {name: code for code, name in canopen.nmt.NMT_STATES.items()}
 
@@ -31,11 +44,16 @@ NMT_CODE = {name: code for code, name in canopen.nmt.NMT_STATES.items()}
 class ValveEmu:
     """The emulated valve on ``bus`` (the caller owns the bus; call :meth:`close`).
 
-    ``slew_pct_per_s``: fastest change of the actual value (% per s).
+    ``rate_pct_per_s``: cylinder speed at full valve flow (% of half stroke per s; default
+    the thesis rig's 22 deg/s over 75 deg); ``gain_per_s``: the valve's position loop gain
+    (1/s); ``deadband_pct``: the loop opens the valve beyond this position error (%) and
+    closes it within a tenth of it.
     """
 
     def __init__(self, bus: can.BusABC, node_id: int = 16, eds: str | Path | None = None,
-                 slew_pct_per_s: float = 400.0) -> None:
+                 rate_pct_per_s: float = RIG_RATE_PCT_PER_S, gain_per_s: float = 40.0,
+                 deadband_pct: float = 0.5) -> None:
+        self.cylinder = ServoCylinder(rate_pct_per_s, gain_per_s, deadband_pct)
         self.node_id = node_id
         self.network = canopen.Network(bus)
         self.network.notifier = can.Notifier(bus, self.network.listeners, 0.02)
@@ -46,12 +64,10 @@ class ValveEmu:
         self.local.rpdo[1].add_callback(self._on_rpdo)
         self.local.nmt.send_command(128)       # INITIALISING -> PRE-OPERATIONAL
         self.local.nmt.stop_heartbeat()        # heartbeats come from tick(now), not a thread
-        self.slew = slew_pct_per_s * FULL_SCALE / 100.0
         self._lock = threading.Lock()
         self._rpdo_count = 0
         self._seen = 0
         self.rpdo_at: float | None = None
-        self.actual = 0.0                      # raw, 16384 = 100 %
         self.fault = False
         self.rpdo_timeouts = 0
         self.silent = False
@@ -87,7 +103,18 @@ class ValveEmu:
 
     @property
     def actual_pct(self) -> float:
-        return self.actual * 100.0 / FULL_SCALE
+        """Cylinder position (% of half stroke), the actual value 0x6301.1."""
+        return self.cylinder.position_pct
+
+    @property
+    def actual_raw(self) -> int:
+        """The actual value as sent in 0x6301.1 (16384 = 100 %)."""
+        return int(round(self.cylinder.position_pct / 100.0 * FULL_SCALE))
+
+    @property
+    def valve_pct(self) -> float:
+        """The position loop's valve opening (% of full flow, + = moving right)."""
+        return self.cylinder.valve_pct
 
     def status_word(self) -> int:
         sw = self.control_word & CW_ACTIVE
@@ -113,11 +140,14 @@ class ValveEmu:
             self.fault = True
             self.rpdo_timeouts += 1
             log.info("valve emu: RPDO lost -> neutral")
-        target = self.setpoint if self.active and not self.fault else 0
-        step = self.slew * dt
-        self.actual += max(-step, min(step, target - self.actual))
+        if self.active and not self.fault:
+            self.cylinder.servo(self.setpoint * 100.0 / FULL_SCALE, dt)
+        elif self.fault:
+            self.cylinder.servo(0.0, dt)         # fault reaction: drive to the centre
+        else:
+            self.cylinder.hold()                 # not enabled: valve closed, cylinder holds
         with self._lock:
-            self.local.sdo[0x6301][1].raw = int(round(self.actual))
+            self.local.sdo[0x6301][1].raw = self.actual_raw
             self.local.sdo[0x6041].raw = self.status_word()
         if self.silent:
             return
@@ -133,7 +163,7 @@ class ValveEmu:
             self._next_tpdo = now + tp_s
             tpdo = self.local.tpdo[1]
             tpdo.map[0].raw = self.status_word()
-            tpdo.map[1].raw = int(round(self.actual))
+            tpdo.map[1].raw = self.actual_raw
             tpdo.transmit()
 
     def close(self) -> None:

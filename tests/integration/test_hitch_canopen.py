@@ -21,8 +21,12 @@ DT = 1 / 16
 @pytest.fixture
 def rig(bus_factory):
     ecu_bus, valve_bus = bus_factory(), bus_factory()
-    emu = ValveEmu(valve_bus, node_id=16)
-    out = make_hitch_output(HitchConfig(output="canopen", canopen_node_id=16), bus=ecu_bus)
+    # transport tests: u = % (canopen_percent_per_unit 1.0) and a fast cylinder (400 %/s) so a
+    # set-point is reached within a few control steps; the rig's dynamics are tested in
+    # tests/unit/test_valve_canopen.py and tests/integration/test_simulate_truth.py
+    emu = ValveEmu(valve_bus, node_id=16, rate_pct_per_s=400.0)
+    out = make_hitch_output(HitchConfig(output="canopen", canopen_node_id=16,
+                                        canopen_percent_per_unit=1.0), bus=ecu_bus)
     clock = {"t": 50.0}
 
     def step(u, n=1, ecu_alive=True):
