@@ -78,6 +78,12 @@ class ValveEmu:
 
     def _on_rpdo(self, pdo_map) -> None:
         cw, sp = (int(v.raw) for v in pdo_map.map)
+        self.apply_rpdo(cw, sp)
+
+    def apply_rpdo(self, control_word: int, setpoint_raw: int) -> None:
+        """Take one RPDO1 (control word, set-point raw 16384 = 100 %); any thread.  It acts
+        (and re-arms the RPDO deadline) at the next :meth:`tick`."""
+        cw, sp = int(control_word), int(setpoint_raw)
         with self._lock:
             self.local.sdo[0x6040].raw = cw     # canopen #145: write the OD ourselves
             self.local.sdo[0x6300][1].raw = sp
