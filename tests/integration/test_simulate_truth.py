@@ -51,6 +51,32 @@ def test_j1939_at_one_percent_per_unit_oscillates():
     assert r.lateral_p95_cm > 5.0
 
 
+@pytest.mark.parametrize("seed", [1, 2, 3, 4, 5])
+def test_canopen_loop_is_stable_across_seeds(seed):
+    """The CANopen valve in axis position control with the rig's 22 deg/s cylinder (before,
+    the emulated actual value slewed at 300 deg/s and hid the rate limit) at the analog
+    path's gain (hitch.canopen_percent_per_unit 0.67): no growing oscillation (truth mode)."""
+    from ecu.config import EcuConfig
+
+    cfg = EcuConfig()
+    cfg = cfg.replace(hitch=cfg.hitch.replace(output="canopen"))
+    r = Simulation(SimConfig().replace(duration_s=30.0, seed=seed), cfg, vision="truth").run()
+    assert r.lateral_p95_cm < 2.5, r.lateral_p95_cm
+    late = [abs(row["true_error_cm"]) for row in r.trial if row["t_s"] >= 20.0]
+    assert max(late) < 4.0                    # no oscillation building up late in the run
+
+
+def test_canopen_at_one_percent_per_unit_oscillates():
+    """The failure the default gain avoids with the rate-limited cylinder (the test above can
+    fail)."""
+    from ecu.config import EcuConfig
+
+    cfg = EcuConfig()
+    cfg = cfg.replace(hitch=cfg.hitch.replace(output="canopen", canopen_percent_per_unit=1.0))
+    r = Simulation(SimConfig().replace(duration_s=30.0, seed=2), cfg, vision="truth").run()
+    assert r.lateral_p95_cm > 5.0
+
+
 def test_unknown_vision_mode_is_rejected():
     with pytest.raises(InputError, match="vision: expected one of render, truth, got 'x'"):
         Simulation(SimConfig(), vision="x")
