@@ -6,8 +6,9 @@ frames addressed to it, moves a simulated actuator, broadcasts ``HitchStatus`` e
 and goes to neutral (holds, fault CommandTimeout) when no valid command arrives for
 ``timeout_s``.  Time is an argument (``tick(now)``, ``on_frame(frame, now)``).
 
-The actuator is a cylinder behind a proportional valve: ``position_pct`` (% of half stroke)
-moves at ``valve_pct / 100 * rate_pct_per_s``.  What sets the valve depends on the mode:
+The actuator is a cylinder behind a proportional valve (:class:`ecu.sim.actuator.ServoCylinder`,
+shared with the CANopen valve): ``position_pct`` (% of half stroke) moves at
+``valve_pct / 100 * rate_pct_per_s``.  What sets the valve depends on the mode:
 
 * lateral set-point: the controller's own position loop, like a real digital hitch
   controller: ``valve = clamp(gain_per_s * (target - position) / rate * 100, +-100 %)`` (full
@@ -36,9 +37,10 @@ import can
 
 from ecu.control.j1939_hitch import (COMMAND, HitchFault, HitchMode, build_hitch_status,
                                      hitch_db, parse_hitch_command)
-from ecu.errors import ProtocolError, check_range
+from ecu.errors import ProtocolError
 from ecu.isobus.name import Name
 from ecu.isobus.node import Node
+from ecu.sim.actuator import ServoCylinder
 
 log = logging.getLogger(__name__)
 
@@ -64,20 +66,13 @@ class HitchControllerEmu:
     def __init__(self, node: Node, rate_pct_per_s: float = 40.0, period_s: float = 1 / 16,
                  timeout_s: float = 0.25, gain_per_s: float = 40.0,
                  deadband_pct: float = 0.5) -> None:
-        check_range("rate_pct_per_s", rate_pct_per_s, 0.1, 10_000.0, "%/s")
-        check_range("gain_per_s", gain_per_s, 0.1, 1_000.0, "1/s")
-        check_range("deadband_pct", deadband_pct, 0.0, 20.0, "%")
         self.node = node
         self.db = hitch_db()
-        self.rate = rate_pct_per_s
-        self.gain_per_s = gain_per_s
-        self.deadband_pct = deadband_pct
-        self._servoing = False
+        self.cylinder = ServoCylinder(rate_pct_per_s, gain_per_s, deadband_pct)
         self.period_s = period_s
         self.timeout_s = timeout_s
-        self.position_pct = 0.0
-        self.valve_pct = 0.0
         self.target_pct = 0.0
+        self._valve_cmd_pct = 0.0
         self.mode = HitchMode.NEUTRAL
         self.fault = HitchFault.NONE
         self.commands = 0
@@ -122,36 +117,35 @@ class HitchControllerEmu:
             self.target_pct = cmd.setpoint_pct
         elif cmd.mode is HitchMode.VALVE_COMMAND:
             self.valve_pct = cmd.setpoint_pct
-        else:
-            self.valve_pct = 0.0
 
-    def _servo_valve(self) -> float:
-        """Lateral mode: the position loop's valve command (%) for the present error."""
-        err = self.target_pct - self.position_pct
-        if self._servoing and abs(err) <= self.deadband_pct / 10.0:
-            self._servoing = False
-        elif not self._servoing and abs(err) > self.deadband_pct:
-            self._servoing = True
-        if not self._servoing:
-            return 0.0
-        return max(-100.0, min(100.0, self.gain_per_s * err / self.rate * 100.0))
+    @property
+    def position_pct(self) -> float:
+        """Actuator position (% of half stroke)."""
+        return self.cylinder.position_pct
+
+    @position_pct.setter
+    def position_pct(self, value: float) -> None:
+        self.cylinder.position_pct = max(-100.0, min(100.0, value))
+
+    @property
+    def valve_pct(self) -> float:
+        """Valve opening (% of full flow)."""
+        return self.cylinder.valve_pct
+
+    @valve_pct.setter
+    def valve_pct(self, value: float) -> None:
+        """Set the valve command of the valve mode (% of full flow)."""
+        self._valve_cmd_pct = value
+        self.cylinder.valve_pct = max(-100.0, min(100.0, value))
 
     def _move(self, dt: float) -> None:
         """Set the valve for the mode and move the actuator for ``dt`` s (held at +-100 %)."""
         if self.mode is HitchMode.LATERAL_SETPOINT:
-            self.valve_pct = self._servo_valve()
-            step = self.valve_pct / 100.0 * self.rate * dt
-            if self._servoing:   # the position loop never overshoots its target within a step
-                err = self.target_pct - self.position_pct
-                step = max(-abs(err), min(abs(err), step))
-            self.position_pct += step
+            self.cylinder.servo(self.target_pct, dt)
         elif self.mode is HitchMode.VALVE_COMMAND:
-            self._servoing = False
-            self.position_pct += self.valve_pct / 100.0 * self.rate * dt
+            self.cylinder.flow(self._valve_cmd_pct, dt)
         else:
-            self._servoing = False
-            self.valve_pct = 0.0
-        self.position_pct = max(-100.0, min(100.0, self.position_pct))
+            self.cylinder.hold()
 
     def tick(self, now: float) -> None:
         """Watchdog, movement and the status broadcast."""
