@@ -30,6 +30,7 @@ the trial log.
 from __future__ import annotations
 
 import logging
+import re
 import math
 import random
 import threading
@@ -56,6 +57,12 @@ ROW_LOST_NEUTRAL_S = 0.5     # row lost this long -> hitch to neutral
 BUS_ERROR_HOLD_S = 1.0       # a bus error keeps the bus FAILED/DEGRADED this long
 SPEED_STALE_S = 0.3          # no valid optical speed this long -> ground speed degraded
 CLAIM_RETRY_S = 5.0          # without an address for this long -> claim again
+
+
+def _reason_kind(reason: str) -> str:
+    """A health reason without its numbers ("black frame (mean 7)" and "(mean 8)" are one
+    event, not one per frame)."""
+    return re.sub(r"-?\d+(\.\d+)?", "#", reason)
 
 
 @dataclass(frozen=True)
@@ -341,6 +348,7 @@ class EcuRuntime:
         self.latency = _Stat()
         self.speed_latency = _Stat()
         self._health: dict[str, Health] = {}
+        self._been_ok: set[str] = set()
         self._latest: dict[str, CapturedFrame | None] = {"left_camera": None, "right_camera": None}
         self._used_seq: dict[str, int] = {}
         self._next_control: float | None = None
@@ -685,11 +693,17 @@ class EcuRuntime:
         for k, h in table.items():
             old = self._health.get(k)
             if old is None or old.state != h.state or (h.state != State.OK and
-                                                       old.reason != h.reason):
+                                                       _reason_kind(old.reason)
+                                                       != _reason_kind(h.reason)):
                 if old is not None or h.state != State.OK:
                     self.events.append(HealthEvent(now, k, h.state.name.lower(), h.reason))
-                    lvl = logging.INFO if h.state is State.OK else logging.WARNING
-                    log.log(lvl, "health %s: %s %s", k, h.state.name.lower(), h.reason)
+                    # a component that has not been ok yet is starting up: not a warning
+                    warn = h.state is State.FAILED or (h.state is not State.OK
+                                                        and k in self._been_ok)
+                    log.log(logging.WARNING if warn else logging.INFO, "health %s: %s %s",
+                            k, h.state.name.lower(), h.reason)
+            if h.state is State.OK:
+                self._been_ok.add(k)
         self._health = table
 
     # ------------------------------------------------------------------ reports

@@ -87,7 +87,9 @@ class HitchOutput(abc.ABC):
         """Go to neutral now (and stay there until the next ``command``)."""
         self._now = now
         if not self.in_neutral or reason != self.neutral_reason:
-            log.warning("%s output: neutral (%s)", self.kind, reason)
+            routine = reason in ("start", "shutdown", "closing")
+            log.log(logging.INFO if routine else logging.WARNING, "%s output: neutral (%s)",
+                    self.kind, reason)
         self.in_neutral = True
         self.neutral_reason = reason
         self.counters.neutrals += 1
