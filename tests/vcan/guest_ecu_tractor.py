@@ -19,7 +19,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from guest_launch import CHANNEL, Launcher, preimport  # noqa: E402
+from guest_launch import CHANNEL, Launcher, clock_probe, preimport  # noqa: E402
 from guest_nodes import ecu_argv  # noqa: E402
 
 OUR_NAME_HEX = "0100E0AF0081"  # first bytes of the ECU's default NAME, as candump shows them
@@ -39,6 +39,7 @@ def main() -> int:
     L.mark("preimported", seconds=time.monotonic() - t_import)
     try:
         dump = L.candump()
+        probe = L.call("probe", clock_probe)
         node = L.call("j1939", guest_j1939_node.run, CHANNEL, a.ecu_seconds + 2.0)
         ecu = L.ecu("ecu", ecu_argv(a.ecu_seconds, speed_kmh=a.tractor_kmh))
         # the tractor joins a running bus: once the ECU has claimed (its request for address
@@ -55,6 +56,7 @@ def main() -> int:
         L.wait(tractor, a.ecu_seconds + 30.0)
         L.wait(ecu, 30.0)
         L.stop(node, signal.SIGTERM)
+        L.stop(probe, signal.SIGTERM)
         time.sleep(0.3)
         L.stop(dump, signal.SIGTERM)
     finally:

@@ -20,7 +20,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from guest_launch import CHANNEL, Launcher, preimport  # noqa: E402
+from guest_launch import CHANNEL, Launcher, clock_probe, preimport  # noqa: E402
 from guest_nodes import ecu_argv  # noqa: E402
 
 # seconds after the ECU started
@@ -36,6 +36,7 @@ def phase(L: Launcher, kind: str) -> None:
         ["emulate", "hitch", "-i", "socketcan", "-c", CHANNEL, "--seed", "3"]
     L.mark("phase", phase=kind)
     dump = L.exec(f"{kind}-candump", ["candump", "-L", CHANNEL])
+    probe = L.call(f"{kind}-probe", clock_probe)
     time.sleep(0.5)
     d1 = L.ecu(f"{kind}-dev1", dev)
     time.sleep(0.3)
@@ -53,6 +54,7 @@ def phase(L: Launcher, kind: str) -> None:
         L.wait(ecu, ECU_SECONDS + 30.0)
         time.sleep(1.5)  # the valve alone: RPDO timeout -> neutral by itself
     L.stop(d2, signal.SIGTERM)
+    L.stop(probe, signal.SIGTERM)
     time.sleep(0.2)
     L.stop(dump, signal.SIGTERM)
 

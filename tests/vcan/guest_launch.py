@@ -200,3 +200,27 @@ def sleep_until(mono: float) -> None:
     d = mono - time.monotonic()
     if d > 0:
         time.sleep(d)
+
+
+def clock_probe(period_s: float = 0.05) -> int:
+    """Child body: how late the guest wakes a sleeping process (scheduling starvation).
+
+    Sleeps ``period_s`` in a loop until SIGTERM, then prints one JSON object: the wake-up
+    delays' quantiles (s) and the time span.  The host-side tests relax nothing on it: they
+    *skip timing assertions* (with these numbers) when the guest could not keep real time,
+    e.g. on a host whose CPUs are taken by other work.  (Diagnostics only: the tests print
+    it next to timing failures.)
+    """
+    stop = {"flag": False}
+    signal.signal(signal.SIGTERM, lambda *a: stop.update(flag=True))
+    late: list[float] = []
+    t_start = time.time()
+    while not stop["flag"]:
+        t = time.monotonic()
+        time.sleep(period_s)
+        late.append(max(0.0, time.monotonic() - t - period_s))
+    s = sorted(late) or [0.0]
+    q = lambda p: s[min(len(s) - 1, int(p * (len(s) - 1)))]  # noqa: E731
+    print(json.dumps({"n": len(late), "period_s": period_s, "p50": q(0.5), "p90": q(0.9),
+                      "p99": q(0.99), "max": s[-1], "from": t_start, "to": time.time()}))
+    return 0

@@ -12,6 +12,7 @@ import os
 import tempfile
 
 CHANNEL = os.environ.get("VCAN_CHANNEL", "vcan0")
+SIM_PHYSICS_HZ = float(os.environ.get("VCAN_SIM_PHYSICS_HZ", "50"))
 
 
 def _simulate_has(option: str) -> bool:
@@ -40,7 +41,13 @@ def ecu_argv(duration_s: float, speed_kmh: float = 6.0, hitch: str | None = None
     """argv (after ``ecu``) of the ECU node on vcan0 for ``duration_s`` seconds."""
     kind = kind or ecu_kind(hitch)
     if kind == "simulate":
-        argv = ["simulate", "--external-tractor", "--realtime", "--vision", "truth",
+        # 50 Hz physics instead of 200: the VM cannot do 200 steps/s of Python when the host is
+        # busy, and a --realtime simulation that falls behind sends late, then compressed
+        # periods while it catches up
+        fd, path = tempfile.mkstemp(suffix=".toml")
+        with os.fdopen(fd, "w") as f:
+            f.write(f"[sim]\nphysics_hz = {SIM_PHYSICS_HZ}\n")
+        argv = ["simulate", "--config", path, "--external-tractor", "--realtime", "--vision", "truth",
                 "-i", "socketcan", "-c", CHANNEL, "--duration", str(duration_s),
                 "--speed-kmh", str(speed_kmh), "--json"]
         if hitch:

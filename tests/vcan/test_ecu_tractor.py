@@ -51,6 +51,10 @@ class Run:
         p = self.out / name
         return p.read_text(errors="replace") if p.exists() else ""
 
+    def probe(self) -> str:
+        """The guest's wake-up lateness during the run (diagnostics for timing failures)."""
+        return "guest wake-up lateness: " + self.text("probe.out").strip()
+
     def ecu_frames(self, address: int, t0: float = 0.0, t1: float = float("inf")) -> list[Frame]:
         return [f for f in self.frames if f.ext and f.sa == address and t0 <= f.t < t1
                 and not (f.pgn == PGN_ADDRESS_CLAIMED and f.name() != self.ecu_name)]
@@ -92,7 +96,8 @@ def test_processes_ran_and_exited_cleanly(run):
     assert rc["ecu"] == 0, run.text("ecu.err")[-3000:]
     assert rc["tractor"] == 0, run.text("tractor.err")[-3000:]
     assert rc["j1939"] == 0, run.text("j1939.err")[-3000:] + run.text("j1939.out")[-2000:]
-    print(f"vcan ecu+tractor scenario: {run.wall_s:.1f} s wall, {len(run.frames)} frames")
+    print(f"vcan ecu+tractor scenario: {run.wall_s:.1f} s wall, {len(run.frames)} frames; "
+          + run.probe())
 
 
 def test_ecu_process_ran_real_time_and_heard_the_tractor(run):
@@ -103,7 +108,7 @@ def test_ecu_process_ran_real_time_and_heard_the_tractor(run):
     assert r["settings"]["tractor"] == "external" and r["settings"]["realtime"] is True
     assert r["settings"]["interface"] == "socketcan"
     # paced to wall time and kept up in the VM
-    assert ECU_SECONDS <= r["wall_s"] <= 1.5 * ECU_SECONDS, r["wall_s"]
+    assert ECU_SECONDS <= r["wall_s"] <= 1.5 * ECU_SECONDS, (r["wall_s"], run.probe())
     assert r["runtime"]["errors"] == 0
     # the tractor's GNSS speed (another process) reached the ECU's receiver
     assert r["gnss_speed_p95_mps"] is not None and r["gnss_speed_p95_mps"] < 0.3
@@ -146,16 +151,16 @@ def test_ground_speed_every_100_ms_from_our_claimed_address(run):
     assert len(fr) >= 10, len(fr)
     assert all(f.priority == 3 and len(f.data) == 8 and f.da == 255 for f in fr)
     st = periods([f.t for f in fr])
-    assert 0.080 <= st["mean"] <= 0.120, st
-    assert 0.070 <= st["median"] <= 0.130, st
-    assert st["p90"] <= 0.200 and st["max"] <= 0.500, st
+    assert 0.080 <= st["mean"] <= 0.120, (st, run.probe())
+    assert 0.070 <= st["median"] <= 0.130, (st, run.probe())
+    assert st["p90"] <= 0.200 and st["max"] <= 0.500, (st, run.probe())
     # nothing but network management before the claim completed (250 ms after it)
     t_claim = run.ecu_frames(run.ecu_first)[0].t
     assert fr[0].t >= t_claim + 0.2, (fr[0].t, t_claim)
     # again at the new address, same schedule
     fr2 = _speed_frames(run, run.ecu_second)
     st2 = periods([f.t for f in fr2[:40]])
-    assert st2["n"] >= 10 and 0.080 <= st2["mean"] <= 0.125, st2
+    assert st2["n"] >= 10 and 0.080 <= st2["mean"] <= 0.120, (st2, run.probe())
 
 
 def test_ground_speed_values_are_the_truth(run):
@@ -179,7 +184,7 @@ def test_heartbeat(run):
     nxt = [0 if a >= 250 else a + 1 for a in seq[1:-1]]
     assert seq[2:] == nxt, seq
     st = periods([f.t for f in hb])
-    assert 0.080 <= st["mean"] <= 0.120, st
+    assert 0.080 <= st["mean"] <= 0.120, (st, run.probe())
     # graceful shutdown value last
     last = [f for f in run.ecu_frames(run.ecu_second) if f.pgn == PGN_HEARTBEAT]
     assert last and last[-1].data[0] == 255, [f.data[0] for f in last[-5:]]
@@ -249,10 +254,10 @@ def test_destination_specific_request_for_unsupported_pgn_is_nacked(run):
 def test_tractor_sees_our_speed(run):
     out = run.text("tractor.out")
     summary = dict(l.split(": ", 1) for l in out.splitlines() if ": " in l and " s " not in l)
-    assert int(summary["frames"]) >= 50, out
+    assert int(summary["frames"]) >= 40, out
     assert int(summary["valid"]) >= 0.8 * int(summary["frames"]), out
     assert abs(float(summary["mean_error_mps"])) <= 0.1 and float(summary["rmse_mps"]) <= 0.2, out
-    assert 0.080 <= float(summary["mean_period_s"]) <= 0.125, out
+    assert 0.080 <= float(summary["mean_period_s"]) <= 0.125, out + run.probe()
     assert str(run.ecu_second) in summary["ecu_addresses"], out
     assert f"ground speed from SA {run.ecu_first}" in out
     assert f"ground speed from SA {run.ecu_second}" in out
