@@ -1,13 +1,13 @@
 """Which command runs the ECU node in the vcan scenarios (inside the guest).
 
 The ECU runs the real runtime without image processing (Python in the VM is far too slow for
-the vision): ``ecu simulate --external-tractor --realtime --vision truth`` when that exists,
-else ``ecu ecunode`` (truth-based sensor models, :mod:`ecu.sim.sensors`).
+the vision): ``ecu simulate --external-tractor --realtime --vision truth`` for the speed and
+network tests; ``ecu run`` (no cameras, hitch output on vcan0) for the hitch paths, because
+``ecu simulate`` brings its own hitch emulators.  ``VCAN_ECU_KIND=simulate|run`` forces one.
 """
 
 from __future__ import annotations
 
-import importlib.util
 import os
 import tempfile
 
@@ -25,14 +25,12 @@ def _simulate_has(option: str) -> bool:
 
 
 def ecu_kind(hitch: str | None = None) -> str:
-    """'simulate', 'ecunode' or 'run' (plain `ecu run`, no sensors: speed not available)."""
+    """'simulate' or 'run' (plain `ecu run`, no sensors: speed not available, hitch neutral)."""
     forced = os.environ.get("VCAN_ECU_KIND")
     if forced:
         return forced
     if hitch is None and _simulate_has("--vision"):
         return "simulate"
-    if importlib.util.find_spec("ecu.commands.ecunode") is not None:
-        return "ecunode"
     return "run"
 
 
@@ -50,12 +48,6 @@ def ecu_argv(duration_s: float, speed_kmh: float = 6.0, hitch: str | None = None
         argv = ["simulate", "--config", path, "--external-tractor", "--realtime", "--vision", "truth",
                 "-i", "socketcan", "-c", CHANNEL, "--duration", str(duration_s),
                 "--speed-kmh", str(speed_kmh), "--json"]
-        if hitch:
-            argv += ["--hitch", hitch]
-        return argv
-    if kind == "ecunode":
-        argv = ["-v", "ecunode", "-i", "socketcan", "-c", CHANNEL, "--duration", str(duration_s),
-                "--speed-kmh", str(speed_kmh)]
         if hitch:
             argv += ["--hitch", hitch]
         return argv
