@@ -10,8 +10,6 @@ address contention between two independent J1939 stacks.
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,7 +18,7 @@ import pytest
 
 from buslog import (PGN_ACK, PGN_ADDRESS_CLAIMED, PGN_GROUND_SPEED, PGN_HEARTBEAT, PGN_REQUEST,
                     Frame, claims, ground_speed, json_lines, name_fields, parse_candump, periods)
-from vcan_support import PYTHON, REPO
+from vcan_support import PYTHON, compile_bytecode
 
 pytestmark = pytest.mark.vcan
 HERE = Path(__file__).resolve().parent
@@ -29,12 +27,6 @@ TRACTOR_KMH = 6.0
 TRUTH_MPS = TRACTOR_KMH / 3.6
 ECU_FUNCTION = 129          # camera system (ecu/isobus/config.py NameConfig default)
 UNSUPPORTED_PGN = 65262     # what guest_j1939_node.py requests destination-specifically
-
-
-def compile_bytecode() -> None:
-    """Write fresh .pyc files on the host: the guest's overlay would recompile each boot."""
-    subprocess.run([PYTHON, "-m", "compileall", "-q", "-j", "2", str(REPO / "ecu"), str(HERE)],
-                   capture_output=True, timeout=300)
 
 
 @dataclass

@@ -23,8 +23,7 @@ import pytest
 
 from buslog import (PGN_ADDRESS_CLAIMED, Frame, claims, health_events, json_lines,
                     parse_candump, periods)
-from test_ecu_tractor import compile_bytecode
-from vcan_support import PYTHON
+from vcan_support import PYTHON, compile_bytecode
 
 pytestmark = pytest.mark.vcan
 HERE = Path(__file__).resolve().parent

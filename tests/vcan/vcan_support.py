@@ -33,3 +33,11 @@ class VcanVM:
         args += ["--", *map(str, cmd)]
         return subprocess.run(args, capture_output=True, cwd=cwd, env=env, timeout=check_timeout,
                               stdin=subprocess.DEVNULL, **kw)
+
+
+def compile_bytecode() -> None:
+    """Write fresh .pyc files on the host before a boot: the guest's throw-away overlay would
+    otherwise recompile every module another helper changed, at 15-20x the host's cost."""
+    subprocess.run([sys.executable, "-m", "compileall", "-q", "-j", "2", str(REPO / "ecu"),
+                    str(REPO / "tests" / "vcan")], capture_output=True, timeout=300,
+                   stdin=subprocess.DEVNULL)
