@@ -43,6 +43,7 @@ log = logging.getLogger(__name__)
 
 ROW_CAMERA_LATERAL_RANGE_CM = 30.0
 EXPOSURE_S = 0.003
+REALTIME_SLIP_S = 0.02       # --realtime: further behind wall time than this -> resynchronise
 FAULT_KINDS = ("camera_dead", "camera_frozen", "black_frame", "saturated_frame", "row_lost",
                "bus_off", "send_fail", "serial_unplug", "claim_lost")
 
@@ -603,6 +604,10 @@ class Simulation:
                     ahead = pace0 + t - time.perf_counter()
                     if ahead > 0:
                         time.sleep(ahead)
+                    elif ahead < -REALTIME_SLIP_S:
+                        # fell behind (a slow or loaded machine): slip the origin rather than
+                        # catch up in a burst, so periods on the bus stay regular
+                        pace0 -= ahead
                 self.ecu.step(t)
                 if self._tractor_runner is not None:
                     self._tractor_runner.pump()

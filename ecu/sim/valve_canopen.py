@@ -62,8 +62,12 @@ class ValveEmu:
         self.local.rpdo.read(from_od=True)
         self.local.tpdo.read(from_od=True)
         self.local.rpdo[1].add_callback(self._on_rpdo)
+        # Heartbeats come only from tick(now), on the caller's clock and boot-up first: canopen's
+        # own heartbeat thread (started by the INITIALISING -> PRE-OPERATIONAL transition and by
+        # writes to 0x1017) would send a pre-operational heartbeat before the boot-up message.
+        self.local._write_callbacks.remove(self.local.nmt.on_write)
+        self.local.nmt.start_heartbeat = lambda heartbeat_time_ms: None  # type: ignore[method-assign]
         self.local.nmt.send_command(128)       # INITIALISING -> PRE-OPERATIONAL
-        self.local.nmt.stop_heartbeat()        # heartbeats come from tick(now), not a thread
         self._lock = threading.Lock()
         self._rpdo_count = 0
         self._seen = 0

@@ -134,3 +134,27 @@ def test_canopen_output_scales_the_pid_output(bus_factory):
     finally:
         out.close()
         bus.shutdown()
+
+
+def test_boot_up_message_comes_before_any_heartbeat_and_0x1017_sets_the_period(bus_factory):
+    """CANopen: a node's first frame on 0x700+id is its boot-up (0); heartbeats follow at the
+    producer time of 0x1017, sent from tick(now) only (no canopen heartbeat thread)."""
+    import time
+
+    bus, rx = bus_factory(), bus_factory()
+    emu = ValveEmu(bus, node_id=16)
+    try:
+        emu.local.sdo[0x1017].raw = 200            # a write must not start canopen's own thread
+        for k in range(11):                        # 0.0 .. 1.0 s in 0.1 s steps
+            emu.tick(k * 0.1)
+        time.sleep(0.05)
+        hb = []
+        while (m := rx.recv(0.02)) is not None:
+            if m.arbitration_id == 0x700 + 16:
+                hb.append(bytes(m.data))
+        assert hb[0] == b"\x00"                    # boot-up first
+        assert hb[1:] == [b"\x7f"] * 6             # pre-operational, every 200 ms over 1 s
+    finally:
+        emu.close()
+        bus.shutdown()
+        rx.shutdown()
