@@ -35,6 +35,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="--matrix output directory (trial CSVs, tables, plots)")
     p.add_argument("--external-tractor", action="store_true",
                    help="do not emulate the tractor (one runs on the bus, e.g. `ecu tractor`)")
+    p.add_argument("--external-hitch", action="store_true",
+                   help="with --hitch j1939 or canopen: start no hitch emulator, command the "
+                        "controller on the bus (e.g. `ecu emulate hitch|valve`); the implement "
+                        "follows the position it reports")
     p.add_argument("--realtime", action="store_true",
                    help="pace the simulated clock to wall time (for a tractor or other nodes in "
                         "another process, e.g. on vcan0)")
@@ -106,14 +110,19 @@ def summary_text(r) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    from ecu.errors import InputError
     from ecu.sim.simulator import Simulation
 
     cfg, sim = _configs(args)
+    if args.external_hitch and cfg.hitch.output not in ("j1939", "canopen"):
+        raise InputError(f"--external-hitch: expected --hitch j1939 or canopen, got "
+                         f"{cfg.hitch.output!r} (the PWM path has no bus device to command)")
     if args.matrix:
         return _matrix(args, cfg, sim)
     r = Simulation(sim, cfg, interface=args.interface, channel=args.channel,
                    bus_log=args.bus_log, external_tractor=args.external_tractor,
-                   realtime=args.realtime, firmware=args.firmware, vision=args.vision).run()
+                   realtime=args.realtime, firmware=args.firmware, vision=args.vision,
+                   external_hitch=args.external_hitch).run()
     if args.trial_csv:
         from ecu.analysis import write_trial
 
@@ -141,7 +150,8 @@ def _matrix(args, cfg, sim) -> int:
                         driver=sim.driver.replace(speed_kmh=v))
         r = Simulation(s, cfg, interface=args.interface, channel=args.channel,
                        external_tractor=args.external_tractor, realtime=args.realtime,
-                       firmware=args.firmware, vision=args.vision).run()
+                       firmware=args.firmware, vision=args.vision,
+                       external_hitch=args.external_hitch).run()
         p = out / f"trial_{crop}_{h:g}cm_{v:g}kmh.csv"
         write_trial(p, r.trial)
         paths.append(p)

@@ -192,6 +192,10 @@ class Simulation:
         (a fresh private virtual channel by default).
     :param bus_log: can-utils ``.log`` file of the ECU's bus traffic.
     :param external_tractor: do not start the tractor emulator (one runs elsewhere).
+    :param external_hitch: do not start a hitch emulator (``j1939`` or ``canopen`` only): the
+        ECU commands whatever controller is on the bus (e.g. ``ecu emulate hitch|valve`` in
+        another process) and the simulated implement follows the position that controller
+        reports back to the ECU (held until the first report).
     :param faults: scheduled faults.
     :param realtime: pace the simulated clock to wall time (a tractor in another process runs
         in real time); default: as fast as the CPU allows.
@@ -206,7 +210,8 @@ class Simulation:
                  interface: str = "virtual", channel: str | None = None,
                  bus_log: str | None = None, external_tractor: bool = False,
                  faults: tuple[Fault, ...] = (), realtime: bool = False,
-                 firmware: str = "emu", vision: str = "render") -> None:
+                 firmware: str = "emu", vision: str = "render",
+                 external_hitch: bool = False) -> None:
         if firmware not in ("emu", "simavr"):
             from ecu.errors import InputError
 
@@ -224,6 +229,12 @@ class Simulation:
         self.channel = channel or f"sim-{uuid.uuid4().hex[:8]}"
         self.bus_log = bus_log
         self.external_tractor = external_tractor
+        self.external_hitch = external_hitch
+        if external_hitch and self.ecu_cfg.hitch.output not in ("j1939", "canopen"):
+            from ecu.errors import InputError
+
+            raise InputError("external hitch: expected hitch output j1939 or canopen, got "
+                             f"{self.ecu_cfg.hitch.output!r} (the PWM path has no bus device)")
         for f in faults:
             if f.kind not in FAULT_KINDS:
                 from ecu.errors import InputError
@@ -354,6 +365,8 @@ class Simulation:
                 return rig.step(dt, volts, ty, v)
 
             return "pwm", step_pwm
+        if self.external_hitch:
+            return self._make_external_hitch(out)
         if out == "j1939":
             import random
 
@@ -398,6 +411,36 @@ class Simulation:
 
             return "auto", step_canopen
         raise ValueError(out)
+
+    def _make_external_hitch(self, out: str) -> tuple[Any, Callable[[float, float, float], float]]:
+        """No hitch emulator: the ECU commands the controller already on the bus.
+
+        The implement follows the position the controller reports to the ECU's hitch output
+        (``j1939``: the last ``HitchStatus`` position in % of half stroke; ``canopen``: the
+        TPDO actual value in %), times ``implement.travel_deg``; before any report the cylinder
+        holds where it is.
+        """
+        rig = self.rig
+        travel = self.sim.implement.travel_deg
+        if out == "canopen":
+            # the CANopen network reads in its own notifier thread: its own bus object
+            self.hitch_bus = self._open()
+            self._buses.append(self.hitch_bus)
+
+        def reported_pct() -> float | None:
+            h = getattr(getattr(self, "ecu", None), "hitch", None)
+            if out == "j1939":
+                st = getattr(h, "status", None)
+                return None if st is None else float(st.position_pct)
+            pct = getattr(h, "actual_pct", None)
+            return None if pct is None else float(pct)
+
+        def step_external(dt: float, ty: float, v: float) -> float:
+            pct = reported_pct()
+            angle = rig.cylinder.angle_deg if pct is None else pct / 100.0 * travel
+            return rig.step_angle(dt, angle, ty, v)
+
+        return "auto", step_external
 
     def _make_simavr(self) -> Callable[[float, float, float], float]:
         """The PWM path through the real firmware ELF in simavr on the simulated clock.
@@ -668,6 +711,7 @@ class Simulation:
                     "row_fps": self.sim.row_fps, "ground_fps": self.sim.ground_fps,
                     "ground_frame": [self.sim.ground_width_px, self.sim.ground_height_px],
                     "tractor": "external" if self.external_tractor else "emulated",
+                    "hitch_device": "external" if self.external_hitch else "emulated",
                     "realtime": self.realtime, "firmware": self.firmware_kind
                     if self.ecu_cfg.hitch.output == "pwm" else None}
         bus = self.bus_stats.summary(self.sim.duration_s)

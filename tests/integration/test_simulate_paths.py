@@ -98,3 +98,137 @@ def test_firmware_choice_is_checked():
 
     with pytest.raises(InputError, match="firmware: expected one of emu, simavr, got 'avr'"):
         Simulation(SimConfig(duration_s=1.0), EcuConfig(), firmware="avr")
+
+
+class DeviceThread:
+    """`ecu emulate hitch|valve` in miniature: a hitch device on its own bus and thread, real
+    time; records the positions and modes it went through."""
+
+    def __init__(self, channel: str, kind: str, node_id: int = 16) -> None:
+        self.kind = kind
+        self.bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
+        if kind == "j1939":
+            from ecu.isobus.runner import BusRunner
+            from ecu.sim.hitch_j1939 import HitchControllerEmu
+
+            self.runner = BusRunner(self.bus, clock=time.monotonic)
+            self.emu = HitchControllerEmu.on_bus(self.runner.send, rng=random.Random(3))
+            self.runner.add(self.emu.node)
+            self.emu.node.start(time.monotonic())
+            self._tick = lambda now: self.runner.pump()
+        else:
+            from ecu.sim.valve_canopen import ValveEmu
+
+            self.emu = ValveEmu(self.bus, node_id=node_id)
+            self._tick = self.emu.tick
+        self.positions: list[float] = []
+        self.modes: set[str] = set()
+        self.stop = threading.Event()
+        self.errors: list[BaseException] = []
+        self.thread = threading.Thread(target=self._run, daemon=True)
+
+    def position(self) -> float:
+        return self.emu.position_pct if self.kind == "j1939" else self.emu.actual_pct
+
+    def _run(self) -> None:
+        try:
+            while not self.stop.is_set():
+                self._tick(time.monotonic())
+                self.positions.append(self.position())
+                if self.kind == "j1939":
+                    self.modes.add(self.emu.mode.name)
+                time.sleep(0.002)
+        except BaseException as e:  # reported by the test
+            self.errors.append(e)
+
+    def __enter__(self) -> "DeviceThread":
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop.set()
+        self.thread.join(5.0)
+        if self.kind == "canopen":
+            self.emu.close()
+        self.bus.shutdown()
+
+
+def _recording(s: Simulation) -> list[tuple[float | None, float]]:
+    """Wrap the external-hitch physics step: (position % the ECU's output reports, cylinder
+    angle deg) after every physics step."""
+    seen: list[tuple[float | None, float]] = []
+    make = s._make_external_hitch
+
+    def wrapped(out):
+        kind, step = make(out)
+
+        def rec_step(dt, ty, v):
+            y = step(dt, ty, v)
+            h = s.ecu.hitch
+            st = getattr(h, "status", None) if out == "j1939" else None
+            pct = (None if st is None else st.position_pct) if out == "j1939" else h.actual_pct
+            seen.append((pct, s.rig.cylinder.angle_deg))
+            return y
+
+        return kind, rec_step
+
+    s._make_external_hitch = wrapped
+    return seen
+
+
+@pytest.mark.parametrize("kind", ["j1939", "canopen"])
+def test_external_hitch_in_real_time(channel, kind):
+    """--external-hitch: the simulated ECU commands a controller that runs on its own thread in
+    real time (as `ecu emulate hitch|valve` in another process); the implement follows the
+    position that controller reports back, so the loop closes through the external device."""
+    sim = SimConfig(duration_s=3.0, seed=2)
+    cfg = EcuConfig()
+    cfg = cfg.replace(hitch=cfg.hitch.replace(output=kind))
+    with DeviceThread(channel, kind, cfg.hitch.canopen_node_id) as dev:
+        s = Simulation(sim, cfg, channel=channel, realtime=True, vision="truth",
+                       external_hitch=True)
+        seen = _recording(s)
+        r = s.run()
+    assert not dev.errors and not dev.thread.is_alive()
+    assert r.settings["hitch_device"] == "external" and r.settings["hitch"] == kind
+    travel = sim.implement.travel_deg
+    first = next(i for i, (p, _) in enumerate(seen) if p is not None)
+    assert all(a == 0.0 for _, a in seen[:first])                   # held before any report
+    assert all(abs(a - p / 100.0 * travel) < 1e-9 for p, a in seen[first:])
+    moved = max(abs(a) for _, a in seen)
+    assert moved > 0.3, moved                                       # really commanded
+    dev_max = max(abs(p) for p in dev.positions) / 100.0 * travel
+    assert abs(moved - dev_max) < 0.25 * dev_max + 0.2, (moved, dev_max)  # the device moved it
+    if kind == "j1939":
+        assert dev.emu.commands >= 20 and dev.emu.bad_commands == 0
+        assert "LATERAL_SETPOINT" in dev.modes, dev.modes
+    else:
+        assert dev.emu._seen >= 20
+    assert r.row_valid_pct > 90
+    assert r.lateral_p95_cm < 4.0, r.lateral_p95_cm
+    hitch = [e for e in r.health_events if e["component"] == "hitch"]
+    assert hitch and hitch[-1]["state"] == "ok", hitch
+    assert r.runtime["errors"] == 0
+
+
+def test_external_hitch_absent_controller_holds(channel):
+    """--external-hitch with nothing on the bus: no report, so the cylinder holds where it is
+    and the ECU reports the controller missing (no emulator was started in-process)."""
+    cfg = EcuConfig()
+    cfg = cfg.replace(hitch=cfg.hitch.replace(output="j1939"))
+    s = Simulation(SimConfig(duration_s=2.0, seed=1), cfg, channel=channel, vision="truth",
+                   external_hitch=True)
+    seen = _recording(s)
+    r = s.run()
+    assert not hasattr(s, "hitch_emu")
+    assert seen and all(p is None and a == 0.0 for p, a in seen)
+    hitch = [e for e in r.health_events if e["component"] == "hitch"]
+    assert hitch and hitch[-1]["state"] != "ok", hitch
+
+
+def test_external_hitch_rejects_pwm():
+    from ecu.errors import InputError
+
+    with pytest.raises(InputError, match="external hitch: expected hitch output j1939 or "
+                                         "canopen, got 'pwm'"):
+        Simulation(SimConfig(duration_s=1.0), EcuConfig(), external_hitch=True)
