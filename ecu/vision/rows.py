@@ -98,6 +98,17 @@ class FusedRow:
     right: RowEstimate | None = None
 
 
+def _mask_u8(mask: np.ndarray) -> tuple[np.ndarray, int]:
+    """A checked 2-D mask as ``uint8`` and the value of one plant pixel in it (255 or 1)."""
+    if mask.ndim != 2 or mask.size == 0:
+        raise InputError(f"mask.shape: expected a non-empty (H, W) mask, got {tuple(mask.shape)}")
+    if mask.dtype == np.bool_:
+        return mask.view(np.uint8), 1
+    if mask.dtype == np.uint8:
+        return mask, 255
+    raise InputError(f"mask.dtype: expected uint8 (0/255) or bool, got {mask.dtype}")
+
+
 def lateral_sums(mask: np.ndarray, travel_axis: str = "x") -> np.ndarray:
     """Plant pixels per lateral index (``int32``): the mask summed along travel.
 
@@ -106,14 +117,7 @@ def lateral_sums(mask: np.ndarray, travel_axis: str = "x") -> np.ndarray:
     ``travel_axis='x'``: sum over image x (axis 1), one value per image row (lateral = y).
     ``travel_axis='y'``: sum over image y (axis 0), one value per image column.
     """
-    if mask.ndim != 2 or mask.size == 0:
-        raise InputError(f"mask.shape: expected a non-empty (H, W) mask, got {tuple(mask.shape)}")
-    if mask.dtype == np.bool_:
-        m, scale = mask.view(np.uint8), 1
-    elif mask.dtype == np.uint8:
-        m, scale = mask, 255
-    else:
-        raise InputError(f"mask.dtype: expected uint8 (0/255) or bool, got {mask.dtype}")
+    m, scale = _mask_u8(mask)
     if travel_axis == "x":
         s = cv2.reduce(m, 1, cv2.REDUCE_SUM, dtype=cv2.CV_32S).ravel()
     elif travel_axis == "y":
@@ -202,14 +206,7 @@ def segment_counts(mask: np.ndarray, segments: int = 16, travel_axis: str = "x")
     index ``i`` in piece ``k``.  Summing over the segments gives :func:`lateral_sums` (up to the
     dropped remainder).
     """
-    if mask.ndim != 2 or mask.size == 0:
-        raise InputError(f"mask.shape: expected a non-empty (H, W) mask, got {tuple(mask.shape)}")
-    if mask.dtype == np.bool_:
-        m, scale = mask.view(np.uint8), 1
-    elif mask.dtype == np.uint8:
-        m, scale = mask, 255
-    else:
-        raise InputError(f"mask.dtype: expected uint8 (0/255) or bool, got {mask.dtype}")
+    m, scale = _mask_u8(mask)
     if travel_axis == "y":
         m = m.T
     elif travel_axis != "x":
