@@ -175,21 +175,19 @@ def row_centroid(sums: np.ndarray, cfg: RowConfig | None = None) -> float | None
     return float(np.dot(w, np.arange(sums.size, dtype=np.float64)) / ws)
 
 
-def _band_centroid(sums: np.ndarray, cfg: RowConfig, peak: int | None = None) -> float | None:
+def _band_centroid(sums: np.ndarray, cfg: RowConfig, peak: int | None = None,
+                   smoothed: np.ndarray | None = None) -> float | None:
     """Centroid of ``sums - median(sums)`` over the contiguous band around the strongest
     smoothed column (or ``peak``) where the smoothed sums stay >= ``band_frac`` of the value
-    there."""
-    sm = _box(sums, cfg.smooth_px)
+    there.  ``smoothed``: ``_box(sums, cfg.smooth_px)`` if the caller has it already."""
+    sm = _box(sums, cfg.smooth_px) if smoothed is None else smoothed
     if peak is None:
         peak = int(np.argmax(sm))
-    thr = cfg.band_frac * sm[peak]
-    above = sm >= thr
-    lo = peak
-    while lo > 0 and above[lo - 1]:
-        lo -= 1
-    hi = peak
-    while hi < sums.size - 1 and above[hi + 1]:
-        hi += 1
+    below = sm < cfg.band_frac * sm[peak]
+    left = np.flatnonzero(below[:peak])
+    lo = int(left[-1]) + 1 if left.size else 0
+    right = np.flatnonzero(below[peak + 1:])
+    hi = peak + int(right[0]) if right.size else sums.size - 1
     base = float(np.median(sums))
     w = np.maximum(sums[lo:hi + 1].astype(np.float64) - base, 0.0)
     ws = w.sum()
@@ -259,7 +257,7 @@ def occupancy_line(counts: np.ndarray, cfg: RowConfig | None = None,
     idx = np.arange(lat, dtype=np.float64)
     half = cfg.line_band_px / 2.0
     if cfg.line_estimator == "band":
-        c = _band_centroid(sums, cfg, int(centre))
+        c = _band_centroid(sums, cfg, int(centre), sm)
         i = min(lat - 1, max(0, int(round(c if c is not None else centre))))
         return (centre if c is None else c), int(occ[i])
     for _ in range(2):

@@ -4,6 +4,8 @@ import dataclasses
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from ecu.errors import InputError
 from ecu.vision import rows as R
@@ -217,3 +219,38 @@ def test_joint_peak_uses_other_camera_and_mount_offsets():
         f = det.estimate(left, right)
         assert f.valid and abs(f.offset_cm - truth) < 1.5
         assert abs(f.right_offset_cm - truth) < 2.0 and abs(f.left_offset_cm - truth) < 2.0
+
+
+def _band_centroid_loops(sums, cfg, peak=None):
+    """The band centroid written plainly with loops (the reference of the vectorised one)."""
+    sm = np.convolve(sums.astype(np.float64), np.ones(cfg.smooth_px) / cfg.smooth_px, mode="same") \
+        if cfg.smooth_px > 1 else sums.astype(np.float64)
+    if peak is None:
+        peak = int(np.argmax(sm))
+    above = sm >= cfg.band_frac * sm[peak]
+    lo = peak
+    while lo > 0 and above[lo - 1]:
+        lo -= 1
+    hi = peak
+    while hi < sums.size - 1 and above[hi + 1]:
+        hi += 1
+    base = float(np.median(sums))
+    w = np.maximum(sums[lo:hi + 1].astype(np.float64) - base, 0.0)
+    if w.sum() <= 0:
+        return None
+    return float(lo + np.dot(w, np.arange(w.size)) / w.sum())
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.integers(0, 320), min_size=8, max_size=240), st.integers(0, 10_000))
+def test_vectorised_band_centroid_agrees_with_the_loop_version(values, pick):
+    from ecu.vision.rows import _band_centroid
+
+    sums = np.array(values, dtype=np.int64)
+    cfg = RowConfig()
+    peak = None if pick % 3 == 0 else pick % sums.size
+    got = _band_centroid(sums, cfg, peak)
+    want = _band_centroid_loops(sums, cfg, peak)
+    assert (got is None) == (want is None)
+    if got is not None:
+        assert got == pytest.approx(want, abs=1e-9)
