@@ -3,7 +3,9 @@
     guest_hitch_paths.py OUTDIR [--phase canopen|j1939]...
 
 Each phase: ``candump -L`` records the bus, a device emulator (``ecu emulate valve`` or
-``ecu emulate hitch``) and the ECU commanding it run as separate processes; the device process is
+``ecu emulate hitch``) and the ECU commanding it run as separate processes (J1939: the simulator
+with truth-based row input, ``--external-hitch``, so it commands real set-points; CANopen:
+``ecu run``, neutral commands); the device process is
 SIGKILLed (the ECU must report it lost and go neutral) and restarted (the ECU must recover);
 in the J1939 phase the ECU is SIGKILLed at the end as well (command loss: the controller must
 go neutral by itself).  Files per phase ``<phase>-candump.out``, ``<phase>-ecu.out/.err``,
@@ -21,7 +23,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from guest_launch import CHANNEL, Launcher, clock_probe, preimport  # noqa: E402
-from guest_nodes import ecu_argv  # noqa: E402
+from guest_nodes import ecu_argv, hitch_kind  # noqa: E402
 
 # seconds after the ECU started
 KILL_AT = 6.0
@@ -40,7 +42,9 @@ def phase(L: Launcher, kind: str) -> None:
     time.sleep(0.5)
     d1 = L.ecu(f"{kind}-dev1", dev)
     time.sleep(0.3)
-    ecu = L.ecu(f"{kind}-ecu", ecu_argv(ECU_SECONDS, hitch=kind))
+    ecu_kind = hitch_kind(kind)
+    L.mark("ecu-kind", phase=kind, kind=ecu_kind)
+    ecu = L.ecu(f"{kind}-ecu", ecu_argv(ECU_SECONDS, hitch=kind, kind=ecu_kind))
     t0 = time.monotonic()
     time.sleep(max(0.0, t0 + KILL_AT - time.monotonic()))
     L.stop(d1, signal.SIGKILL)

@@ -2,8 +2,11 @@
 
 The ECU runs the real runtime without image processing (Python in the VM is far too slow for
 the vision): ``ecu simulate --external-tractor --realtime --vision truth`` for the speed and
-network tests; ``ecu run`` (no cameras, hitch output on vcan0) for the hitch paths, because
-``ecu simulate`` brings its own hitch emulators.  ``VCAN_ECU_KIND=simulate|run`` forces one.
+network tests; for the J1939 hitch path ``ecu simulate --external-tractor --external-hitch
+--hitch j1939 --realtime --vision truth`` (truth-based row input, so the commands are not
+neutral, against the controller in another process); ``ecu run`` (no cameras, neutral commands)
+for the CANopen path, or when ``simulate`` has no ``--external-hitch``.
+``VCAN_ECU_KIND=simulate|run`` forces one.
 """
 
 from __future__ import annotations
@@ -34,9 +37,20 @@ def ecu_kind(hitch: str | None = None) -> str:
     return "run"
 
 
+def hitch_kind(hitch: str) -> str:
+    """The ECU command for a hitch phase: 'simulate' (external hitch, row input) for j1939 when
+    ``ecu simulate`` has ``--external-hitch``, else 'run'."""
+    forced = os.environ.get("VCAN_ECU_KIND")
+    if forced:
+        return forced
+    return "simulate" if hitch == "j1939" and _simulate_has("--external-hitch") else "run"
+
+
 def ecu_argv(duration_s: float, speed_kmh: float = 6.0, hitch: str | None = None,
              kind: str | None = None) -> list[str]:
-    """argv (after ``ecu``) of the ECU node on vcan0 for ``duration_s`` seconds."""
+    """argv (after ``ecu``) of the ECU node on vcan0 for ``duration_s`` seconds; with a
+    ``hitch`` and kind 'simulate' the simulator commands an external controller
+    (``--external-hitch``) and logs its health changes (``-v``)."""
     kind = kind or ecu_kind(hitch)
     if kind == "simulate":
         # 50 Hz physics instead of 200: the VM cannot do 200 steps/s of Python when the host is
@@ -49,7 +63,7 @@ def ecu_argv(duration_s: float, speed_kmh: float = 6.0, hitch: str | None = None
                 "-i", "socketcan", "-c", CHANNEL, "--duration", str(duration_s),
                 "--speed-kmh", str(speed_kmh), "--json"]
         if hitch:
-            argv += ["--hitch", hitch]
+            argv = ["-v"] + argv + ["--hitch", hitch, "--external-hitch"]
         return argv
     fd, path = tempfile.mkstemp(suffix=".toml")
     with os.fdopen(fd, "w") as f:

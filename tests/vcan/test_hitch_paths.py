@@ -4,9 +4,11 @@ scenario is tests/vcan/guest_hitch_paths.py):
 * CANopen: `ecu emulate valve` (node 16) and the ECU (hitch.output canopen) as separate
   processes; the valve process is SIGKILLed (the ECU reports the heartbeat lost and stops
   commanding it) and restarted (the ECU sets it up again over SDO/NMT: recovered);
-* J1939: `ecu emulate hitch` and the ECU (hitch.output j1939); the controller process is
+* J1939: `ecu emulate hitch` and the ECU (`ecu simulate --external-hitch --hitch j1939`,
+  truth-based row input, so it commands real set-points); the controller process is
   SIGKILLed (the ECU sees the status lost) and restarted (recovered); finally the ECU is
-  SIGKILLed: command loss, the controller holds neutral by itself.
+  SIGKILLed while commanding a non-zero set-point: command loss, the controller's own 250 ms
+  timeout sends it to neutral (fault CommandTimeout) and it holds there.
 
 Assertions come from the candump logs (decoded here from raw ids and bytes), the emulators'
 JSON-lines state logs and the ECU's health changes.
@@ -272,21 +274,53 @@ def test_controller_restarted_recovers(phases):
     assert stop["commands"] >= 10 and stop["bad_commands"] == 0
 
 
+def _setpoint_pct(f: Frame) -> float:
+    """HitchSetpoint / HitchPosition (bytes 0-1, signed, 0.01 %)."""
+    return int.from_bytes(f.data[0:2], "little", signed=True) / 100.0
+
+
 def test_command_loss_controller_holds_neutral_by_itself(phases):
+    """The ECU is SIGKILLed while it commands a non-zero lateral set-point: the controller's own
+    command timeout (250 ms) sends it to neutral, fault CommandTimeout, and it holds there."""
     ph = phases["j1939"]
-    t_kill = ph.at("signal", "ecu")
-    assert not _commands(ph, ph.at("exit", "ecu"))                       # the ECU is gone
-    after = _status(ph, t_kill + 0.5)
+    t_kill, t_exit = ph.at("signal", "ecu"), ph.at("exit", "ecu")
+    assert not _commands(ph, t_exit)                                     # the ECU is gone
+    cmds = _commands(ph, 0.0, t_exit)
+    assert cmds, "no commands"
+    last = cmds[-1]
+    if last.data[2] & 0x0F == 0:
+        kind = next((m.get("kind") for m in ph.marks if m["event"] == "ecu-kind"
+                     and m.get("phase") == "j1939"), "run")
+        assert kind == "run", ("the simulated ECU (truth-based row input, --external-hitch) "
+                               "sent only neutral commands", ph.text("ecu.err"))
+        pytest.skip("the ECU only sent neutral commands (`ecu run` without cameras: no row "
+                    "input; this `ecu simulate` has no --external-hitch), so a command timeout "
+                    "cannot trip")
+    assert last.data[2] & 0x0F == 1, last                                # lateral set-point
+    recent = [f for f in cmds if f.t >= last.t - 1.0]
+    assert any(abs(_setpoint_pct(f)) >= 0.05 for f in recent), \
+        [_setpoint_pct(f) for f in recent]                               # a real set-point
+    t_last = last.t
+    tripped = [f for f in _status(ph, t_last) if f.data[2] & 0x0F == 0]
+    assert tripped, "the controller never went neutral"
+    t_status = tripped[0].t
+    held = _status(ph, t_last, t_status)
+    assert held and all(f.data[2] & 0x0F == 1 for f in held)             # obeyed until then
+    # the timeout is 250 ms; the status goes out every 62.5 ms, so the first neutral frame may
+    # come one period after the trip; a loaded VM adds wake-up lateness
+    assert 0.245 <= t_status - t_last <= 0.40 + PID_PERIOD_S, (t_status - t_last, ph.probe())
+    after = _status(ph, t_status)
     assert len(after) >= 5, "the controller stopped reporting"
     assert all(f.data[2] & 0x0F == 0 for f in after)                     # mode neutral
-    dev = ph.dev(2)
-    commanded = [e for e in dev if e["event"] == "state" and e["commanded"]]
-    if not commanded:
-        pytest.skip("the ECU only sent neutral commands (no row input: `ecu run` without "
-                    "cameras), so a command timeout cannot trip; needs an ECU with truth-based "
-                    "row input commanding an external controller")
-    states = [e for e in dev if e["event"] == "state" and e["wall"] >= t_kill]
-    assert any(e["mode"] == "NEUTRAL" and e["fault"] == "COMMAND_TIMEOUT" for e in states), states
-    t_neutral = next(e["wall"] for e in states if e["mode"] == "NEUTRAL")
-    assert t_neutral - t_kill <= 1.0
     assert all(f.data[2] >> 4 == 1 for f in after)                       # fault CommandTimeout
+    pos = {_setpoint_pct(f) for f in after}
+    assert max(pos) - min(pos) <= 0.02, pos                              # holds its position
+    dev = ph.dev(2)
+    assert any(e["event"] == "state" and e["commanded"] and e["mode"] == "LATERAL_SETPOINT"
+               for e in dev), dev
+    states = [e for e in dev if e["event"] == "state" and e["wall"] >= t_last]
+    trip = [e for e in states if e["mode"] == "NEUTRAL"]
+    assert trip and trip[0]["fault"] == "COMMAND_TIMEOUT", states
+    assert 0.245 <= trip[0]["wall"] - t_last <= 0.40, (trip[0]["wall"] - t_last, ph.probe())
+    stop = [e for e in dev if e["event"] == "stop"][-1]
+    assert stop["timeouts"] >= 1, stop
