@@ -76,3 +76,15 @@ def test_thesis_mode_matches_plain_reference(pairs):
         else:
             assert f.offset_cm == pytest.approx(ref, abs=1e-9)
     assert FusionCase.MEAN in cases          # the set exercises the fusion rule
+
+
+def test_thesis_example_config_selects_the_thesis_pipeline():
+    """examples/thesis-vision.toml (named in the README) sets what this reference checks."""
+    from pathlib import Path
+
+    from ecu.config import load_config
+
+    cfg = load_config(Path(__file__).resolve().parents[2] / "examples" / "thesis-vision.toml")
+    assert cfg.plants == THESIS_PLANTS
+    for name in ("centroid", "fusion_strength", "peak_percentile", "agree_px"):
+        assert getattr(cfg.rows, name) == getattr(THESIS_ROWS, name), name
