@@ -46,6 +46,13 @@ def run(args: argparse.Namespace) -> dict:
     }
     single = time_ms(lambda: det.estimate_one(left, rc.left), n)
     fused = time_ms(lambda: det.estimate(left, right), n)
+    # worst case of the row stage: corn > 15 cm (largest plant mask), medium weeds
+    cl_field = RowField("corn", ">15", "medium", seed=args.seed, length_m=2.0)
+    cr_field = RowField("corn", ">15", "medium", seed=args.seed + 1, length_m=2.0)
+    corn_l, _ = cl_field.frame(3.0, 0.5, 1.5, "normal")
+    corn_r, _ = cr_field.frame(3.0, 0.5, 1.5, "normal")
+    corn_single = time_ms(lambda: det.estimate_one(corn_l, rc.left), n)
+    corn_fused = time_ms(lambda: det.estimate(corn_l, corn_r), n)
     out = {
         "frame": {"height_px": int(left.shape[0]), "width_px": int(left.shape[1]),
                   "centroid": rc.centroid, "sums": int(sums.size)},
@@ -60,6 +67,12 @@ def run(args: argparse.Namespace) -> dict:
                              "p95_ms": round(fused["p95_ms"], 4),
                              "fps": round(1000.0 / fused["median_ms"], 1),
                              "budget_ms": 1.0, "within_budget": fused["median_ms"] <= 1.0},
+        "corn_gt15": {"single_camera_median_ms": round(corn_single["median_ms"], 4),
+                      "single_camera_p95_ms": round(corn_single["p95_ms"], 4),
+                      "two_camera_fused_median_ms": round(corn_fused["median_ms"], 4),
+                      "two_camera_fused_p95_ms": round(corn_fused["p95_ms"], 4),
+                      "within_budget": (corn_single["median_ms"] <= 0.4
+                                        and corn_fused["median_ms"] <= 1.0)},
         "repeat": n,
     }
     return out
