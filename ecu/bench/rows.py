@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 
 
 NAME = "rows"
@@ -53,9 +54,18 @@ def run(args: argparse.Namespace) -> dict:
     corn_r, _ = cr_field.frame(3.0, 0.5, 1.5, "normal")
     corn_single = time_ms(lambda: det.estimate_one(corn_l, rc.left), n)
     corn_fused = time_ms(lambda: det.estimate(corn_l, corn_r), n)
+    # the same frames with RowConfig(crop='corn'): occupancy estimate + stem vote per camera
+    rc_corn = dataclasses.replace(rc, crop="corn")
+    det_corn = R.RowDetector(pc, rc_corn)
+    corn_mask = P.plant_mask(corn_l, pc)
+    corn_c0 = R.estimate_camera(corn_mask, rc.left, rc).centroid_px
+    corn_mode_single = time_ms(lambda: det_corn.estimate_one(corn_l, rc_corn.left), n)
+    corn_mode_fused = time_ms(lambda: det_corn.estimate(corn_l, corn_r), n)
+    stem = (time_ms(lambda: R.stem_line(corn_mask, corn_c0), n) if corn_c0 is not None
+            else {"median_ms": float("nan")})
     out = {
         "frame": {"height_px": int(left.shape[0]), "width_px": int(left.shape[1]),
-                  "centroid": rc.centroid, "sums": int(sums.size)},
+                  "centroid": rc.centroid, "crop": rc.crop, "sums": int(sums.size)},
         "stages_ms": {k: round(v["median_ms"], 4) for k, v in stages.items()},
         "single_camera": {"median_ms": round(single["median_ms"], 4),
                           "mean_ms": round(single["mean_ms"], 4),
@@ -72,7 +82,16 @@ def run(args: argparse.Namespace) -> dict:
                       "two_camera_fused_median_ms": round(corn_fused["median_ms"], 4),
                       "two_camera_fused_p95_ms": round(corn_fused["p95_ms"], 4),
                       "within_budget": (corn_single["median_ms"] <= 0.4
-                                        and corn_fused["median_ms"] <= 1.0)},
+                                        and corn_fused["median_ms"] <= 1.0),
+                      "corn_mode": {
+                          "crop": "corn",
+                          "stem_line_ms": round(stem["median_ms"], 4),
+                          "single_camera_median_ms": round(corn_mode_single["median_ms"], 4),
+                          "single_camera_p95_ms": round(corn_mode_single["p95_ms"], 4),
+                          "two_camera_fused_median_ms": round(corn_mode_fused["median_ms"], 4),
+                          "two_camera_fused_p95_ms": round(corn_mode_fused["p95_ms"], 4),
+                          "within_budget": (corn_mode_single["median_ms"] <= 0.4
+                                            and corn_mode_fused["median_ms"] <= 1.0)}},
         "repeat": n,
     }
     return out

@@ -16,6 +16,10 @@ Stages (ndarray in, numbers out):
 4. :func:`fuse` -- two cameras: if their offsets agree within ``agree_px`` pixels the result is
    their mean (case MEAN); otherwise the camera whose column sum at its centroid is larger wins
    (LEFT or RIGHT).  One camera without plants: LEFT_ONLY / RIGHT_ONLY; none: NONE (no row).
+5. :func:`stem_line` -- only with ``RowConfig.crop == 'corn'``: moves each camera's centroid
+   (px) onto the stem line where the leaf directions of the mask cross (:func:`stem_votes`,
+   :func:`stem_peak`), before step 3; strength, confidence and occupancy stay those of the
+   occupancy estimate.  ``crop`` 'generic' and 'soy' skip it.
 
 Confidence (0..1) of one camera is ``coverage * contrast``: ``coverage`` is the fraction of the
 travel length covered by plants at the centroid column, divided by ``full_coverage`` and capped
@@ -42,7 +46,7 @@ from ecu.vision.plants import plant_mask
 log = logging.getLogger(__name__)
 
 __all__ = ["FusionCase", "RowEstimate", "FusedRow", "lateral_sums", "percentile_linear",
-           "row_centroid", "offset_cm", "camera_confidence", "estimate_camera", "fuse",
+           "row_centroid", "stem_votes", "stem_peak", "stem_line", "offset_cm", "camera_confidence", "estimate_camera", "fuse",
            "RowDetector"]
 
 
@@ -281,6 +285,112 @@ def occupancy_line(counts: np.ndarray, cfg: RowConfig | None = None,
     return centre, int(occ[i])
 
 
+# Stem vote (``RowConfig.crop == 'corn'``): parameters measured on the rendered scenes
+STEM_DS = 4            # downsampling factor of the mask (4: 320 x 240 -> 80 x 60)
+STEM_T = 6             # each voter votes along its leaf line for +-STEM_T downsampled px
+STEM_COHERENCE = 0.4   # voters need a coherent orientation: |J anisotropy| > 0.4 * trace
+STEM_BAND_PX = 25      # votes are kept within +-25 full-resolution px of the estimate
+STEM_SIGMA = 2.0       # structure-tensor smoothing: sigma STEM_SIGMA * 2 / STEM_DS downsampled px
+STEM_MIN_VOTERS = 10   # fewer coherent voters than this: keep the estimate
+
+
+def _lateral_first(mask: np.ndarray, travel_axis: str) -> np.ndarray:
+    """The mask as ``uint8`` 0/255 with lateral along axis 0 (a view when possible)."""
+    m, scale = _mask_u8(mask)
+    if scale == 1:
+        m = m * np.uint8(255)
+    if travel_axis == "y":
+        return np.ascontiguousarray(m.T)
+    if travel_axis != "x":
+        raise InputError(f"rows.travel_axis: expected one of x, y, got {travel_axis!r}")
+    return m
+
+
+def stem_votes(mask: np.ndarray, centroid_px: float, travel_axis: str = "x"
+               ) -> tuple[np.ndarray, int] | None:
+    """Leaf-line votes for the stem line near ``centroid_px``: (``float32`` accumulator
+    (lateral, travel) at 1/STEM_DS resolution, its first lateral index in downsampled px), or
+    None when fewer than STEM_MIN_VOTERS plant pixels have a coherent orientation.
+
+    ``mask``: ``uint8`` 0/255 or ``bool`` plant mask; ``centroid_px``: current row estimate
+    (full-resolution lateral px).  Corn leaves are long straps that start at the stem: every
+    plant pixel of the downsampled (INTER_AREA) mask within +-2.5 * STEM_BAND_PX full-res px of
+    the estimate whose structure tensor (Sobel gradients of the Gaussian-blurred mask, tensor
+    smoothed with sigma STEM_SIGMA * 2 / STEM_DS downsampled px) is coherent votes once for
+    each downsampled pixel at ``t = -STEM_T..STEM_T`` steps along its leaf direction (the
+    tensor's minor eigenvector; positions rounded half to even).  The accumulator covers the
+    lateral indices ``+-STEM_BAND_PX / STEM_DS`` around the estimate.
+    """
+    m = _lateral_first(mask, travel_axis)
+    ds = STEM_DS
+    H, W = m.shape
+    h, w = H // ds, W // ds
+    if h < 1 or w < 1:
+        return None
+    yc = centroid_px / ds
+    reach = int(STEM_BAND_PX / 2 * 2.5 * 2 / ds) + 1
+    pad = 3
+    r0 = max(0, int(yc) - reach - pad)
+    r1 = min(h, int(yc) + reach + pad + 1)
+    if r1 <= r0:
+        return None
+    m2 = cv2.resize(m[ds * r0:ds * r1, :ds * w], (w, r1 - r0), interpolation=cv2.INTER_AREA)
+    b = cv2.GaussianBlur(m2, (5, 5), 2.0 / ds).astype(np.float32)
+    gx = cv2.Sobel(b, cv2.CV_32F, 1, 0)
+    gy = cv2.Sobel(b, cv2.CV_32F, 0, 1)
+    J = cv2.merge((gx * gx - gy * gy, 2 * gx * gy, gx * gx + gy * gy))
+    J = cv2.GaussianBlur(J, (0, 0), STEM_SIGMA * 2 / ds)
+    lo_v = max(0, int(yc) - reach - r0)
+    hi_v = min(r1 - r0, int(yc) + reach + 1 - r0)
+    ys, xs = np.nonzero(m2[lo_v:hi_v] > 127)
+    v = J[lo_v:hi_v][ys, xs]
+    a, c, tr = v[:, 0], v[:, 1], v[:, 2]
+    r = np.sqrt(a * a + c * c)
+    keep = (r > STEM_COHERENCE * tr) & (tr > 1e-3 * 255 * 255)
+    if np.count_nonzero(keep) < STEM_MIN_VOTERS:
+        return None
+    ys, xs, a, c, r = ys[keep], xs[keep], a[keep], c[keep], r[keep]
+    c2 = a / r                                  # cos(2 theta) of the gradient direction
+    dx = -np.copysign(np.sqrt(np.maximum(0, (1 - c2) * 0.5)), c)   # leaf direction
+    dy = np.sqrt(np.maximum(0, (1 + c2) * 0.5))
+    lo = max(0, int(yc - STEM_BAND_PX / ds))
+    hi = min(h, int(yc + STEM_BAND_PX / ds) + 1)
+    t = np.arange(-STEM_T, STEM_T + 1, dtype=np.float32)[:, None]
+    Y = np.rint((ys + (lo_v + r0 - lo)).astype(np.float32) + t * dy).astype(np.int32)
+    X = np.rint(xs.astype(np.float32) + t * dx).astype(np.int32)
+    nb = hi - lo
+    good = (Y >= 0) & (Y < nb) & (X >= 0) & (X < w)
+    acc = np.bincount((Y * w + X)[good], minlength=nb * w).reshape(nb, w).astype(np.float32)
+    return acc, lo
+
+
+def stem_peak(acc: np.ndarray, lo: int) -> float:
+    """Full-resolution lateral px of the stem line from a :func:`stem_votes` accumulator:
+    Gaussian-blurred (5 x 5, sigma 1) votes cubed (stems are where many leaf lines cross) and
+    summed along travel; the peak, refined by a parabola, mapped back to full resolution."""
+    acc = cv2.GaussianBlur(acc, (5, 5), 1.0)
+    prof = (acc * acc * acc).sum(axis=1)
+    k: float = int(np.argmax(prof))
+    if 0 < k < prof.size - 1:
+        p0, p1, p2 = prof[int(k) - 1], prof[int(k)], prof[int(k) + 1]
+        den = p0 - 2 * p1 + p2
+        if den < 0:
+            k = k + 0.5 * float(p0 - p2) / float(den)
+    return (lo + k) * STEM_DS + (STEM_DS - 1) / 2.0
+
+
+def stem_line(mask: np.ndarray, centroid_px: float, travel_axis: str = "x") -> float:
+    """Corn stem line (full-resolution lateral px) within +-STEM_BAND_PX of ``centroid_px``.
+
+    ``mask``: ``uint8`` 0/255 or ``bool`` (H, W) plant mask; returns ``centroid_px`` unchanged
+    when too few leaf pixels vote.  :func:`stem_votes` then :func:`stem_peak`.
+    """
+    votes = stem_votes(mask, centroid_px, travel_axis)
+    if votes is None:
+        return float(centroid_px)
+    return float(stem_peak(*votes))
+
+
 def offset_cm(centroid_px: float, lateral_size_px: int, cam: RowCameraConfig) -> float:
     """(centroid - lateral size / 2) * cm_per_px + mount_offset_cm (cm, > 0 = larger index)."""
     return (centroid_px - lateral_size_px / 2.0) * cam.cm_per_px + cam.mount_offset_cm
@@ -329,6 +439,10 @@ def estimate_camera(mask: np.ndarray, cam: RowCameraConfig, cfg: RowConfig | Non
         occ = int(occupancy_profile(counts, cfg.occ_dilate_px)[min(sums.size - 1, max(0, int(round(c))))])
     travel_len = mask.shape[1] if cfg.travel_axis == "x" else mask.shape[0]
     peak, conf = camera_confidence(sums, c, travel_len, cfg)
+    if cfg.crop == "corn":
+        # the row was located (strength, confidence) by the occupancy estimate; the stem
+        # vote only moves the line onto the stems within +-STEM_BAND_PX
+        c = stem_line(mask, c, cfg.travel_axis)
     off_px = c - sums.size / 2.0
     return RowEstimate(True, offset_cm(c, sums.size, cam), off_px, c, peak, plant_px, conf,
                        cam.cm_per_px, occ)

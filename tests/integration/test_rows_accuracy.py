@@ -2,8 +2,10 @@
 
 Target of issue 2: 95th percentile |offset error| <= 1.0 cm of the fused two-camera estimate.
 Fixed seed 2, one frame pair per condition (2 crops x 4 stages x 3 weed densities x 6 lights =
-144 pairs).  Seed 2 is representative: fused p95 per seed 1..5 and 7 = 1.38, 1.24, 1.46, 1.03,
-1.05, 1.10 cm (pooled 864 pairs: 1.29 cm); seed 2 sits at the pooled value.
+144 pairs).  Seed 2 is representative: generic mode (``RowConfig.crop='generic'``) fused p95 per seed 1..5
+and 7 = 1.38, 1.24, 1.46, 1.03, 1.05, 1.10 cm (pooled 864 pairs: 1.29 cm); seed 2 sits at the
+pooled value.  With the crop setting matching the scene's crop, as a user configures it (corn:
+stem vote; soy = generic), seed 2 gives 0.63 cm (pooled 0.76 cm; corn >15 cm 0.53 cm on seed 2).
 """
 
 import numpy as np
@@ -16,18 +18,34 @@ from ecu.vision.rows import RowDetector
 SEED = 2
 
 
-def _errors(rows: RowConfig, plants: PlantConfig | None = None):
-    det = RowDetector(plants or PlantConfig(), rows)
-    out = []
+def _both_modes(plants: PlantConfig | None = None):
+    """(generic-mode errors, crop-matched errors): [(params, |err| cm or inf)] each; the
+    scenes are rendered once and evaluated by both detectors."""
+    plants = plants or PlantConfig()
+    generic = RowDetector(plants, RowConfig())
+    by_crop = {c: RowDetector(plants, RowConfig(crop=c)) for c in ("soy", "corn")}
+    gen, matched = [], []
     for p, left, right, truth in row_pair_test_set(1, seed=SEED):
-        f = det.estimate(left, right)
-        out.append((p, abs(f.offset_cm - truth) if f.valid else np.inf))
-    return out
+        for det, out in ((generic, gen), (by_crop[p.crop], matched)):
+            f = det.estimate(left, right)
+            out.append((p, abs(f.offset_cm - truth) if f.valid else np.inf))
+    return gen, matched
 
 
 @pytest.fixture(scope="module")
-def errors():
-    return _errors(RowConfig())
+def modes():
+    return _both_modes()
+
+
+@pytest.fixture(scope="module")
+def generic_errors(modes):
+    return modes[0]
+
+
+@pytest.fixture(scope="module", params=["generic", "crop"])
+def errors(modes, request):
+    """Both modes must cover every condition, find every row and keep the median/soy bounds."""
+    return modes[0] if request.param == "generic" else modes[1]
 
 
 def _p95(errs):
@@ -54,14 +72,19 @@ def test_soy_p95(errors):
     assert _p95([x for x in errors if x[0].crop == "soy"]) <= 1.2
 
 
-def test_p95_overall_measured_bound(errors):
-    """The reached level (seed 2: 1.24 cm; corn >15 cm 3.5 cm); guards against regressions."""
-    assert _p95(errors) <= 1.35
+def test_p95_generic_mode_measured_bound(generic_errors):
+    """crop='generic' (today's default): seed 2 1.24 cm (corn >15 cm 3.5 cm); guards against
+    regressions of the crop-agnostic estimate."""
+    assert _p95(generic_errors) <= 1.35
 
 
-@pytest.mark.xfail(strict=True, reason="issue 2 target not reached: fused p95 |err| 1.24 cm on "
-                   "seed 2 (pooled seeds 1..5, 7: 1.29 cm); corn of every stage is over 1 cm "
-                   "(>15 cm: 2.6 cm pooled; ~4 plants per 64 cm window, the canopy mass is "
-                   "not centred on the stems); soy is 0.3..0.6 cm")
-def test_p95_error_at_most_1cm(errors):
-    assert _p95(errors) <= 1.0
+def test_p95_error_at_most_1cm(modes):
+    """Issue 2 target, with the crop setting matching each scene (seed 2: 0.63 cm)."""
+    assert _p95(modes[1]) <= 1.0
+
+
+def test_corn_mode_helps_corn_and_leaves_soy_alone(modes):
+    gen, matched = modes
+    corn = lambda errs: _p95([x for x in errs if x[0].crop == "corn"])  # noqa: E731
+    assert corn(matched) < corn(gen)
+    assert [v for p, v in matched if p.crop == "soy"] == [v for p, v in gen if p.crop == "soy"]
