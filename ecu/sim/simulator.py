@@ -225,6 +225,10 @@ class Simulation:
         self.vision = vision
         self.sim = sim or SimConfig()
         self.ecu_cfg = ecu or EcuConfig()
+        if self.ecu_cfg.rows.crop == "generic":
+            # the operator tells the ECU which crop it guides in (unless the config says)
+            self.ecu_cfg = self.ecu_cfg.replace(
+                rows=self.ecu_cfg.rows.replace(crop=self.sim.field.crop))
         self.interface = interface
         self.channel = channel or f"sim-{uuid.uuid4().hex[:8]}"
         self.bus_log = bus_log

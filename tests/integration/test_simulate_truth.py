@@ -97,3 +97,17 @@ def test_truth_models_follow_their_truth():
     tr = TruthGroundTracker(lambda t: -1.0 - t)
     s = tr.update(img, 0.5)
     assert s.valid and s.speed_mps == pytest.approx(1.5)
+
+
+def test_simulated_operator_sets_the_crop_unless_the_config_does():
+    """The simulator configures the ECU for the field's crop (rows.crop), as an operator
+    would; an explicit rows.crop in the ECU config is kept."""
+    from ecu.config import EcuConfig
+
+    sim = SimConfig()
+    corn = sim.replace(field=sim.field.replace(crop="corn"))
+    assert Simulation(corn, vision="truth").ecu_cfg.rows.crop == "corn"
+    assert Simulation(sim, vision="truth").ecu_cfg.rows.crop == "soy"
+    cfg = EcuConfig()
+    cfg = cfg.replace(rows=cfg.rows.replace(crop="soy"))
+    assert Simulation(corn, cfg, vision="truth").ecu_cfg.rows.crop == "soy"
