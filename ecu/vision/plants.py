@@ -118,8 +118,18 @@ def hsv_bounds(hsv: np.ndarray, cfg: PlantConfig) -> tuple[tuple[int, int, int],
     percentiles ``p_lo <= v <= p_hi`` exactly when ``ceil(p_lo) <= v <= floor(p_hi)``.
     """
     h_lo, h_hi = hue_bounds(cfg.hue_min_deg, cfg.hue_max_deg)
-    s = percentiles_from_hist(histogram_u8(hsv, 1), (cfg.sat_lo_pct, cfg.sat_hi_pct))
-    v = percentiles_from_hist(histogram_u8(hsv, 2), (cfg.val_lo_pct, cfg.val_hi_pct))
+    # both channels in one pass: cumulative counts of [sat hist, val hist] (val targets + n);
+    # the same values as percentiles_from_hist on each histogram
+    cum = np.cumsum(np.concatenate((histogram_u8(hsv, 1), histogram_u8(hsv, 2))), dtype=np.float64)
+    n = cum[255]
+    hq = (n - 1.0) * np.array((cfg.sat_lo_pct, cfg.sat_hi_pct, cfg.val_lo_pct, cfg.val_hi_pct)) / 100.0
+    lo = np.floor(hq)
+    shift = np.array((0.0, 0.0, n, n))
+    base = np.array((0.0, 0.0, 256.0, 256.0))
+    x_lo = np.searchsorted(cum, lo + shift, side="right") - base
+    x_hi = np.searchsorted(cum, np.minimum(lo + 1.0, n - 1.0) + shift, side="right") - base
+    sv = x_lo + (hq - lo) * (x_hi - x_lo)
+    s, v = sv[:2], sv[2:]
     lower = (h_lo, math.ceil(s[0] - 1e-9), math.ceil(v[0] - 1e-9))
     upper = (h_hi, math.floor(s[1] + 1e-9), math.floor(v[1] + 1e-9))
     return lower, upper

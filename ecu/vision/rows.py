@@ -16,7 +16,9 @@ Stages (ndarray in, numbers out):
 4. :func:`fuse` -- two cameras: if their offsets agree within ``agree_px`` pixels the result is
    their mean (case MEAN); otherwise the camera whose column sum at its centroid is larger wins
    (LEFT or RIGHT).  One camera without plants: LEFT_ONLY / RIGHT_ONLY; none: NONE (no row).
-5. :func:`stem_line` -- only with ``RowConfig.crop == 'corn'``: moves each camera's centroid
+5. :func:`stem_line` -- only with ``RowConfig.crop == 'corn'`` (where :class:`RowDetector` runs
+   stages 1-4 on the frame downsampled by ``CORN_SCALE``, with its pixel settings scaled, and
+   converts the result back to full-resolution px): moves each camera's centroid
    (px) onto the stem line where the leaf directions of the mask cross (:func:`stem_votes`,
    :func:`stem_peak`), before step 3; strength, confidence and occupancy stay those of the
    occupancy estimate.  ``crop`` 'generic' and 'soy' skip it.
@@ -31,6 +33,7 @@ background of weeds and noise).  Fused confidence: MEAN ``1 - (1 - c_l)(1 - c_r)
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 import logging
 import math
@@ -41,7 +44,7 @@ import numpy as np
 
 from ecu.errors import InputError
 from ecu.vision.config import PlantConfig, RowCameraConfig, RowConfig
-from ecu.vision.plants import plant_mask
+from ecu.vision.plants import plant_mask, validate_frame
 
 log = logging.getLogger(__name__)
 
@@ -100,6 +103,20 @@ class FusedRow:
     valid: bool
     left: RowEstimate | None = None
     right: RowEstimate | None = None
+
+
+def median(values: np.ndarray) -> float:
+    """``np.median`` of a 1-D array (the mean of the two middle values when the size is even),
+    by one partial sort: the same value at a fraction of ``np.median``'s overhead on the few
+    hundred sums of a frame."""
+    n = values.size
+    if n == 0:
+        raise InputError("median: expected at least one value, got an empty array")
+    k = n // 2
+    if n % 2:
+        return float(np.partition(values, k)[k])
+    p = np.partition(values, (k - 1, k))
+    return (float(p[k - 1]) + float(p[k])) / 2.0
 
 
 def _mask_u8(mask: np.ndarray) -> tuple[np.ndarray, int]:
@@ -192,7 +209,7 @@ def _band_centroid(sums: np.ndarray, cfg: RowConfig, peak: int | None = None,
     lo = int(left[-1]) + 1 if left.size else 0
     right = np.flatnonzero(below[peak + 1:])
     hi = peak + int(right[0]) if right.size else sums.size - 1
-    base = float(np.median(sums))
+    base = median(sums)
     w = np.maximum(sums[lo:hi + 1].astype(np.float64) - base, 0.0)
     ws = w.sum()
     if ws <= 0:
@@ -318,49 +335,66 @@ def stem_votes(mask: np.ndarray, centroid_px: float, travel_axis: str = "x"
     the estimate whose structure tensor (Sobel gradients of the Gaussian-blurred mask, tensor
     smoothed with sigma STEM_SIGMA * 2 / STEM_DS downsampled px) is coherent votes once for
     each downsampled pixel at ``t = -STEM_T..STEM_T`` steps along its leaf direction (the
-    tensor's minor eigenvector; positions rounded half to even).  The accumulator covers the
+    tensor's minor eigenvector; the steps ``t d`` rounded half to even).  The accumulator covers the
     lateral indices ``+-STEM_BAND_PX / STEM_DS`` around the estimate.
     """
-    m = _lateral_first(mask, travel_axis)
-    ds = STEM_DS
+    return _stem_votes(_lateral_first(mask, travel_axis), centroid_px, 1)
+
+
+def _stem_votes(m: np.ndarray, centroid_px: float, scale: int) -> tuple[np.ndarray, int] | None:
+    """:func:`stem_votes` of a lateral-first ``uint8`` 0/255 mask whose pixels are ``scale``
+    full-resolution px (1, 2 or 4: the mask is downsampled by STEM_DS / scale more);
+    ``centroid_px`` and the result are in full-resolution / STEM_DS-downsampled px as there."""
+    ds = STEM_DS // scale
     H, W = m.shape
     h, w = H // ds, W // ds
     if h < 1 or w < 1:
         return None
-    yc = centroid_px / ds
-    reach = int(STEM_BAND_PX / 2 * 2.5 * 2 / ds) + 1
+    yc = centroid_px / STEM_DS
+    reach = int(STEM_BAND_PX / 2 * 2.5 * 2 / STEM_DS) + 1
     pad = 3
     r0 = max(0, int(yc) - reach - pad)
     r1 = min(h, int(yc) + reach + pad + 1)
     if r1 <= r0:
         return None
-    m2 = cv2.resize(m[ds * r0:ds * r1, :ds * w], (w, r1 - r0), interpolation=cv2.INTER_AREA)
-    b = cv2.GaussianBlur(m2, (5, 5), 2.0 / ds).astype(np.float32)
+    sub = m[ds * r0:ds * r1, :ds * w]
+    m2 = sub if ds == 1 else cv2.resize(sub, (w, r1 - r0), interpolation=cv2.INTER_AREA)
+    b = cv2.GaussianBlur(m2, (5, 5), 2.0 / STEM_DS).astype(np.float32)
     gx = cv2.Sobel(b, cv2.CV_32F, 1, 0)
     gy = cv2.Sobel(b, cv2.CV_32F, 0, 1)
-    J = cv2.merge((gx * gx - gy * gy, 2 * gx * gy, gx * gx + gy * gy))
-    J = cv2.GaussianBlur(J, (0, 0), STEM_SIGMA * 2 / ds)
+    gxx, gyy = gx * gx, gy * gy
+    sj = STEM_SIGMA * 2 / STEM_DS
     lo_v = max(0, int(yc) - reach - r0)
     hi_v = min(r1 - r0, int(yc) + reach + 1 - r0)
-    ys, xs = np.nonzero(m2[lo_v:hi_v] > 127)
-    v = J[lo_v:hi_v][ys, xs]
-    a, c, tr = v[:, 0], v[:, 1], v[:, 2]
+    # structure tensor (gxx - gyy, 2 gx gy, gxx + gyy), each smoothed, rows of the voters
+    a = cv2.GaussianBlur(gxx - gyy, (0, 0), sj)[lo_v:hi_v]
+    c = cv2.GaussianBlur(2 * gx * gy, (0, 0), sj)[lo_v:hi_v]
+    tr = cv2.GaussianBlur(gxx + gyy, (0, 0), sj)[lo_v:hi_v]
     r = np.sqrt(a * a + c * c)
-    keep = (r > STEM_COHERENCE * tr) & (tr > 1e-3 * 255 * 255)
-    if np.count_nonzero(keep) < STEM_MIN_VOTERS:
+    keep = (m2[lo_v:hi_v] > 127) & (r > STEM_COHERENCE * tr) & (tr > 1e-3 * 255 * 255)
+    ys, xs = np.nonzero(keep)
+    if ys.size < STEM_MIN_VOTERS:
         return None
-    ys, xs, a, c, r = ys[keep], xs[keep], a[keep], c[keep], r[keep]
+    a, c, r = a[keep], c[keep], r[keep]
     c2 = a / r                                  # cos(2 theta) of the gradient direction
     dx = -np.copysign(np.sqrt(np.maximum(0, (1 - c2) * 0.5)), c)   # leaf direction
     dy = np.sqrt(np.maximum(0, (1 + c2) * 0.5))
-    lo = max(0, int(yc - STEM_BAND_PX / ds))
-    hi = min(h, int(yc + STEM_BAND_PX / ds) + 1)
-    t = np.arange(-STEM_T, STEM_T + 1, dtype=np.float32)[:, None]
-    Y = np.rint((ys + (lo_v + r0 - lo)).astype(np.float32) + t * dy).astype(np.int32)
-    X = np.rint(xs.astype(np.float32) + t * dx).astype(np.int32)
+    lo = max(0, int(yc - STEM_BAND_PX / STEM_DS))
+    hi = min(h, int(yc + STEM_BAND_PX / STEM_DS) + 1)
     nb = hi - lo
-    good = (Y >= 0) & (Y < nb) & (X >= 0) & (X < w)
-    acc = np.bincount((Y * w + X)[good], minlength=nb * w).reshape(nb, w).astype(np.float32)
+    # votes land in a padded accumulator; the band [0, nb) x [0, w) is cut out of it after.
+    # Vote t of a voter: its pixel + (rint(t dy), rint(t dx)), and rint(-x) = -rint(x)
+    T = STEM_T
+    off = lo_v + r0 - lo                        # voter row ys -> band row ys + off
+    ypad = max(0, T - off)
+    nrow = max(nb, (hi_v - lo_v) + off + T) + ypad + 1
+    ncol = w + 2 * T
+    t = np.arange(1, T + 1, dtype=np.float32)[:, None]
+    step = np.rint(t * dy) * np.float32(ncol) + np.rint(t * dx)
+    base = ((ys + (off + ypad)) * ncol + (xs + T)).astype(np.float32)
+    idx = np.concatenate((base[None], base + step, base - step)).astype(np.intp).ravel()
+    full = np.bincount(idx, minlength=nrow * ncol).reshape(-1, ncol)
+    acc = full[ypad:ypad + nb, T:T + w].astype(np.float32)
     return acc, lo
 
 
@@ -405,7 +439,7 @@ def camera_confidence(sums: np.ndarray, centroid_px: float, travel_len_px: int,
     if peak <= 0:
         return peak, 0.0
     coverage = min(1.0, peak / (travel_len_px * cfg.full_coverage))
-    contrast = max(0.0, 1.0 - float(np.median(sums)) / peak)
+    contrast = max(0.0, 1.0 - median(sums) / peak)
     return peak, float(coverage * contrast)
 
 
@@ -489,6 +523,10 @@ class RowDetector:
     def __init__(self, plants: PlantConfig | None = None, rows: RowConfig | None = None) -> None:
         self.plants = plants or PlantConfig()
         self.rows = rows or RowConfig()
+        # corn: the whole per-camera pipeline runs on the frame downsampled by CORN_SCALE
+        # (tall corn is large; the stem vote works at 1/STEM_DS anyway), px settings scaled
+        self._scale = CORN_SCALE if self.rows.crop == "corn" else 1
+        self._work = _scaled_rows(self.rows, self._scale) if self._scale > 1 else self.rows
 
     def mask(self, frame: np.ndarray) -> np.ndarray:
         """The BPPD plant mask (``uint8`` 0/255) of one frame."""
@@ -499,7 +537,41 @@ class RowDetector:
         """One camera's estimate (None when ``frame`` is None)."""
         if frame is None:
             return None
-        return estimate_camera(plant_mask(frame, self.plants), cam, self.rows)
+        if self._scale == 1:
+            return estimate_camera(plant_mask(frame, self.plants), cam, self.rows)
+        mask = self._small_mask(frame, name)
+        work_cam = self._work.left if cam is self.rows.left else (
+            self._work.right if cam is self.rows.right else _scaled_cam(cam, self._scale))
+        return self._full_res(estimate_camera(mask, work_cam, self._work), mask, frame, cam)
+
+    def _small_mask(self, frame: np.ndarray, name: str = "frame") -> np.ndarray:
+        """Plant mask of ``frame`` downsampled by ``self._scale`` (INTER_AREA)."""
+        validate_frame(frame, name)
+        s = self._scale
+        h, w = frame.shape[0] // s, frame.shape[1] // s
+        if h < 1 or w < 1:
+            raise InputError(f"{name}.shape: expected at least {s} x {s} px with rows.crop = "
+                             f"corn, got {tuple(frame.shape)}")
+        return plant_mask(cv2.resize(frame, (w, h), interpolation=cv2.INTER_AREA), self.plants)
+
+    def _full_res(self, est: RowEstimate, mask: np.ndarray, frame: np.ndarray,
+                  cam: RowCameraConfig) -> RowEstimate:
+        """A downsampled-frame estimate in full-resolution units, moved onto the stem line.
+
+        Downsampled index ``j`` covers full-res px ``s j .. s j + s - 1`` (centre
+        ``s j + (s - 1) / 2``); plant pixel counts scale by ``s^2``, column sums by ``s``;
+        confidence and occupancy are scale-free."""
+        s = self._scale
+        cfg = self.rows
+        lat = frame.shape[0] if cfg.travel_axis == "x" else frame.shape[1]
+        if not est.valid or est.centroid_px is None:
+            return RowEstimate.none(cam.cm_per_px, est.plant_px * s * s)
+        c = est.centroid_px * s + (s - 1) / 2.0
+        votes = _stem_votes(_lateral_first(mask, cfg.travel_axis), c, s)
+        if votes is not None:
+            c = float(stem_peak(*votes))
+        return RowEstimate(True, offset_cm(c, lat, cam), c - lat / 2.0, c, est.peak_sum * s,
+                           est.plant_px * s * s, est.confidence, cam.cm_per_px, est.occupancy)
 
     def estimate(self, left_frame: np.ndarray | None, right_frame: np.ndarray | None) -> FusedRow:
         """Fused row offset of a left/right frame pair."""
@@ -509,7 +581,11 @@ class RowDetector:
             left = self.estimate_one(left_frame, cfg.left)
             right = self.estimate_one(right_frame, cfg.right)
             return fuse(left, right, cfg)
-        ml, mr = plant_mask(left_frame, self.plants), plant_mask(right_frame, self.plants)
+        if self._scale > 1:
+            ml, mr = self._small_mask(left_frame, "left"), self._small_mask(right_frame, "right")
+            cfg = self._work
+        else:
+            ml, mr = plant_mask(left_frame, self.plants), plant_mask(right_frame, self.plants)
         cl = segment_counts(ml, cfg.segments, cfg.travel_axis)
         cr = segment_counts(mr, cfg.segments, cfg.travel_axis)
         pl, pr = None, None
@@ -524,7 +600,36 @@ class RowDetector:
             pl, pr = _shifted(orr, -shift), _shifted(ol, shift)
         left = estimate_camera(ml, cfg.left, cfg, counts=cl, prior=pl)
         right = estimate_camera(mr, cfg.right, cfg, counts=cr, prior=pr)
-        return fuse(left, right, cfg)
+        if self._scale > 1:
+            left = self._full_res(left, ml, left_frame, self.rows.left)
+            right = self._full_res(right, mr, right_frame, self.rows.right)
+        return fuse(left, right, self.rows)
+
+
+CORN_SCALE = 2   # rows.crop = corn: frames are downsampled 2x before the mask (320x240 -> 160x120)
+
+
+def _odd_div(v: int, s: int) -> int:
+    """An odd px size about ``v / s`` (>= 1), for centred box and dilation kernels."""
+    return max(1, int(v) // s) | 1
+
+
+def _scaled_cam(cam: RowCameraConfig, s: int) -> RowCameraConfig:
+    """``cam`` for frames downsampled ``s`` x: cm_per_px and pixel sizes scaled."""
+    return dataclasses.replace(cam, cm_per_px=cam.cm_per_px * s, width_px=max(16, cam.width_px // s),
+                               height_px=max(16, cam.height_px // s))
+
+
+def _scaled_rows(cfg: RowConfig, s: int) -> RowConfig:
+    """``cfg`` for frames downsampled ``s`` x (px settings / s, areas / s^2), crop 'generic':
+    the stem vote is run by :class:`RowDetector` on the result."""
+    return dataclasses.replace(
+        cfg, crop="generic", agree_px=cfg.agree_px / s,
+        min_plant_px=max(1, int(round(cfg.min_plant_px / (s * s)))),
+        peak_band_px=max(1, cfg.peak_band_px // s), smooth_px=_odd_div(cfg.smooth_px, s),
+        occ_dilate_px=_odd_div(cfg.occ_dilate_px, s), line_band_px=max(1, cfg.line_band_px // s),
+        line_min_px=max(1, int(round(cfg.line_min_px / (s * s)))),
+        left=_scaled_cam(cfg.left, s), right=_scaled_cam(cfg.right, s))
 
 
 def _shifted(profile: np.ndarray, shift: int) -> np.ndarray:

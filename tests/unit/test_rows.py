@@ -254,3 +254,15 @@ def test_vectorised_band_centroid_agrees_with_the_loop_version(values, pick):
     assert (got is None) == (want is None)
     if got is not None:
         assert got == pytest.approx(want, abs=1e-9)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.integers(0, 100_000), min_size=1, max_size=300))
+def test_fast_median_equals_numpy_median(values):
+    a = np.array(values, dtype=np.int64)
+    assert R.median(a) == float(np.median(a))
+
+
+def test_fast_median_of_nothing_is_a_clear_error():
+    with pytest.raises(InputError, match="median: expected at least one value"):
+        R.median(np.array([], dtype=np.int64))
