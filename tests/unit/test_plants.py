@@ -151,3 +151,20 @@ def test_default_value_bounds_keep_a_large_canopy(leaf_bgr, soil_bgr):
     assert np.count_nonzero(default[region]) >= 0.95 * n
     assert np.count_nonzero(thesis[region]) <= 0.9 * n
     assert np.count_nonzero(default[:80]) <= 0.005 * 80 * 320   # the soil stays out
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.sampled_from([(0.0, 100.0), (33.0, 99.0), (1.0, 100.0),
+                                                 (45.0, 100.0), (15.0, 95.0), (50.0, 50.0)]),
+       st.sampled_from([(1, 1), (3, 7), (40, 30)]), st.integers(1, 256))
+def test_one_pass_hsv_bounds_equal_per_channel_numpy_percentiles(seed, q, shape, levels):
+    """hsv_bounds computes both channels in one pass; it must equal np.percentile per channel
+    (including tiny frames and histograms concentrated on a few values)."""
+    rng = np.random.default_rng(seed)
+    hsv = (rng.integers(0, levels, (*shape, 3)) * (255 // max(1, levels - 1) if levels > 1 else 1)
+           ).clip(0, 255).astype(np.uint8)
+    cfg = PlantConfig(sat_lo_pct=q[0], sat_hi_pct=q[1], val_lo_pct=q[0], val_hi_pct=q[1])
+    lo, hi = P.hsv_bounds(hsv, cfg)
+    for ch in (1, 2):
+        assert lo[ch] == np.ceil(np.percentile(hsv[..., ch], q[0]) - 1e-9)
+        assert hi[ch] == np.floor(np.percentile(hsv[..., ch], q[1]) + 1e-9)
