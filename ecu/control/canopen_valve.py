@@ -6,7 +6,10 @@ write device mode ``0x6042 = 1`` (set-point via bus) and control word ``0x6040 =
 set-point ``0x6300.1`` (with the control word) goes out by RPDO1 every command; the status
 word ``0x6041`` and actual value ``0x6301.1`` come back by TPDO1; the valve's heartbeat is
 consumed: none for ``hitch.heartbeat_timeout_s`` -> FAILED and neutral (set-point 0), and the
-setup runs again when the valve comes back.  Scaling: 16384 = 100 % (``dbc/valve.eds``).
+setup runs again when the valve comes back.  A fault latched in the valve (its status word's
+fault bit, e.g. after its own RPDO deadline fired during a bus hiccup) is reset by the output
+itself: the next RPDO carries the fault-reset bit (one frame: a rising edge), repeated every
+``FAULT_RESET_S`` while the fault stays; health is DEGRADED until the status word is clear.  Scaling: 16384 = 100 % (``dbc/valve.eds``).
 
 What the set-point means (the contract, also in the header of ``dbc/valve.eds``): CiA 408
 valve electronics can close a spool position, a flow or an axis position loop.  This output
@@ -49,6 +52,7 @@ CW_RESET_FAULT = 0x0008
 SW_FAULT = 0x0008
 SW_SETPOINT_ACTIVE = 0x0010
 RETRY_S = 1.0
+FAULT_RESET_S = 0.5
 SDO_TIMEOUT_S = 0.1
 
 
@@ -97,6 +101,9 @@ class CanopenValveOutput(HitchOutput):
         self.last_error = "not set up yet"
         self._last_setup_try: float | None = None
         self.setups = 0
+        self._reset_next = False
+        self._last_fault_reset: float | None = None
+        self.fault_resets = 0
 
     # -- notifier thread: count only ----------------------------------------------------------
     def _on_heartbeat(self, can_id: int, data: bytearray, timestamp: float) -> None:
@@ -133,13 +140,14 @@ class CanopenValveOutput(HitchOutput):
         if not self.ready:
             return False
         rpdo = self.node.rpdo[1]
-        rpdo.map[0].raw = CW_ACTIVE
+        rpdo.map[0].raw = CW_ACTIVE | (CW_RESET_FAULT if self._reset_next else 0)
         rpdo.map[1].raw = raw
         try:
             rpdo.transmit()
         except (can.CanError, OSError) as e:
             self.last_error = f"RPDO send failed: {e}"
             return False
+        self._reset_next = False
         return True
 
     def percent_for(self, u: float) -> float:
@@ -170,6 +178,14 @@ class CanopenValveOutput(HitchOutput):
             self.status_at = now
             self.status_word, raw = tpdo
             self.actual_pct = percent_for_raw(raw)
+            if (self.ready and self.status_word & SW_FAULT
+                    and (self._last_fault_reset is None
+                         or now - self._last_fault_reset >= FAULT_RESET_S)):
+                self._last_fault_reset = now
+                self._reset_next = True
+                self.fault_resets += 1
+                log.warning("canopen valve %d: fault in status word 0x%04X, resetting it",
+                            self.node_id, self.status_word)
         lost = self.heartbeat_at is None or now - self.heartbeat_at > self.cfg.heartbeat_timeout_s
         if lost:
             if self.ready:

@@ -70,6 +70,7 @@ class ValveEmu:
         self.local.nmt.send_command(128)       # INITIALISING -> PRE-OPERATIONAL
         self._lock = threading.Lock()
         self._rpdo_count = 0
+        self._reset_req = False
         self._seen = 0
         self.rpdo_at: float | None = None
         self.fault = False
@@ -92,6 +93,8 @@ class ValveEmu:
             self.local.sdo[0x6040].raw = cw     # canopen #145: write the OD ourselves
             self.local.sdo[0x6300][1].raw = sp
             self._rpdo_count += 1
+            if cw & CW_RESET_FAULT:
+                self._reset_req = True          # an edge: acts even if later RPDOs lack the bit
 
     # -- state ----------------------------------------------------------------------------------
     @property
@@ -138,11 +141,11 @@ class ValveEmu:
         dt = 0.0 if self._last_tick is None else max(0.0, now - self._last_tick)
         self._last_tick = now
         with self._lock:
-            count = self._rpdo_count
+            count, reset, self._reset_req = self._rpdo_count, self._reset_req, False
         if count != self._seen:
             self._seen = count
             self.rpdo_at = now
-            if self.control_word & CW_RESET_FAULT:
+            if reset:
                 self.fault = False
         deadline_s = int(self.local.sdo[0x1400][5].raw) / 1000.0
         if (self.active and not self.fault and deadline_s > 0 and self.rpdo_at is not None

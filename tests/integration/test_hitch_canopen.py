@@ -91,6 +91,24 @@ def test_ecu_silent_valve_rpdo_deadline(rig):
     assert emu.status_word() & SW_FAULT
 
 
+def test_latched_valve_fault_is_reset_by_the_ecu(rig):
+    """A gap in the RPDOs (a stalled host, a bus hiccup) latches the valve's fault; once
+    commands flow again the output sees the fault bit, resets it by itself and steers again."""
+    clock, out, emu, step = rig
+    step(-30.0, 16)
+    step(None, 8, ecu_alive=False)             # the valve's RPDO deadline fires
+    assert emu.fault
+    step(-30.0, 2)                             # ECU back: status shows the fault
+    assert out.health.state is State.DEGRADED and "fault" in out.health.reason, out.health
+    step(-30.0, 16)
+    assert not emu.fault and out.fault_resets >= 1
+    assert out.health.ok, out.health
+    assert emu.actual_pct == pytest.approx(-30.0, abs=0.01)
+    resets = out.fault_resets
+    step(-30.0, 16)                            # no fault, no further resets
+    assert out.fault_resets == resets and not emu.fault
+
+
 def test_heartbeat_loss_fault_and_recovery(rig):
     clock, out, emu, step = rig
     step(20.0, 16)
