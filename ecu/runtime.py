@@ -36,14 +36,14 @@ import random
 import threading
 import time
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Callable, Iterable, Protocol
 
 import can
 import numpy as np
 
 from ecu.config import EcuConfig
-from ecu.errors import EcuError, SourceError
+from ecu.errors import SourceError
 from ecu.health import Health, State, worst
 
 log = logging.getLogger(__name__)

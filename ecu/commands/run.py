@@ -40,9 +40,9 @@ def _check(cfg) -> list[tuple[str, bool, str]]:
     import can
 
     out: list[tuple[str, bool, str]] = [("config", True, "valid")]
-    for name, spec, fps in (("left camera", cfg.rows.left.source, 25.0),
-                            ("right camera", cfg.rows.right.source, 25.0),
-                            ("ground camera", cfg.ground.source, cfg.ground.fps)):
+    for name, spec in (("left camera", cfg.rows.left.source),
+                       ("right camera", cfg.rows.right.source),
+                       ("ground camera", cfg.ground.source)):
         if not spec:
             out.append((name, True, "not fitted (no source)"))
             continue

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Iterator
 
 import cv2
@@ -305,7 +305,7 @@ class RowField:
                 n_tri = (1, 3, 5)[st - 1]
                 size = (2.8, 4.5, 6.5)[st - 1]
                 leaves = [(0.0, size * 0.55, size * 0.4), (math.pi, size * 0.55, size * 0.4)]
-                for k in range(n_tri):
+                for _ in range(n_tri):
                     a0 = rng.uniform(0, 2 * math.pi)
                     for j, da in enumerate((-0.55, 0.0, 0.55)):
                         leaves.append((a0 + da, size * (1.0 if j == 1 else 0.85), size * 0.55))
@@ -346,7 +346,7 @@ class RowField:
         else:  # grass weed
             n = int(rng.integers(1, 5))
             base = np.array([rng.uniform(40, 80), rng.uniform(120, 170), rng.uniform(90, 140)])
-            for k in range(n):
+            for _ in range(n):
                 self._bend = rng.normal(0, 0.2)
                 self._leaf(plants, alpha, x, y, rng.uniform(1.5, 6.0) / px, rng.uniform(0.2, 0.5) / px,
                            rng.uniform(0, 2 * math.pi), base * rng.uniform(0.85, 1.15), "strap")
@@ -360,7 +360,7 @@ class RowField:
         yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
         self._shadow_masks = []
         self._shadow_cache: dict = {}
-        for k in range(6):
+        for _ in range(6):
             ang = rng.uniform(0, 2 * math.pi)
             d = (xx - w / 2) * math.cos(ang) + (yy - h / 2) * math.sin(ang) - rng.uniform(-60, 60)
             m = 1.0 / (1.0 + np.exp(-d / rng.uniform(3.0, 12.0)))  # 1 = in shadow

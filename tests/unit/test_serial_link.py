@@ -189,7 +189,7 @@ def test_silent_device_marks_link_down_after_missed_replies():
     link.tick(clock.t)
     assert link.up
     h["port"].drop_replies = True
-    for k in range(6):
+    for _ in range(6):
         clock.t += 0.0625
         link.send_duty(100, clock.t)
         link.tick(clock.t)

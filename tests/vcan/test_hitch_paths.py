@@ -283,7 +283,7 @@ def test_command_loss_controller_holds_neutral_by_itself(phases):
     """The ECU is SIGKILLed while it commands a non-zero lateral set-point: the controller's own
     command timeout (250 ms) sends it to neutral, fault CommandTimeout, and it holds there."""
     ph = phases["j1939"]
-    t_kill, t_exit = ph.at("signal", "ecu"), ph.at("exit", "ecu")
+    t_exit = ph.at("exit", "ecu")
     assert not _commands(ph, t_exit)                                     # the ECU is gone
     cmds = _commands(ph, 0.0, t_exit)
     assert cmds, "no commands"

@@ -7,7 +7,6 @@ Boots cost a few seconds each, so group checks into few runs.
 
 from __future__ import annotations
 
-import os
 import subprocess
 import sys
 from dataclasses import dataclass
