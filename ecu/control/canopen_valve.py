@@ -9,7 +9,9 @@ consumed: none for ``hitch.heartbeat_timeout_s`` -> FAILED and neutral (set-poin
 setup runs again when the valve comes back.  A fault latched in the valve (its status word's
 fault bit, e.g. after its own RPDO deadline fired during a bus hiccup) is reset by the output
 itself: the next RPDO carries the fault-reset bit (one frame: a rising edge), repeated every
-``FAULT_RESET_S`` while the fault stays; health is DEGRADED until the status word is clear.  Scaling: 16384 = 100 % (``dbc/valve.eds``).
+``FAULT_RESET_S`` while the fault stays; health is DEGRADED until the status word is clear.
+A tick that comes after a stall of our own (more than half the heartbeat timeout since the last
+one) does not declare the heartbeat lost: the next tick does, if no heartbeat came meanwhile.  Scaling: 16384 = 100 % (``dbc/valve.eds``).
 
 What the set-point means (the contract, also in the header of ``dbc/valve.eds``): CiA 408
 valve electronics can close a spool position, a flow or an axis position loop.  This output
@@ -102,6 +104,9 @@ class CanopenValveOutput(HitchOutput):
         self._last_setup_try: float | None = None
         self.setups = 0
         self._reset_next = False
+        self._serviced_at: float | None = None
+        self._loss_deferred = False
+        self._hb_lost = False
         self._last_fault_reset: float | None = None
         self.fault_resets = 0
 
@@ -168,11 +173,11 @@ class CanopenValveOutput(HitchOutput):
             hb, hb_state, tp, tpdo = self._hb_count, self._hb_state, self._tpdo_count, self._tpdo
         if hb != self._seen_hb:
             self._seen_hb = hb
-            if (self.heartbeat_at is None or now - self.heartbeat_at > self.cfg.heartbeat_timeout_s
-                    or hb_state == 0):  # (re)appeared or booted: set it up again now
-                self.ready = False
+            if self.heartbeat_at is None or self._hb_lost or hb_state == 0:
+                self.ready = False       # (re)appeared or booted: set it up again now
                 self._last_setup_try = None
             self.heartbeat_at = now
+            self._hb_lost = False
         if tp != self._seen_tpdo and tpdo is not None:
             self._seen_tpdo = tp
             self.status_at = now
@@ -186,8 +191,18 @@ class CanopenValveOutput(HitchOutput):
                 self.fault_resets += 1
                 log.warning("canopen valve %d: fault in status word 0x%04X, resetting it",
                             self.node_id, self.status_word)
+        stalled = (self._serviced_at is not None
+                   and now - self._serviced_at > self.cfg.heartbeat_timeout_s / 2)
+        self._serviced_at = now
         lost = self.heartbeat_at is None or now - self.heartbeat_at > self.cfg.heartbeat_timeout_s
+        if lost and stalled and self.ready and not self._loss_deferred:
+            # We were not running (a host stall), so heartbeats may still wait in the notifier:
+            # decide on the next tick, once (a slow caller cannot postpone the loss for ever).
+            self._loss_deferred = True
+            return
+        self._loss_deferred = False
         if lost:
+            self._hb_lost = True
             if self.ready:
                 self.ready = False
                 self.last_error = "valve heartbeat lost"
@@ -201,6 +216,9 @@ class CanopenValveOutput(HitchOutput):
     def _transport_health(self, now: float) -> Health:
         if self.heartbeat_at is None:
             return Health.failed(f"canopen valve {self.node_id}: no heartbeat yet")
+        if self._loss_deferred:
+            return Health.degraded(f"canopen valve {self.node_id}: heartbeat late after a stall "
+                                   "of ours")
         if now - self.heartbeat_at > self.cfg.heartbeat_timeout_s:
             return Health.failed(f"canopen valve {self.node_id}: heartbeat lost")
         if not self.ready:

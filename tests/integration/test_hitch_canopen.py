@@ -122,3 +122,29 @@ def test_heartbeat_loss_fault_and_recovery(rig):
     assert out.health.ok, out.health
     assert out.setups >= 2 or emu.active
     assert emu.actual_pct == pytest.approx(20.0, abs=0.01)
+
+
+def test_a_stall_of_our_own_is_not_a_lost_valve(rig):
+    """After a host stall longer than the heartbeat timeout the first tick does not call the
+    valve lost (its heartbeats may still be queued): the valve is not set up again when they
+    arrive.  If none arrives by the next tick, the loss is declared then."""
+    clock, out, emu, step = rig
+    step(20.0, 16)
+    setups = out.setups
+    emu.silent = True                          # nothing reaches us during the stall
+    clock["t"] += 0.5                          # the ECU did not run for 0.5 s > 0.3 s timeout
+    out.command(20.0, clock["t"])
+    out.tick(clock["t"])
+    assert out.health.state is State.DEGRADED and "stall" in out.health.reason, out.health
+    assert out.last_command.sent
+    emu.silent = False                         # the queued heartbeats come in
+    step(20.0, 8)
+    assert out.health.ok, out.health
+    assert out.setups == setups and emu.nmt_state == "OPERATIONAL"
+    emu.silent = True                          # now a real loss after a stall: one tick late
+    clock["t"] += 0.5
+    out.tick(clock["t"])
+    assert out.health.state is State.DEGRADED
+    clock["t"] += DT
+    out.tick(clock["t"])
+    assert out.health.state is State.FAILED and "heartbeat lost" in out.health.reason
