@@ -7,8 +7,8 @@ argument of :meth:`EcuRuntime.step` (``time.monotonic`` in ``ecu run``, the simu
 
 1. pumps the bus (:class:`ecu.isobus.runner.BusRunner`): received frames go to the ISOBUS node
    (address claim, requests, heartbeat) and the wheel / GNSS speed receivers; the node ticks the
-   ground-based speed sender (every 100 ms, "not available" while the optical speed is not
-   valid, never older than 300 ms);
+   ground-based speed sender (every ``isobus.speed_period_ms``, "not available" while the
+   optical speed is not valid, never older than ``isobus.speed_stale_ms``);
 2. pulls every new frame from the row and ground sources (each timestamped at capture) and
    checks it (dead or frozen camera, black or saturated frame);
 3. feeds each ground frame to the tracker and the speed sender;
@@ -55,7 +55,6 @@ BLACK_MEAN = 12.0            # mean grey level below -> "black frame"
 SATURATED_FRACTION = 0.85    # share of pixels at >= 250 -> "saturated frame"
 ROW_LOST_NEUTRAL_S = 0.5     # row lost this long -> hitch to neutral
 BUS_ERROR_HOLD_S = 1.0       # a bus error keeps the bus FAILED/DEGRADED this long
-SPEED_STALE_S = 0.3          # no valid optical speed this long -> ground speed degraded
 CLAIM_RETRY_S = 5.0          # without an address for this long -> claim again
 
 
@@ -308,6 +307,8 @@ class EcuRuntime:
     :param tracker: ground tracker with ``update(frame, t_s) -> SpeedSample``; None = built from
         ``cfg.ground`` when a ground source is given.
     :param clock: the runtime clock (for latency and bus timestamps); default ``time.monotonic``.
+    :param bus_clock: the clock the bus sees (the address claim's 250 ms quiet time is measured
+        on it); default ``clock``.  The simulator paced to a real bus passes wall time.
     :param listeners: python-can listeners that see every frame (e.g. a ``can.Logger``).
     :param on_step: called with every :class:`StepRecord` (the trial log).
     :param rng: source of the address-claim delay.
@@ -319,6 +320,7 @@ class EcuRuntime:
                  tracker: Any = None,
                  detector: Any = None,
                  clock: Callable[[], float] = time.monotonic,
+                 bus_clock: Callable[[], float] | None = None,
                  listeners: Iterable[can.Listener] = (),
                  on_step: Callable[[StepRecord], None] | None = None,
                  rng: random.Random | None = None) -> None:
@@ -358,6 +360,7 @@ class EcuRuntime:
         self._ground_health = Health.good()
         self._speed: Any = None
         self._speed_valid_at: float | None = None
+        self.speed_stale_s = cfg.isobus.speed_stale_ms / 1000.0
         self._hitch_neutral = True
         self._hitch_neutral_reason = "start"
         self._claim_lost_since: float | None = None
@@ -384,13 +387,16 @@ class EcuRuntime:
             self.node = Node(Name.from_config(cfg.isobus.name), cfg.isobus.preferred_address,
                              self.runner.send, rng=rng or random.Random(),
                              address_range=(cfg.isobus.address_min, cfg.isobus.address_max),
-                             heartbeat=cfg.isobus.heartbeat, label="ecu")
+                             heartbeat=cfg.isobus.heartbeat, label="ecu",
+                             bus_clock=bus_clock)
             self.speed_sender = GroundSpeedSender(
-                self.node, machine_selected_speed=cfg.isobus.send_machine_selected_speed)
+                self.node, period_s=cfg.isobus.speed_period_ms / 1000.0,
+                stale_s=self.speed_stale_s,
+                machine_selected_speed=cfg.isobus.send_machine_selected_speed)
             self.node.add_app(self.speed_sender)
-            self.wheel = WheelSpeedReceiver()
+            self.wheel = WheelSpeedReceiver(stale_s=self.speed_stale_s)
             self.wheel.attach(self.node)
-            self.gnss = GnssSpeedReceiver()
+            self.gnss = GnssSpeedReceiver(stale_s=self.speed_stale_s)
             self.gnss.attach(self.node)
             self.runner.add(self.node)
         if isinstance(hitch, str):
@@ -508,8 +514,9 @@ class EcuRuntime:
             self._ground_health = Health.degraded(f"tracker fault: {s.fault}"
                                                   if isinstance(s.fault, str) else "tracker fault")
         elif not valid:
-            # one invalid frame is not a fault (the sender holds the last speed for 300 ms)
-            if self._speed_valid_at is None or fr.t_s - self._speed_valid_at > SPEED_STALE_S:
+            # one invalid frame is not a fault (the sender holds the last speed until stale)
+            if self._speed_valid_at is None or \
+                    fr.t_s - self._speed_valid_at > self.speed_stale_s:
                 self._ground_health = Health.degraded("optical speed not valid")
         else:
             self._speed_valid_at = fr.t_s
@@ -666,6 +673,10 @@ class EcuRuntime:
             return Health.failed("address claim lost (cannot claim)")
         if st is ClaimState.STOPPED:
             return Health.failed("stopped")
+        refused = self.node.stats.claim_send_failed
+        if refused:
+            return Health.degraded(f"claiming address ({st.value}; {refused} claim frames "
+                                   "refused by the bus)")
         return Health.degraded(f"claiming address ({st.value})")
 
     def health(self, now: float | None = None) -> dict[str, Health]:
@@ -717,6 +728,7 @@ class EcuRuntime:
                           "tx_errors": self.runner.tx_errors, "rx_errors": self.runner.rx_errors}
             if self.node is not None:
                 out["address"] = self.node.address
+                out["claim_send_failed"] = self.node.stats.claim_send_failed
                 out["ground_speed_sent"] = self.speed_sender.sent
         return out
 

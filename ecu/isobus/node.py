@@ -14,11 +14,18 @@ Address claim sequence:
    self-configurable) the first free address of ``address_range`` (default 128..247); with no
    address left, send Cannot Claim (Address Claimed from 254) and stop transmitting;
 5. 250 ms after the claim the address is ours (:attr:`claimed`); only then are application
-   messages (:meth:`transmit`) and the heartbeat sent.
+   messages (:meth:`transmit`) and the heartbeat sent.  The 250 ms are measured on the clock
+   the bus sees (``bus_clock``, default: ``now``), from the moment the bus accepted the claim.
+
+A claim step advances only when its frame was accepted by the bus: a send that fails is tried
+again once (:data:`CLAIM_SEND_ATTEMPTS`); when it still fails the procedure goes back to the
+random delay and starts over (counted in :attr:`NodeStats.claim_send_failed`), so a node whose
+frames never reach the bus never believes it holds an address.
 
 A claim of our address by another NAME is contested: the lower NAME wins; we re-send our claim
 when we win and move (or give up) when we lose.  A Request for PGN 60928 is answered with our
-claim (or Cannot Claim).  Malformed frames are counted in :attr:`stats` and never raise.
+claim (or Cannot Claim), a global one we sent ourselves included (J1939-81: a node that holds
+an address answers every global Request for Address Claimed).  Malformed frames are counted in :attr:`stats` and never raise.
 """
 
 from __future__ import annotations
@@ -47,6 +54,7 @@ PGN_HEARTBEAT = 61668
 CONTENTION_S = 0.25
 DELAY_STEP_S = 0.0006  # x rand 0..255 -> 0..153 ms
 HEARTBEAT_PERIOD_S = 0.1
+CLAIM_SEND_ATTEMPTS = 2  # a network-management frame the bus refused is sent once more
 
 HB_INITIAL = 251
 HB_MAX = 250
@@ -73,6 +81,7 @@ class NodeStats:
     dropped_unclaimed: int = 0
     malformed: int = 0
     claims_lost: int = 0
+    claim_send_failed: int = 0   # claim steps whose frame the bus refused (procedure restarted)
     requests_answered: int = 0
     nacks_sent: int = 0
     by_reason: dict[str, int] = field(default_factory=dict)
@@ -120,11 +129,16 @@ class Node:
     :param rng: source of the random claim delay (inject a seeded ``random.Random`` in tests).
     :param address_range: inclusive range of addresses to move to when self-configurable.
     :param heartbeat: send the ISO 11783-7 heartbeat every 100 ms while claimed.
+    :param bus_clock: the clock the bus sees (s); the 250 ms after our claim are measured on
+        it from the moment the claim was accepted (default: the ``now`` of the calls).  Give
+        it when the node's ``now`` is not the bus's time (a simulated clock paced to a real
+        bus).
     """
 
     def __init__(self, name: Name, preferred_address: int, send: Callable[[can.Message], Any],
                  rng: random.Random | None = None, *, address_range: tuple[int, int] = (128, 247),
-                 heartbeat: bool = True, db: J1939Db | None = None, label: str = "node") -> None:
+                 heartbeat: bool = True, db: J1939Db | None = None, label: str = "node",
+                 bus_clock: Callable[[], float] | None = None) -> None:
         if not 0 <= preferred_address <= 253:
             raise InputError(f"preferred_address: expected 0..253, got {preferred_address!r}")
         lo, hi = address_range
@@ -141,6 +155,8 @@ class Node:
         self._address: int | None = None
         self._deadline: float | None = None
         self._cannot_claim_at: float | None = None
+        self._bus_clock = bus_clock
+        self._claim_on_bus_at: float | None = None   # bus time the claim was accepted
         self.address_table: dict[int, Name] = {}
         self.stats = NodeStats()
         self._responders: dict[int, Responder] = {}
@@ -199,6 +215,29 @@ class Node:
         self.stats.sent += 1
         return True
 
+    def _emit_nm(self, frame: can.Message, now: float) -> bool:
+        """Send a network-management frame, once more if the bus refused it."""
+        for _ in range(CLAIM_SEND_ATTEMPTS):
+            if self._emit(frame, now):
+                return True
+        return False
+
+    def _bus_now(self, now: float) -> float:
+        return self._bus_clock() if self._bus_clock is not None else now
+
+    def _quiet_over(self, now: float) -> bool:
+        """250 ms have passed on the bus's clock since the bus accepted our claim."""
+        at = self._claim_on_bus_at
+        return at is None or self._bus_now(now) - at >= CONTENTION_S - 1e-9
+
+    def _claim_failed(self, now: float, what: str) -> None:
+        """A claim step's frame did not reach the bus: back to the random delay."""
+        self.stats.claim_send_failed += 1
+        log.warning("%s: %s not accepted by the bus: claiming again after the delay",
+                    self.label, what)
+        self._address = None
+        self.start(now)
+
     def _claim_frame(self, source: int) -> can.Message:
         msg = self.db.message("AddressClaimed")
         frame = self.db.encode("AddressClaimed", msg.decode(self.name.to_bytes(), decode_choices=False,
@@ -227,12 +266,20 @@ class Node:
         return self._emit(frame, now)
 
     def request(self, pgn: int, now: float, destination: int = GLOBAL_ADDRESS) -> bool:
-        """Send a Request for ``pgn`` (only while claimed)."""
+        """Send a Request for ``pgn`` (only while claimed).
+
+        A global Request for Address Claimed is answered by us too (J1939-81): our claim
+        follows the request, as every other node's does.
+        """
         if not self.claimed:
             self.stats.dropped_unclaimed += 1
             return False
-        return self.transmit(self.encode("Request", {"RequestedPGN": pgn},
-                                         destination=destination), now)
+        ok = self.transmit(self.encode("Request", {"RequestedPGN": pgn},
+                                       destination=destination), now)
+        if ok and pgn == PGN_ADDRESS_CLAIMED and destination == GLOBAL_ADDRESS:
+            self.stats.requests_answered += 1
+            self._emit_nm(self._claim_frame(self._address), now)  # type: ignore[arg-type]
+        return ok
 
     # ------------------------------------------------------------------ lifecycle
     def start(self, now: float) -> None:
@@ -261,18 +308,20 @@ class Node:
         """Advance timers: claim procedure, Cannot Claim, heartbeat, then the apps."""
         st = self.state
         if st is ClaimState.DELAY and now >= self._deadline:  # type: ignore[operator]
-            self._emit(self.db.encode("Request", {"RequestedPGN": PGN_ADDRESS_CLAIMED},
-                                      source=NULL_ADDRESS), now)
-            self._set_state(ClaimState.CONTENTION, now)
-            self._deadline = now + CONTENTION_S
+            if self._emit_nm(self.db.encode("Request", {"RequestedPGN": PGN_ADDRESS_CLAIMED},
+                                            source=NULL_ADDRESS), now):
+                self._set_state(ClaimState.CONTENTION, now)
+                self._deadline = now + CONTENTION_S
+            else:
+                self._claim_failed(now, "request for address claimed")
         elif st is ClaimState.CONTENTION and now >= self._deadline:  # type: ignore[operator]
             self._claim_best(now)
-        elif st is ClaimState.CLAIMING and now >= self._deadline:  # type: ignore[operator]
+        elif st is ClaimState.CLAIMING and now >= self._deadline and self._quiet_over(now):
             self._set_state(ClaimState.CLAIMED, now)
         if self.state is ClaimState.CANNOT_CLAIM and self._cannot_claim_at is not None \
                 and now >= self._cannot_claim_at:
             self._cannot_claim_at = None
-            self._emit(self._claim_frame(NULL_ADDRESS), now)
+            self._emit_nm(self._claim_frame(NULL_ADDRESS), now)
         if self.state is ClaimState.CLAIMED:
             if self.heartbeat_enabled and self._hb.due(now):
                 self._send_heartbeat(now)
@@ -300,10 +349,13 @@ class Node:
             self._address = None
             self._set_state(ClaimState.CANNOT_CLAIM, now)
             log.warning("%s: cannot claim an address", self.label)
-            self._emit(self._claim_frame(NULL_ADDRESS), now)
+            self._emit_nm(self._claim_frame(NULL_ADDRESS), now)
+            return
+        if not self._emit_nm(self._claim_frame(choice), now):
+            self._claim_failed(now, f"address claim of {choice}")
             return
         self._address = choice
-        self._emit(self._claim_frame(choice), now)
+        self._claim_on_bus_at = self._bus_now(now)
         self._deadline = now + CONTENTION_S
         self._set_state(ClaimState.CLAIMING, now)
 
@@ -349,7 +401,7 @@ class Node:
             return
         if self._name_value < other.value:
             log.info("%s: defending address %d against %s", self.label, sa, other)
-            self._emit(self._claim_frame(sa), now)
+            self._emit_nm(self._claim_frame(sa), now)
             return
         log.warning("%s: lost address %d to %s", self.label, sa, other)
         self.address_table[sa] = other
@@ -371,7 +423,7 @@ class Node:
         if pgn == PGN_ADDRESS_CLAIMED:
             if self.state in (ClaimState.CLAIMING, ClaimState.CLAIMED):
                 self.stats.requests_answered += 1
-                self._emit(self._claim_frame(self._address), now)  # type: ignore[arg-type]
+                self._emit_nm(self._claim_frame(self._address), now)  # type: ignore[arg-type]
             elif self.state is ClaimState.CANNOT_CLAIM:
                 self._cannot_claim_at = now + DELAY_STEP_S * self._rng.randint(0, 255)
             return

@@ -309,6 +309,8 @@ class Simulation:
                               hitch_bus=getattr(self, "hitch_bus", None),
                               tracker=tracker, detector=detector,
                               clock=self.clock,
+                              # paced to wall time, the bus (and whoever is on it) sees wall time
+                              bus_clock=time.monotonic if self.realtime else None,
                               listeners=listeners, on_step=self._on_step,
                               rng=random.Random(s.seed))
         self._barrier = None

@@ -346,3 +346,77 @@ def test_send_failure_is_counted_not_raised():
     for i in range(200):
         node.tick(i * 0.005)
     assert node.stats.send_failed >= 2
+
+
+# ---------------------------------------------------------------- issue 12: claim on the bus
+def test_claim_does_not_advance_while_the_bus_refuses_every_frame():
+    def broken(frame):
+        raise can.CanError("bus off")
+
+    node = Node(OURS, 128, broken, random.Random(1))
+    node.start(0.0)
+    for i in range(400):
+        node.tick(i * 0.005)
+    assert not node.claimed and node.address is None
+    assert node.state in (ClaimState.DELAY, ClaimState.CONTENTION)
+    assert node.stats.claim_send_failed >= 3
+    assert node.stats.sent == 0
+
+
+def test_claim_refused_once_is_retried_and_a_refused_claim_restarts_after_the_delay():
+    sent: list = []
+    refuse = {"claims": 2}
+
+    def flaky(frame):
+        if DB.decode(frame).name == "AddressClaimed" and refuse["claims"] > 0:
+            refuse["claims"] -= 1
+            raise can.CanError("tx buffer full")
+        sent.append(frame)
+
+    node = Node(OURS, 128, flaky, random.Random(1))
+    node.start(0.0)
+    t = 0.0
+    while not node.claimed and t < 3.0:
+        t = round(t + 0.005, 9)
+        node.tick(t)
+    assert node.claimed and node.stats.claim_send_failed == 1
+    names = [DB.decode(f).name for f in sent]
+    # the refused claim (sent twice, both refused) sent the node back to the delay: a second
+    # request for address claimed, then the claim the bus accepted
+    assert names[:3] == ["Request", "Request", "AddressClaimed"]
+    t_claim = sent[2].timestamp
+    assert t - t_claim >= 0.25 - 1e-9
+
+
+def test_own_global_request_for_address_claimed_is_answered_by_us():
+    h = claimed_harness()
+    n0 = len(h.out)
+    assert h.node.request(60928, h.t)
+    assert [(d.name, d.source) for d in h.decoded(n0)] == [("Request", 128),
+                                                           ("AddressClaimed", 128)]
+    # the echo of our own request (a loopback bus) is not answered a second time
+    h.feed(h.out[n0])
+    assert len(h.out) == n0 + 2
+
+
+def test_quiet_time_after_the_claim_is_measured_on_the_bus_clock():
+    """The node's clock (a simulated 50 Hz clock paced to a real bus) ran 2 ms behind the bus
+    when the claim went out, then caught up: 250 ms on the node's clock are 248 ms on the bus,
+    too early for the first application message."""
+    bus = {"lag": 0.0}
+    out: list = []
+    h = Harness(bus_clock=lambda: h.t + bus["lag"])
+    h.node._send = lambda f: (out.append((f, h.t + bus["lag"])), h.out.append(f))
+    h.node.start(0.0)
+    while h.node.state is not ClaimState.CLAIMING:
+        bus["lag"] = 0.002          # the step that sends the claim is late on the bus
+        h.run_until(h.t + 0.02, step=0.02)
+    bus["lag"] = 0.0                # then the pacing resynchronises
+    t_claim, t_claim_bus = h.t, out[-1][1]
+    h.run_until(t_claim + 0.25, step=0.002)     # 250 ms after the claim on the node's clock
+    assert h.t + bus["lag"] - t_claim_bus < 0.25 - 1e-6
+    assert not h.node.claimed
+    h.run_until(t_claim + 0.254, step=0.002)
+    assert h.node.claimed
+    first_app = next(t for f, t in out if DB.decode(f).name == "Heartbeat")
+    assert first_app - t_claim_bus >= 0.25 - 1e-9

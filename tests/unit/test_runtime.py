@@ -124,11 +124,12 @@ class Rig:
     the bus."""
 
     def __init__(self, bus_factory, output: str = "j1939", hitch=None, hitch_port=None,
-                 self_configurable: bool = True, wrap_bus: bool = True) -> None:
+                 self_configurable: bool = True, wrap_bus: bool = True,
+                 **isobus: int) -> None:
         cfg = EcuConfig()
         cfg = cfg.replace(hitch=cfg.hitch.replace(output=output),
                           isobus=cfg.isobus.replace(name=cfg.isobus.name.replace(
-                              self_configurable=self_configurable)))
+                              self_configurable=self_configurable), **isobus))
         self.raw = bus_factory()
         self.spy = bus_factory()
         self.bus = ErrorInjectingBus(self.raw) if wrap_bus else self.raw
@@ -544,3 +545,64 @@ def test_runtime_with_a_hanging_threaded_camera_degrades_then_recovers(bus_facto
     finally:
         ecu.shutdown(t["t"])
         ecu.close()
+
+
+# ---------------------------------------------------------------------------- issue 12
+def _ground_speed_times(r: Rig, seconds: float) -> list[float]:
+    """Run ``seconds``; the runtime times at which ground-based speed frames went out."""
+    out = []
+    end = r.t + seconds
+    while r.t < end - 1e-9:
+        r.run(DT)
+        out += [r.t] * len(r.speeds())
+    return out
+
+
+@pytest.mark.parametrize("period_ms", [50, 200])
+def test_speed_period_ms_sets_the_ground_speed_broadcast_period(bus_factory, period_ms):
+    r = Rig(bus_factory, speed_period_ms=period_ms)
+    try:
+        r.run(1.0)
+        assert r.ecu.node.claimed
+        r.speeds()
+        t = np.array(_ground_speed_times(r, 2.0))
+        assert len(t) >= 2.0 / (period_ms / 1000.0) - 2
+        assert np.median(np.diff(t)) == pytest.approx(period_ms / 1000.0, abs=0.011)
+    finally:
+        r.close()
+
+
+@pytest.mark.parametrize("stale_ms", [100, 600])
+def test_speed_stale_ms_sets_when_the_optical_speed_goes_not_available(bus_factory, stale_ms):
+    r = Rig(bus_factory, speed_stale_ms=stale_ms)
+    try:
+        r.run(1.0)
+        r.speeds()
+        r.cams["ground"].mode = "dead"          # no more speed updates
+        r.ecu.step(r.t)
+        t_dead = r.t
+        seen = []
+        while r.t < t_dead + 1.0:
+            r.run(DT)
+            seen += [(r.t, v) for v in r.speeds()]
+        first_na = next(t for t, v in seen if v > NA_SPEED)
+        assert stale_ms / 1000.0 - 0.05 <= first_na - t_dead <= stale_ms / 1000.0 + 0.15
+    finally:
+        r.close()
+
+
+def test_no_address_and_no_commands_while_the_bus_refuses_every_frame(bus_factory):
+    r = Rig(bus_factory)
+    try:
+        r.bus.fail_sends = True
+        r.run(1.5)
+        assert not r.ecu.node.claimed and r.ecu.node.address is None
+        h = r.health("network")
+        assert h.state is State.DEGRADED and "refused by the bus" in h.reason, h
+        assert r.ecu.node.stats.claim_send_failed >= 2
+        assert r.hitch.commands == [] and "no address claimed" in r.hitch.neutral_reasons
+        r.bus.fail_sends = False
+        r.run(1.5)
+        assert r.ecu.node.claimed and r.hitch.commands
+    finally:
+        r.close()
