@@ -6,7 +6,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 
-.PHONY: demo test test-unit test-vcan firmware toolchain bench clean
+.PHONY: demo test test-unit test-vcan firmware toolchain testtools bench clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -22,7 +22,11 @@ toolchain:
 	@if [ -x tools/install-avr-toolchain ]; then tools/install-avr-toolchain || \
 	  echo "make: AVR toolchain missing and not root: firmware tests will be skipped"; fi
 
-test: $(STAMP) toolchain
+# Command-line tools the tests use (tshark for the bus-log check), with apt when root.
+testtools:
+	@tools/install-test-tools || echo "make: tshark missing and not root: the Wireshark bus-log test will be skipped"
+
+test: $(STAMP) toolchain testtools
 	$(BIN)/python -m pytest
 
 test-unit: $(STAMP)

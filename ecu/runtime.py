@@ -744,6 +744,7 @@ class ErrorInjectingBus:
         self.fail_sends = False
         self.bus_off = False
         self.channel_info = getattr(inner, "channel_info", "wrapped")
+        self.channel_id = getattr(inner, "channel_id", None)   # the runner names frames by it
         self._is_shutdown = False
 
     @property

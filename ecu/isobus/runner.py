@@ -3,7 +3,7 @@
 :class:`BusRunner` is the only place that touches a ``can.BusABC``; nodes see frames and time.
 The clock is injected (``time.monotonic`` by default; the simulator passes its own), and every
 frame is stamped with that clock, sent or received, before it reaches the listeners (e.g. a
-``can.Logger`` writing a can-utils ``.log`` file).
+bus log writing classic can-utils ``.log`` lines).
 """
 
 from __future__ import annotations
@@ -139,8 +139,14 @@ class BusRunner:
 
 
 def open_log(path: str) -> can.Listener:
-    """A ``can.Logger`` for ``path`` (``.log`` = can-utils candump format)."""
+    """A bus log for ``path``: ``.log`` = classic can-utils candump lines
+    (:class:`ecu.isobus.buslog.CandumpLogWriter`, which Wireshark opens), any other suffix
+    python-can's ``can.Logger`` (``.asc``, ``.blf``, ``.csv``...)."""
+    from ecu.isobus.buslog import CandumpLogWriter
+
     try:
+        if str(path).lower().endswith(".log"):
+            return CandumpLogWriter(path)
         return can.Logger(path)
     except (OSError, ValueError) as e:
         raise BusError(f"bus log {path!r}: cannot open: {e}") from e
