@@ -3,7 +3,8 @@ python-can-j1939 node as separate processes on vcan0, recorded by ``candump -L``
 
     guest_ecu_tractor.py OUTDIR [--ecu-seconds S]
 
-Writes into OUTDIR: ``candump.out`` (the bus, can-utils log format), ``ecu.out/.err``,
+Writes into OUTDIR: ``candump.out`` (the bus, can-utils log format), ``ecu-bus.log`` (the
+ECU's own log of what it received and sent, on its own clock), ``ecu.out/.err``,
 ``tractor.out/.err``, ``j1939.out/.err`` (JSON lines) and ``timeline.json`` (what was started
 and stopped when; wall-clock seconds like candump's).  The host-side test
 (test_ecu_tractor.py) makes the assertions.
@@ -41,7 +42,8 @@ def main() -> int:
         dump = L.candump()
         probe = L.call("probe", clock_probe)
         node = L.call("j1939", guest_j1939_node.run, CHANNEL, a.ecu_seconds + 2.0)
-        ecu = L.ecu("ecu", ecu_argv(a.ecu_seconds, speed_kmh=a.tractor_kmh))
+        ecu = L.ecu("ecu", ecu_argv(a.ecu_seconds, speed_kmh=a.tractor_kmh,
+                                    bus_log=str(Path(a.outdir) / "ecu-bus.log")))
         # the tractor joins a running bus: once the ECU has claimed (its request for address
         # claimed must then be answered)
         deadline = time.monotonic() + 60.0

@@ -47,10 +47,11 @@ def hitch_kind(hitch: str) -> str:
 
 
 def ecu_argv(duration_s: float, speed_kmh: float = 6.0, hitch: str | None = None,
-             kind: str | None = None) -> list[str]:
+             kind: str | None = None, bus_log: str | None = None) -> list[str]:
     """argv (after ``ecu``) of the ECU node on vcan0 for ``duration_s`` seconds; with a
     ``hitch`` and kind 'simulate' the simulator commands an external controller
-    (``--external-hitch``) and logs its health changes (``-v``)."""
+    (``--external-hitch``) and logs its health changes (``-v``).  ``bus_log``: the ECU's own
+    can-utils log of the frames it received and sent, stamped with its own clock."""
     kind = kind or ecu_kind(hitch)
     if kind == "simulate":
         # 50 Hz physics instead of 200: the VM cannot do 200 steps/s of Python when the host is
@@ -62,12 +63,16 @@ def ecu_argv(duration_s: float, speed_kmh: float = 6.0, hitch: str | None = None
         argv = ["simulate", "--config", path, "--external-tractor", "--realtime", "--vision", "truth",
                 "-i", "socketcan", "-c", CHANNEL, "--duration", str(duration_s),
                 "--speed-kmh", str(speed_kmh), "--json"]
+        if bus_log:
+            argv += ["--bus-log", str(bus_log)]
         if hitch:
             argv = ["-v"] + argv + ["--hitch", hitch, "--external-hitch"]
         return argv
     fd, path = tempfile.mkstemp(suffix=".toml")
     with os.fdopen(fd, "w") as f:
         f.write(f'[isobus.bus]\ninterface = "socketcan"\nchannel = "{CHANNEL}"\n')
+        if bus_log:
+            f.write(f'log_file = "{bus_log}"\n')
         if hitch:
             f.write(f'[hitch]\noutput = "{hitch}"\n')
     return ["-v", "--config", path, "run", "--duration", str(duration_s)]

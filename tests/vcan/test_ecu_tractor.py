@@ -18,6 +18,7 @@ import pytest
 
 from buslog import (PGN_ACK, PGN_ADDRESS_CLAIMED, PGN_GROUND_SPEED, PGN_HEARTBEAT, PGN_REQUEST,
                     Frame, claims, ground_speed, json_lines, name_fields, parse_candump, periods)
+from guest_nodes import SIM_PHYSICS_HZ
 from vcan_support import PYTHON, compile_bytecode
 
 pytestmark = pytest.mark.vcan
@@ -203,6 +204,12 @@ def test_requests_for_address_claimed_are_answered(run):
 
 
 def test_request_for_ground_speed_is_answered_at_once(run):
+    """Each Request for 65097 is answered in the ECU step that received it.
+
+    Asserted on what the ECU controls, its own log (frames stamped with its clock when received
+    and when sent): under load the guest may wake the ECU late, which moves request and answer
+    together on the bus; the step that handles a request must send the answer, before the
+    next 100 ms slot.  On candump's clock only that an answer follows each request."""
     node = json_lines(run.out / "j1939.out")
     reqs = [e for e in node if e["event"] == "request" and e["pgn"] == PGN_GROUND_SPEED]
     assert len(reqs) >= 3, node[-5:]
@@ -210,16 +217,21 @@ def test_request_for_ground_speed_is_answered_at_once(run):
               and f.requested_pgn() == PGN_GROUND_SPEED]
     assert len(frames) == len(reqs)
     speed = [f.t for f in _speed_frames(run, run.ecu_second)]
-    early = 0
     for r in frames:
-        after = [t for t in speed if r.t <= t <= r.t + 0.3]
-        assert after, f"no ground-based speed within 0.3 s of the request at {r.t}"
-        before = max(t for t in speed if t < r.t)
-        # the request came ~35 ms after a periodic frame: an answer is an extra frame, well
-        # before the next 100 ms slot
-        if after[0] - before < 0.075:
-            early += 1
-    assert early >= (len(frames) + 1) // 2, early
+        assert any(r.t <= t <= r.t + 0.3 for t in speed), \
+            f"no ground-based speed within 0.3 s of the request at {r.t}"
+    own = parse_candump(run.out / "ecu-bus.log")
+    got = [f for f in own if f.pgn == PGN_REQUEST and f.da == run.ecu_second
+           and f.requested_pgn() == PGN_GROUND_SPEED]
+    assert len(got) == len(frames), "the ECU's log misses requests candump saw"
+    ours = [f.t for f in own if f.pgn == PGN_GROUND_SPEED and f.sa == run.ecu_second]
+    step_s = 1.0 / SIM_PHYSICS_HZ
+    for r in got:
+        answer = min(t for t in ours if t >= r.t - 1e-6)
+        assert answer - r.t <= step_s + 1e-6, (r.t, answer, run.probe())
+        before = max(t for t in ours if t < r.t - 1e-6)
+        # an extra frame between two periodic ones: the next slot is 100 ms after `before`
+        assert answer < before + 0.1 + step_s, (before, r.t, answer)
     # no NACK for a PGN we produce
     nacks = [f for f in run.frames if f.pgn == PGN_ACK and f.sa == run.ecu_second
              and int.from_bytes(f.data[5:8], "little") == PGN_GROUND_SPEED]
