@@ -1,4 +1,5 @@
-"""`ecu analyze TRIAL.csv... [--plot DIR] [--json]`: lateral and speed error tables of trials."""
+"""`ecu analyze TRIAL.csv... [--plot DIR] [--json]`: lateral and speed error tables of trials;
+`ecu analyze DIR`: the pivots, plots and best gains of a campaign (:mod:`ecu.campaign.report`)."""
 
 from __future__ import annotations
 
@@ -9,15 +10,24 @@ import json
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("analyze", help="RMSE / 95th percentile tables (and plots) of trial CSVs")
-    p.add_argument("trials", nargs="+", metavar="TRIAL.csv", help="trial CSVs (ecu simulate "
-                   "--trial-csv or the ECU trial log)")
-    p.add_argument("--plot", metavar="DIR", help="write PNG plots to DIR")
+    p.add_argument("trials", nargs="+", metavar="TRIAL.csv|DIR", help="trial CSVs (ecu simulate "
+                   "--trial-csv or the ECU trial log), or one campaign directory (ecu campaign)")
+    p.add_argument("--plot", metavar="DIR", help="write PNG plots to DIR (campaign: default "
+                   "DIR/plots)")
+    p.add_argument("--criterion", default="p95", choices=("p95", "rmse", "max"),
+                   help="campaign: best gain set = lowest mean lateral 95th percentile (p95, "
+                        "default), RMSE or max over seeds and conditions")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
     from ecu.analysis import analyze, format_report, load_trial, plot
+
+    if len(args.trials) == 1 and Path(args.trials[0]).is_dir():
+        return _campaign(args, Path(args.trials[0]))
 
     trials = [load_trial(p) for p in args.trials]
     rep = analyze(trials)
@@ -30,6 +40,19 @@ def run(args: argparse.Namespace) -> int:
         print(format_report(rep))
         for p in paths:
             print(f"plot: {p}")
+    return 0
+
+
+def _campaign(args: argparse.Namespace, out) -> int:
+    from ecu.campaign.report import analyze_campaign, format_campaign
+
+    a = analyze_campaign(out, args.plot or out / "plots", args.criterion)
+    text = format_campaign(a)
+    (out / "analysis.txt").write_text(text + "\n", encoding="utf-8")
+    if args.json:
+        print(json.dumps(_clean(dataclasses.asdict(a)), indent=2, default=str))
+    else:
+        print(text)
     return 0
 
 

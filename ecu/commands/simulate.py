@@ -4,13 +4,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 
 from ecu.cli import add_config_option
-
-MATRIX_SPEEDS_KMH = (6.0, 8.0, 10.0, 12.0)
-MATRIX_CROPS = (("soy", 8.0), ("soy", 12.0), ("soy", 20.0), ("corn", 20.0))
+from ecu.commands.campaign import add_execution_options
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -32,7 +29,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--matrix", action="store_true",
                    help="thesis trial matrix (6-12 km/h x soy <10, 10-15, >15 cm, corn >15 cm)")
     p.add_argument("--out", metavar="DIR", default="sim-matrix",
-                   help="--matrix output directory (trial CSVs, tables, plots)")
+                   help="--matrix output directory (runs, results table, tables, plots)")
+    p.add_argument("--seeds", type=int, default=1, metavar="N",
+                   help="--matrix: N seeds per cell, from --seed on (default 1)")
     p.add_argument("--external-tractor", action="store_true",
                    help="do not emulate the tractor (one runs on the bus, e.g. `ecu tractor`)")
     p.add_argument("--external-hitch", action="store_true",
@@ -47,6 +46,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--vision", choices=("render", "truth"), default="render",
                    help="render: scene renderers + the real vision (default); truth: truth-based "
                         "sensor models, no image processing (bus-level runs on slow machines)")
+    add_execution_options(p)
     p.set_defaults(func=run)
 
 
@@ -118,7 +118,7 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"--external-hitch: expected --hitch j1939 or canopen, got "
                          f"{cfg.hitch.output!r} (the PWM path has no bus device to command)")
     if args.matrix:
-        return _matrix(args, cfg, sim)
+        return _matrix(args, cfg)
     r = Simulation(sim, cfg, interface=args.interface, channel=args.channel,
                    bus_log=args.bus_log, external_tractor=args.external_tractor,
                    realtime=args.realtime, firmware=args.firmware, vision=args.vision,
@@ -134,39 +134,56 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _matrix(args, cfg, sim) -> int:
-    from ecu.analysis import analyze, format_report, load_trial, plot, write_trial
-    from ecu.sim.simulator import Simulation
+def _matrix(args, cfg) -> int:
+    """The thesis matrix as a campaign (:mod:`ecu.campaign`, built-in spec ``matrix``)."""
+    from ecu.analysis import analyze, format_report, load_trial, plot
+    from ecu.campaign import builtin_spec
+    from ecu.campaign.engine import Store
+    from ecu.commands.campaign import execute
+    from ecu.errors import InputError
 
+    for opt in ("speed_kmh", "crop", "height_cm"):
+        if getattr(args, opt) is not None:
+            raise InputError(f"--matrix: sweeps speed, crop and height itself; got "
+                             f"--{opt.replace('_', '-')} {getattr(args, opt)}")
+    for opt in ("external_tractor", "external_hitch", "realtime", "bus_log", "trial_csv"):
+        if getattr(args, opt):
+            raise InputError(f"--matrix: --{opt.replace('_', '-')} is for a single run")
+    if args.seeds < 1:
+        raise InputError(f"--seeds: expected 1 or more, got {args.seeds}")
+    spec = builtin_spec("matrix")
+    if getattr(args, "config", None):
+        spec.base_config = Path(args.config).resolve()
+    spec.fixed.update({k: getattr(args, k) for k in ("weeds", "hitch", "implement")
+                       if getattr(args, k)})
+    spec.fixed.update(vision=args.vision, firmware=args.firmware, interface=args.interface,
+                      duration=args.duration if args.duration is not None else
+                      (cfg.sim.duration_s if getattr(args, "config", None) else 20.0))
+    seed0 = args.seed if args.seed is not None else cfg.sim.seed
+    spec.seeds = tuple(range(seed0, seed0 + args.seeds))
+    rep = execute(args, spec)
+    store = Store(args.out)
+    trials = []
+    for r in spec.runs():
+        if store.done(r.run_id):
+            t = load_trial(store.run_dir(r.run_id) / "trial.csv")
+            lab = r.labels
+            t.name = f"{lab['crop']}_{lab['height_cm']:g}cm_{lab['speed_kmh']:g}kmh_s{lab['seed']}"
+            trials.append(t)
+    if not trials:
+        print(rep.text())
+        return 1
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    cells = [(c, h, v) for c, h in MATRIX_CROPS for v in MATRIX_SPEEDS_KMH]
-    paths, results = [], []
-    for k, (crop, h, v) in enumerate(cells):
-        bar = "#" * (k * 30 // len(cells))
-        print(f"\r[{bar:<30}] {k}/{len(cells)} {crop} {h:g} cm {v:g} km/h   ", end="",
-              file=sys.stderr, flush=True)
-        s = sim.replace(field=sim.field.replace(crop=crop, crop_height_cm=h),
-                        driver=sim.driver.replace(speed_kmh=v))
-        r = Simulation(s, cfg, interface=args.interface, channel=args.channel,
-                       external_tractor=args.external_tractor, realtime=args.realtime,
-                       firmware=args.firmware, vision=args.vision,
-                       external_hitch=args.external_hitch).run()
-        p = out / f"trial_{crop}_{h:g}cm_{v:g}kmh.csv"
-        write_trial(p, r.trial)
-        paths.append(p)
-        results.append(r)
-    print(f"\r[{'#' * 30}] {len(cells)}/{len(cells)} done" + " " * 30, file=sys.stderr)
-    trials = [load_trial(p) for p in paths]
-    rep = analyze(trials)
-    text = format_report(rep)
+    areport = analyze(trials)
+    text = format_report(areport)
     (out / "tables.txt").write_text(text + "\n", encoding="utf-8")
-    plots = plot(trials, rep, out)
+    plots = plot(trials, areport, out)
     if args.json:
-        print(json.dumps({"trials": [r.as_dict() for r in results],
-                          "tables": str(out / "tables.txt"),
-                          "plots": [str(p) for p in plots]}, indent=2))
+        print(json.dumps({"campaign": rep.__dict__, "tables": str(out / "tables.txt"),
+                          "plots": [str(p) for p in plots]}, indent=2, default=str))
     else:
         print(text)
-        print(f"\nwrote {len(paths)} trial CSVs, tables.txt and {len(plots)} plots to {out}/")
-    return 0
+        print()
+        print(rep.text())
+        print(f"wrote tables.txt and {len(plots)} plots to {out}/")
+    return 0 if rep.failed == 0 else 1

@@ -1,0 +1,478 @@
+"""Running a campaign: where each run executes, where its results go, what is already done.
+
+* **Executors.** ``workers=1``: every run in this process, one after another (the serial
+  reference).  ``workers=N``: a :class:`distributed.LocalCluster` of N single-threaded worker
+  processes on this machine.  ``scheduler="tcp://HOST:8786"``: a running Dask cluster (its
+  workers import ``ecu`` from their installed package; start them with ``--nthreads 1``, a run
+  is one CPU-bound Python thread).  All three call :func:`ecu.campaign.run.run_safe` with the
+  same arguments, so they give the same numbers.
+* **Store.** ``DIR/runs/<run id>/`` holds ``config.json`` (the resolved config), then either
+  ``summary.json`` and ``trial.csv`` (done) or ``failed.json`` (status, error, traceback).
+  ``summary.json`` is written last and atomically, so a run is done exactly when it exists: a
+  rerun of the same spec skips those and runs the rest (failed runs again too).  An interrupt
+  (Ctrl-C) loses only the runs in flight.
+* **Table.** ``DIR/results.csv`` (and ``results.parquet`` when pyarrow is installed): one row per
+  run of the spec, see :data:`TABLE_COLUMNS`; ``DIR/campaign.json`` describes the spec.
+"""
+
+from __future__ import annotations
+
+import functools
+import importlib.util
+import json
+import logging
+import math
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterator, Sequence, TextIO
+
+from ecu.campaign.run import failure, run_safe
+from ecu.campaign.spec import CampaignSpec, RunSpec, spec_summary
+from ecu.errors import InputError
+
+log = logging.getLogger(__name__)
+
+#: Columns every results table has (the spec's axis columns come after ``status``).
+SETTING_COLUMNS = ("seed", "speed_kmh", "crop", "crop_height_cm", "crop_stage", "weeds", "hitch",
+                   "implement", "duration_s", "vision", "kp", "ki", "kd")
+METRIC_COLUMNS = ("lateral_rmse_cm", "lateral_p95_cm", "lateral_max_cm", "row_valid_pct",
+                  "speed_rmse_mps", "speed_p95_mps", "speed_valid_pct", "gnss_speed_p95_mps",
+                  "health_events", "health_not_ok", "steps", "wall_s", "error")
+TABLE_COLUMNS = ("run_id", "status", *SETTING_COLUMNS, *METRIC_COLUMNS)
+POLL_S = 0.5                 # progress / hard-timeout check period of the Dask executor
+HARD_TIMEOUT_FACTOR = 2.0    # a task still running past this x timeout_s (+30 s) is given up
+
+
+def default_workers() -> int:
+    """All cores this process may use."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # pragma: no cover - not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+# ---------------------------------------------------------------------------------- store
+class Store:
+    """The campaign directory (see the module docstring)."""
+
+    def __init__(self, out: str | Path) -> None:
+        self.out = Path(out)
+        self.runs_dir = self.out / "runs"
+        self.runs_dir.mkdir(parents=True, exist_ok=True)
+
+    def run_dir(self, rid: str) -> Path:
+        return self.runs_dir / rid
+
+    def done(self, rid: str) -> bool:
+        """True when the run finished (its summary exists)."""
+        return (self.run_dir(rid) / "summary.json").is_file()
+
+    def summary(self, rid: str) -> dict | None:
+        p = self.run_dir(rid) / "summary.json"
+        return json.loads(p.read_text(encoding="utf-8")) if p.is_file() else None
+
+    def failure(self, rid: str) -> dict | None:
+        p = self.run_dir(rid) / "failed.json"
+        return json.loads(p.read_text(encoding="utf-8")) if p.is_file() else None
+
+    def begin(self, run: RunSpec) -> None:
+        d = self.run_dir(run.run_id)
+        d.mkdir(parents=True, exist_ok=True)
+        _write_atomic(d / "config.json", json.dumps(run.config, indent=1, sort_keys=True))
+
+    def save(self, run: RunSpec, result: dict) -> None:
+        """Store one outcome of :func:`run_safe` (done or failed)."""
+        from ecu.analysis import write_trial
+
+        d = self.run_dir(run.run_id)
+        d.mkdir(parents=True, exist_ok=True)
+        if result.get("status") == "ok":
+            tmp = d / "trial.csv.tmp"
+            write_trial(tmp, result["trial"])
+            os.replace(tmp, d / "trial.csv")
+            (d / "failed.json").unlink(missing_ok=True)
+            _write_atomic(d / "summary.json", json.dumps(result["summary"], indent=1))
+        else:
+            _write_atomic(d / "failed.json", json.dumps(
+                {k: result.get(k) for k in ("status", "error", "traceback")}, indent=1))
+
+    def write_manifest(self, spec: CampaignSpec, runs: Sequence[RunSpec]) -> None:
+        data = spec_summary(spec)
+        data["runs"] = [{"run_id": r.run_id, "labels": r.labels} for r in runs]
+        _write_atomic(self.out / "campaign.json", json.dumps(data, indent=1, default=str))
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text + "\n", encoding="utf-8")
+    os.replace(tmp, path)
+
+
+# ---------------------------------------------------------------------------------- table
+def table_rows(spec: CampaignSpec, runs: Sequence[RunSpec], store: Store) -> list[dict]:
+    """One row per run of ``runs``: its axis values, settings and metrics (or its failure)."""
+    from ecu.sim.field import crop_stage
+
+    axis_cols = [c for c in spec.axis_columns() if c not in TABLE_COLUMNS]
+    rows = []
+    for r in runs:
+        ecu, sim = r.config["ecu"], r.config["ecu"]["sim"]
+        pid = ecu["hitch"]["pid"]
+        row: dict[str, Any] = {"run_id": r.run_id}
+        s = store.summary(r.run_id)
+        f = None if s is not None else store.failure(r.run_id)
+        row["status"] = "ok" if s is not None else (f["status"] if f else "not run")
+        for c in axis_cols:
+            row[c] = r.labels.get(c)
+        row.update(seed=sim["seed"], speed_kmh=sim["driver"]["speed_kmh"],
+                   crop=sim["field"]["crop"], crop_height_cm=sim["field"]["crop_height_cm"],
+                   crop_stage=crop_stage(sim["field"]["crop_height_cm"]),
+                   weeds=sim["field"]["weeds"], hitch=ecu["hitch"]["output"],
+                   implement=sim["implement"]["hitch"], duration_s=sim["duration_s"],
+                   vision=r.config["run"]["vision"], kp=pid["kp"], ki=pid["ki"], kd=pid["kd"])
+        if s is not None:
+            for k in ("lateral_rmse_cm", "lateral_p95_cm", "lateral_max_cm", "row_valid_pct",
+                      "speed_rmse_mps", "speed_p95_mps", "speed_valid_pct",
+                      "gnss_speed_p95_mps", "steps", "wall_s"):
+                row[k] = s.get(k)
+            ev = s.get("health_events", [])
+            row["health_events"] = len(ev)
+            row["health_not_ok"] = sum(1 for e in ev if e.get("state") != "ok")
+        else:
+            row["error"] = f["error"] if f else None
+        rows.append(row)
+    return rows
+
+
+def write_table(out: Path, rows: list[dict]) -> list[Path]:
+    """Write ``results.csv`` (and ``results.parquet`` when pyarrow is importable)."""
+    import csv
+
+    cols: list[str] = []
+    for r in rows:
+        cols.extend(k for k in r if k not in cols)
+    order = [c for c in ("run_id", "status") if c in cols] + \
+        [c for c in cols if c not in TABLE_COLUMNS] + [c for c in TABLE_COLUMNS[2:] if c in cols]
+    paths = [out / "results.csv"]
+    tmp = out / "results.csv.tmp"
+    with tmp.open("w", newline="", encoding="utf-8") as fh:
+        w = csv.DictWriter(fh, fieldnames=order)
+        w.writeheader()
+        for r in rows:
+            w.writerow({c: _cell(r.get(c)) for c in order})
+    os.replace(tmp, paths[0])
+    try:
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+    except ImportError:
+        log.info("pyarrow not installed: no results.parquet")
+        return paths
+    table = pa.Table.from_pylist([{c: _arrow(r.get(c), c, rows) for c in order} for r in rows])
+    pq.write_table(table, out / "results.parquet")
+    paths.append(out / "results.parquet")
+    return paths
+
+
+def _cell(v: Any) -> str:
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return ""
+    return repr(v) if isinstance(v, float) else str(v)
+
+
+def _arrow(v: Any, col: str, rows: list[dict]) -> Any:
+    """One Parquet type per column: a column with any float holds floats, with any str strs."""
+    kinds = {type(r.get(col)) for r in rows if r.get(col) is not None}
+    if v is None:
+        return None
+    if str in kinds or bool in kinds and len(kinds) > 1:
+        return str(v)
+    if float in kinds:
+        return float(v)
+    return v
+
+
+# ---------------------------------------------------------------------------------- progress
+class ProgressBar:
+    """``[#####     ] 12/80  ok 11  failed 1  running 2  ETA 3m20s`` on a stream (stderr).
+
+    On a terminal the line is redrawn in place; otherwise a line is printed at most every
+    ``period_s`` and at the end.  The ETA is the remaining runs times the mean time between
+    completions in this session (so it already accounts for the parallelism).
+    """
+
+    def __init__(self, total: int, skipped: int = 0, stream: TextIO | None = None,
+                 width: int = 30, period_s: float = 10.0) -> None:
+        self.total, self.skipped = total, skipped
+        self.stream = stream if stream is not None else sys.stderr
+        self.width, self.period_s = width, period_s
+        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
+        self.t0 = time.monotonic()
+        self._last = -math.inf
+        self.ok = self.failed = self.running = 0
+
+    def text(self) -> str:
+        n = self.skipped + self.ok + self.failed
+        fill = n * self.width // max(self.total, 1)
+        ran = self.ok + self.failed
+        left = self.total - n
+        if left == 0:
+            eta = "0s"
+        elif ran:
+            eta = _dur((time.monotonic() - self.t0) / ran * left)
+        else:
+            eta = "?"
+        skip = f"  skipped {self.skipped}" if self.skipped else ""
+        return (f"[{'#' * fill:<{self.width}}] {n}/{self.total}  ok {self.ok}  failed "
+                f"{self.failed}  running {self.running}{skip}  ETA {eta}")
+
+    def update(self, ok: int, failed: int, running: int, final: bool = False) -> None:
+        self.ok, self.failed, self.running = ok, failed, running
+        now = time.monotonic()
+        if self.tty:
+            print("\r" + self.text() + "   ", end="\n" if final else "", file=self.stream,
+                  flush=True)
+        elif final or now - self._last >= self.period_s:
+            self._last = now
+            print(self.text(), file=self.stream, flush=True)
+
+
+def _dur(s: float) -> str:
+    s = int(round(s))
+    if s >= 3600:
+        return f"{s // 3600}h{s % 3600 // 60:02d}m"
+    return f"{s // 60}m{s % 60:02d}s" if s >= 60 else f"{s}s"
+
+
+# ---------------------------------------------------------------------------------- executors
+Job = tuple[str, dict]          # (run id, resolved config)
+RunFn = Callable[[dict, float | None], dict]
+
+
+class SerialExecutor:
+    """Every run in this process, one after another."""
+
+    label = "1 worker (this process)"
+
+    def results(self, fn: RunFn, jobs: Sequence[Job], timeout_s: float | None,
+                on_tick: Callable[[int], None]) -> Iterator[tuple[str, dict]]:
+        for rid, cfg in jobs:
+            on_tick(1)
+            yield rid, fn(cfg, timeout_s)
+
+    def close(self) -> None:
+        pass
+
+
+class DaskExecutor:
+    """Runs as tasks on a Dask cluster (:class:`distributed.Client`).
+
+    Each run is one task keyed ``ecu-run-<run id>``; a task that raises, whose worker dies
+    more often than the scheduler allows (``KilledWorker``) or that runs past
+    ``HARD_TIMEOUT_FACTOR`` x the timeout is recorded as failed; the others go on.
+    """
+
+    def __init__(self, client: Any, cluster: Any = None, retries: int = 0) -> None:
+        self.client, self.cluster, self.retries = client, cluster, retries
+        n = self.threads = sum(client.nthreads().values())
+        where = "local processes" if cluster is not None else client.scheduler.address
+        self.label = f"Dask, {n} worker thread(s), {where}"
+        link = getattr(client, "dashboard_link", None)
+        if link and importlib.util.find_spec("bokeh") is not None:   # dashboard needs bokeh
+            self.label += f", dashboard {link}"
+
+    @classmethod
+    def local(cls, workers: int, retries: int = 0) -> "DaskExecutor":
+        """A LocalCluster of ``workers`` single-threaded processes on 127.0.0.1."""
+        from distributed import Client, LocalCluster
+
+        _quiet_dask()
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                               host="127.0.0.1", dashboard_address=":0",
+                               silence_logs=_dask_level())
+        return cls(Client(cluster), cluster, retries)
+
+    @classmethod
+    def connect(cls, address: str, retries: int = 0) -> "DaskExecutor":
+        """A client of the scheduler at ``address`` (``tcp://HOST:PORT``)."""
+        from distributed import Client
+
+        _quiet_dask()
+        if "://" not in address:
+            raise InputError(f"--scheduler: expected an address like tcp://HOST:8786, got "
+                             f"{address!r}")
+        try:
+            client = Client(address, timeout="20s")
+        except OSError as e:
+            raise InputError(f"--scheduler: cannot reach {address}: {e}") from None
+        return cls(client, None, retries)
+
+    def results(self, fn: RunFn, jobs: Sequence[Job], timeout_s: float | None,
+                on_tick: Callable[[int], None]) -> Iterator[tuple[str, dict]]:
+        from distributed import wait
+
+        futs = {self.client.submit(fn, cfg, timeout_s, key=f"ecu-run-{rid}", pure=False,
+                                   retries=self.retries): rid for rid, cfg in jobs}
+        pending = set(futs)
+        started: dict[str, float] = {}
+        hard = None if timeout_s is None else timeout_s * HARD_TIMEOUT_FACTOR + 30.0
+        try:
+            while pending:
+                try:
+                    done, pending = wait(pending, timeout=POLL_S, return_when="FIRST_COMPLETED")
+                except TimeoutError:
+                    done = set()
+                running = self._running(started)
+                on_tick(running)
+                for fut in done:
+                    yield futs[fut], self._outcome(fut)
+                if hard is not None:
+                    now = time.monotonic()
+                    for fut in [f for f in pending if now - started.get(f.key, now) > hard]:
+                        pending.discard(fut)
+                        fut.cancel()
+                        yield futs[fut], failure("timeout", f"RunTimeout: no result {hard:g} s "
+                                                 f"after the task started (worker hung?)")
+        finally:
+            for fut in pending:
+                fut.cancel()
+
+    def _running(self, started: dict[str, float]) -> int:
+        try:
+            keys = {k for ks in self.client.processing().values() for k in ks}
+        except Exception:  # noqa: BLE001 - progress only
+            return 0
+        now = time.monotonic()
+        ours = {k for k in keys if str(k).startswith("ecu-run-")}
+        for k in ours:
+            started.setdefault(k, now)
+        return min(len(ours), self.threads)   # the rest wait in workers' queues
+
+    @staticmethod
+    def _outcome(fut: Any) -> dict:
+        try:
+            out = fut.result()
+        except Exception as e:  # noqa: BLE001 - a lost worker, a cancelled task
+            out = failure("failed", f"{type(e).__name__}: {e}")
+        fut.release()
+        return out
+
+    def close(self) -> None:
+        self.client.close()
+        if self.cluster is not None:
+            self.cluster.close()
+
+
+def _dask_level() -> int:
+    """Dask logs at our level, but never below WARNING unless -vv (DEBUG)."""
+    root = logging.getLogger().getEffectiveLevel()
+    return logging.INFO if root <= logging.DEBUG else max(root, logging.WARNING)
+
+
+def _quiet_dask() -> None:
+    for name in ("distributed", "distributed.scheduler", "distributed.nanny",
+                 "distributed.core", "distributed.worker", "distributed.http.proxy"):
+        logging.getLogger(name).setLevel(_dask_level())
+
+
+def make_executor(workers: int | None = None, scheduler: str | None = None,
+                  retries: int = 0) -> SerialExecutor | DaskExecutor:
+    """``scheduler`` -> that cluster; ``workers`` 1 -> this process; N -> a LocalCluster."""
+    if scheduler:
+        return DaskExecutor.connect(scheduler, retries)
+    n = default_workers() if workers is None else workers
+    if n < 1:
+        raise InputError(f"--workers: expected 1 or more, got {n}")
+    return SerialExecutor() if n == 1 else DaskExecutor.local(n, retries)
+
+
+# ---------------------------------------------------------------------------------- campaign
+@dataclass
+class CampaignReport:
+    """What one invocation of a campaign did."""
+
+    out: str
+    executor: str
+    total: int
+    skipped: int
+    ran: int = 0
+    ok: int = 0
+    failed: int = 0
+    elapsed_s: float = 0.0
+    interrupted: bool = False
+    tables: list[str] = field(default_factory=list)
+    failures: list[dict] = field(default_factory=list)
+
+    def text(self) -> str:
+        lines = [f"campaign: {self.total} runs, {self.skipped} already done, ran {self.ran} "
+                 f"({self.ok} ok, {self.failed} failed) in {self.elapsed_s:.1f} s on "
+                 f"{self.executor}" + ("; interrupted" if self.interrupted else "")]
+        for f in self.failures[:20]:
+            lines.append(f"  failed {f['run_id']} ({f['status']}): {f['error']}")
+        if len(self.failures) > 20:
+            lines.append(f"  ... {len(self.failures) - 20} more failures")
+        lines += [f"results: {t}" for t in self.tables]
+        return "\n".join(lines)
+
+
+def run_campaign(spec: CampaignSpec, out: str | Path, *, workers: int | None = None,
+                 scheduler: str | None = None, timeout_s: float | None = None,
+                 retries: int = 0, progress: bool = True, stream: TextIO | None = None,
+                 run_log_level: int | None = logging.ERROR,
+                 fn: RunFn | None = None) -> CampaignReport:
+    """Run every run of ``spec`` not done yet under ``out``; write the results table.
+
+    ``timeout_s`` (default: the spec's) limits each run's wall time; ``run_log_level`` is the
+    level of the ``ecu`` loggers inside a run (None: unchanged); ``fn`` replaces
+    :func:`~ecu.campaign.run.run_safe` (tests).  A KeyboardInterrupt stops the campaign after
+    writing the table of what is done, then propagates.
+    """
+    if fn is None:
+        fn = functools.partial(run_safe, log_level=run_log_level)
+    runs = spec.runs()
+    store = Store(out)
+    store.write_manifest(spec, runs)
+    todo = [r for r in runs if not store.done(r.run_id)]
+    by_id = {r.run_id: r for r in todo}
+    rep = CampaignReport(str(out), "", len(runs), len(runs) - len(todo))
+    timeout_s = spec.timeout_s if timeout_s is None else timeout_s
+    t0 = time.monotonic()
+    bar = ProgressBar(len(runs), rep.skipped, stream) if progress else None
+    executor = make_executor(workers, scheduler, retries) if todo else SerialExecutor()
+    rep.executor = executor.label
+    running = [0]
+
+    def tick(n: int) -> None:
+        running[0] = n
+        if bar:
+            bar.update(rep.ok, rep.failed, n)
+
+    try:
+        for r in todo:
+            store.begin(r)
+        for rid, result in executor.results(fn, [(r.run_id, r.config) for r in todo],
+                                            timeout_s, tick):
+            run = by_id[rid]
+            store.save(run, result)
+            rep.ran += 1
+            if result.get("status") == "ok":
+                rep.ok += 1
+            else:
+                rep.failed += 1
+                rep.failures.append({"run_id": rid, "status": result.get("status"),
+                                     "error": result.get("error"), "labels": run.labels})
+                log.warning("run %s %s: %s", rid, result.get("status"), result.get("error"))
+            if bar:
+                bar.update(rep.ok, rep.failed, max(0, running[0] - 1))
+    except KeyboardInterrupt:
+        rep.interrupted = True
+        raise
+    finally:
+        executor.close()
+        rep.elapsed_s = time.monotonic() - t0
+        if bar:
+            bar.update(rep.ok, rep.failed, 0, final=True)
+        rep.tables = [str(p) for p in write_table(Path(out), table_rows(spec, runs, store))]
+    return rep

@@ -1,0 +1,78 @@
+"""The one function every campaign run goes through: ``run(config) -> result``.
+
+It is pure given its config (the seed is in it): the same call gives the same numbers in this
+process, in a process pool or on a Dask worker on another machine, which is what makes results
+keyed by the config's hash (:func:`ecu.campaign.spec.run_id`) reusable.  Only ``wall_s`` (and
+the per-step wall timings in ``runtime``) depend on the machine.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+import traceback
+from typing import Any
+
+from ecu.errors import EcuError
+
+
+class RunTimeout(EcuError):
+    """A run took longer than its wall-clock limit."""
+
+
+def run(config: dict, timeout_s: float | None = None) -> dict:
+    """Simulate one trial of a resolved campaign config.
+
+    :param config: ``{"ecu": <EcuConfig mapping, with its sim section>, "run": {"vision",
+        "firmware", "interface"}}`` as :meth:`ecu.campaign.spec.CampaignSpec.runs` makes it.
+    :param timeout_s: wall-clock limit (s); checked every simulated second, past it the run
+        stops with :class:`RunTimeout` (its buses closed).
+    :returns: ``{"summary": <SimResult.as_dict() without the private bus channel name>,
+        "trial": [<one mapping per control step>]}``.
+    """
+    from ecu.config import EcuConfig
+    from ecu.sim.simulator import Simulation
+
+    cfg = EcuConfig.from_dict(config["ecu"])
+    opts = config.get("run", {})
+    start = time.monotonic()
+
+    def watchdog(_frac: float) -> None:
+        if timeout_s is not None and time.monotonic() - start > timeout_s:
+            raise RunTimeout(f"run: exceeded timeout_s {timeout_s:g} s of wall time")
+
+    sim = Simulation(cfg.sim, cfg, interface=opts.get("interface", "virtual"),
+                     firmware=opts.get("firmware", "emu"), vision=opts.get("vision", "render"))
+    r = sim.run(progress=watchdog)
+    summary = r.as_dict()
+    summary["settings"].pop("channel", None)     # a random private name, not a result
+    return {"summary": summary, "trial": r.trial}
+
+
+def run_safe(config: dict, timeout_s: float | None = None,
+             log_level: int | None = None) -> dict:
+    """:func:`run`, with a failure returned as ``{"status": "failed" | "timeout", "error",
+    "traceback"}`` instead of raised (so a worker reports it with its traceback).
+
+    :param log_level: level of the ``ecu`` loggers during the run (a campaign keeps the
+        warnings every run logs at start-up, such as "no address claimed", out of the way:
+        they are in each run's health events), restored afterwards.
+    """
+    logger = logging.getLogger("ecu")
+    before = logger.level
+    if log_level is not None:
+        logger.setLevel(log_level)
+    try:
+        out = run(config, timeout_s)
+    except Exception as e:  # noqa: BLE001 - any failure of one run is that run's result
+        return {"status": "timeout" if isinstance(e, RunTimeout) else "failed",
+                "error": f"{type(e).__name__}: {e}", "traceback": traceback.format_exc()}
+    finally:
+        logger.setLevel(before)
+    out["status"] = "ok"
+    return out
+
+
+def failure(status: str, error: str, tb: str = "") -> dict[str, Any]:
+    """A failure record made by the campaign driver (a lost worker, a cancelled task)."""
+    return {"status": status, "error": error, "traceback": tb}
