@@ -23,7 +23,9 @@ import json
 import logging
 import math
 import os
+import signal
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -289,9 +291,17 @@ class DaskExecutor:
         from distributed import Client, LocalCluster
 
         _quiet_dask()
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                               host="127.0.0.1", dashboard_address=":0",
-                               silence_logs=_dask_level())
+        # Ctrl-C goes to the whole process group: the worker processes ignore it (they inherit
+        # SIG_IGN), this process stops the campaign and closes the cluster
+        main = threading.current_thread() is threading.main_thread()
+        old = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
+        try:
+            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                   host="127.0.0.1", dashboard_address=":0",
+                                   silence_logs=_dask_level())
+        finally:
+            if main:
+                signal.signal(signal.SIGINT, old)
         return cls(Client(cluster), cluster, retries)
 
     @classmethod
@@ -366,9 +376,9 @@ class DaskExecutor:
 
 
 def _dask_level() -> int:
-    """Dask logs at our level, but never below WARNING unless -vv (DEBUG)."""
+    """Dask logs errors only (a lost worker is a failed run in the table), INFO with -v."""
     root = logging.getLogger().getEffectiveLevel()
-    return logging.INFO if root <= logging.DEBUG else max(root, logging.WARNING)
+    return logging.INFO if root <= logging.INFO else logging.ERROR
 
 
 def _quiet_dask() -> None:

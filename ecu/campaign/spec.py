@@ -190,9 +190,12 @@ def resolve(base: dict, values: dict[str, Any]) -> dict:
                             f"config keys look like hitch.pid.kp)")
             continue
         _set(d, path, v, problems)
+    try:
+        cfg = EcuConfig.from_dict(d)
+    except ConfigError as e:
+        problems.extend(e.problems)
     if problems:
         raise ConfigError(problems)
-    cfg = EcuConfig.from_dict(d)
     return {"ecu": cfg.to_dict(), "run": run}
 
 

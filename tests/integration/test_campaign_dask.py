@@ -1,0 +1,178 @@
+"""Campaigns on Dask: `--workers 2` (a LocalCluster of two processes), a LocalCluster in another
+process reached over TCP on 127.0.0.1 (`--scheduler`), each with a crashing run, give the same
+numbers as one process; and a campaign interrupted with SIGINT resumes with only what is left.
+
+The runs are 3 simulated s with truth-based sensors (every hitch path, the CANopen one with
+its notifier threads), a fraction of a second each."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from ecu.cli import main
+
+pytest.importorskip("distributed")
+
+SPEC = """
+[campaign]
+name = "dask-test"
+seeds = [1, 2]
+
+[fixed]
+duration = 3
+vision = "truth"
+
+[[runs]]
+hitch = "pwm"
+speed_kmh = 6
+[[runs]]
+hitch = "j1939"
+speed_kmh = 8
+[[runs]]
+hitch = "canopen"
+speed_kmh = 10
+[[runs]]
+hitch = "pwm"
+interface = "bogus"     # python-can has no such interface: this run crashes
+"""
+WAIT_S = 120.0   # generous bound for a cluster to come up on a loaded machine (not a timing check)
+
+
+def _ecu(*args: str) -> list[str]:
+    return [sys.executable, "-m", "ecu", *args]
+
+
+def _table(out: Path) -> dict[str, dict]:
+    """results.csv by run id, without the wall time (the one machine-dependent column)."""
+    with (out / "results.csv").open(newline="") as fh:
+        return {r["run_id"]: {k: v for k, v in r.items() if k != "wall_s"}
+                for r in csv.DictReader(fh)}
+
+
+def _same_as_serial(out: Path, serial: Path) -> None:
+    got, want = _table(out), _table(serial)
+    assert got == want
+    ok = [rid for rid, r in want.items() if r["status"] == "ok"]
+    bad = [r for r in want.values() if r["status"] == "failed"]
+    assert len(ok) == 6 and len(bad) == 2
+    assert all("Unknown interface" in r["error"] for r in bad)
+    for rid in ok:   # every control step of every trial, byte for byte
+        assert (out / "runs" / rid / "trial.csv").read_bytes() == \
+            (serial / "runs" / rid / "trial.csv").read_bytes()
+
+
+@pytest.fixture(scope="module")
+def spec_and_serial(tmp_path_factory):
+    d = tmp_path_factory.mktemp("campaign")
+    spec = d / "spec.toml"
+    spec.write_text(SPEC)
+    serial = d / "serial"
+    assert main(["campaign", str(spec), "--out", str(serial), "--workers", "1",
+                 "--no-progress"]) == 1          # 1: a run failed, the campaign finished
+    return spec, serial
+
+
+def test_two_local_workers_match_one_process(spec_and_serial, tmp_path, capsys):
+    spec, serial = spec_and_serial
+    assert main(["campaign", str(spec), "--out", str(tmp_path), "--workers", "2", "--json"]) == 1
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["executor"].startswith("Dask, 2 worker thread(s), local processes")
+    assert (rep["ran"], rep["ok"], rep["failed"]) == (8, 6, 2)
+    _same_as_serial(tmp_path, serial)
+
+
+def test_local_cluster_over_tcp_matches_one_process(spec_and_serial, tmp_path, capsys):
+    """Scheduler and workers in their own processes (a LocalCluster started by another Python
+    process), the campaign a client over TCP on 127.0.0.1, as on a real cluster."""
+    spec, serial = spec_and_serial
+    code = ("import sys\n"
+            "from distributed import LocalCluster\n"
+            "c = LocalCluster(n_workers=2, threads_per_worker=1, processes=True,\n"
+            "                 host='127.0.0.1', scheduler_port=0, dashboard_address=None,\n"
+            "                 protocol='tcp')\n"
+            "print(c.scheduler_address, flush=True)\n"
+            "sys.stdin.read()\n"
+            "c.close()\n")
+    proc = subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.PIPE,
+                            stdout=subprocess.PIPE, text=True)
+    try:
+        address = proc.stdout.readline().strip()
+        assert address.startswith("tcp://127.0.0.1:"), address
+        assert main(["campaign", str(spec), "--out", str(tmp_path), "--scheduler", address,
+                     "--json"]) == 1
+        rep = json.loads(capsys.readouterr().out)
+        assert rep["executor"].startswith(f"Dask, 2 worker thread(s), {address}")
+        assert (rep["ran"], rep["ok"], rep["failed"]) == (8, 6, 2)
+        _same_as_serial(tmp_path, serial)
+    finally:
+        proc.stdin.close()
+        try:
+            proc.wait(timeout=WAIT_S)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+def test_unreachable_scheduler_is_a_clear_error(tmp_path, spec_and_serial, capsys):
+    spec, _ = spec_and_serial
+    assert main(["campaign", str(spec), "--out", str(tmp_path), "--scheduler",
+                 "127.0.0.1:1"]) == 2
+    assert "--scheduler: expected an address like tcp://HOST:8786" in capsys.readouterr().err
+
+
+RESUME_SPEC = """
+[campaign]
+seeds = 12
+[fixed]
+duration = 4
+vision = "truth"
+[axes]
+speed_kmh = [6, 10]
+"""
+
+
+def _done(out: Path) -> int:
+    return len(list(out.glob("runs/*/summary.json")))
+
+
+def test_sigint_then_resume_runs_only_what_is_left(tmp_path):
+    spec = tmp_path / "spec.toml"
+    spec.write_text(RESUME_SPEC)
+    out = tmp_path / "out"
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    proc = subprocess.Popen(_ecu("campaign", str(spec), "--out", str(out), "--workers", "2",
+                                 "--no-progress"), env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        end = time.monotonic() + WAIT_S
+        while _done(out) < 2 and proc.poll() is None and time.monotonic() < end:
+            time.sleep(0.02)
+        assert proc.poll() is None, "the campaign finished before it could be interrupted"
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=WAIT_S)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 130, err
+    first = _done(out)
+    assert 2 <= first < 24
+    with (out / "results.csv").open(newline="") as fh:     # the table of what was done
+        assert sum(r["status"] == "ok" for r in csv.DictReader(fh)) == first
+    res = subprocess.run(_ecu("campaign", str(spec), "--out", str(out), "--workers", "2",
+                              "--no-progress", "--json"), env=env, capture_output=True,
+                         text=True, timeout=600)
+    assert res.returncode == 0, res.stderr
+    rep = json.loads(res.stdout)
+    assert (rep["total"], rep["skipped"], rep["ran"], rep["ok"]) == (24, first, 24 - first,
+                                                                     24 - first)
+    assert _done(out) == 24

@@ -1,0 +1,240 @@
+"""Campaign specs (axes, joint axes, explicit runs, seeds, errors), run ids, the serial executor
+with resume, failures and timeouts, the results table, `ecu analyze DIR` and the matrix spec.
+
+Runs are a few simulated seconds with ``vision = "truth"`` (no rendering), so each costs
+about 0.1-0.3 s of CPU."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+
+import numpy as np
+import pytest
+
+from ecu.campaign import builtin_spec, parse_spec, run_campaign
+from ecu.campaign.engine import TABLE_COLUMNS, ProgressBar, Store
+from ecu.campaign.report import CRITERIA, analyze_campaign, format_campaign, load_results
+from ecu.campaign.spec import run_id
+from ecu.cli import main
+from ecu.errors import ConfigError, InputError
+
+FAST = {"duration": 2.5, "vision": "truth"}
+
+
+def _spec(axes=None, runs=None, seeds=(1,), fixed=None):
+    data = {"campaign": {"name": "t", "seeds": list(seeds)}, "fixed": {**FAST, **(fixed or {})}}
+    if axes:
+        data["axes"] = axes
+    if runs:
+        data["runs"] = runs
+    return parse_spec(data)
+
+
+def test_product_of_axes_and_seeds_resolves_every_value():
+    spec = _spec({"speed_kmh": [6, 10], "hitch": {"pid": {"kp": [0.5, 2.0]}}}, seeds=(1, 2, 3))
+    runs = spec.runs()
+    assert len(runs) == 2 * 2 * 3
+    assert spec.axis_columns() == ["speed_kmh", "hitch.pid.kp"]
+    got = {(r.config["ecu"]["sim"]["driver"]["speed_kmh"], r.config["ecu"]["hitch"]["pid"]["kp"],
+            r.config["ecu"]["sim"]["seed"]) for r in runs}
+    assert got == {(v, kp, s) for v in (6.0, 10.0) for kp in (0.5, 2.0) for s in (1, 2, 3)}
+    assert all(r.config["ecu"]["sim"]["duration_s"] == 2.5 for r in runs)
+    assert all(r.config["run"] == {"vision": "truth", "firmware": "emu", "interface": "virtual"}
+               for r in runs)
+    assert len({r.run_id for r in runs}) == len(runs)
+
+
+def test_joint_axis_and_explicit_runs():
+    spec = _spec({"cell": [{"label": "soy small", "crop": "soy", "height_cm": 8},
+                           {"crop": "corn", "height_cm": 20}]},
+                 runs=[{"hitch": "pwm"}, {"hitch": "j1939", "hitch.pid.kd": 0.0}])
+    runs = spec.runs()
+    assert len(runs) == 4
+    cells = {(r.labels["cell"], r.config["ecu"]["sim"]["field"]["crop"],
+              r.config["ecu"]["sim"]["field"]["crop_height_cm"], r.config["ecu"]["hitch"]["output"],
+              r.config["ecu"]["hitch"]["pid"]["kd"]) for r in runs}
+    assert cells == {("soy small", "soy", 8.0, "pwm", 0.5), ("crop=corn height_cm=20", "corn", 20.0,
+                                                             "pwm", 0.5),
+                     ("soy small", "soy", 8.0, "j1939", 0.0),
+                     ("crop=corn height_cm=20", "corn", 20.0, "j1939", 0.0)}
+
+
+def test_seed_count_means_one_to_n():
+    spec = parse_spec({"campaign": {"seeds": 3}, "fixed": FAST})
+    assert [r.config["ecu"]["sim"]["seed"] for r in spec.runs()] == [1, 2, 3]
+
+
+def test_run_id_is_a_hash_of_the_resolved_config_only():
+    a = _spec({"hitch.pid.kp": [1]}).runs()[0]
+    b = _spec({"hitch.pid.kp": [1.0]}).runs()[0]       # int and float resolve alike
+    c = _spec({"hitch.pid.kp": [1.0]}, seeds=(2,)).runs()[0]
+    assert a.run_id == b.run_id == run_id(a.config)
+    assert len(a.run_id) == 16 and c.run_id != a.run_id
+    assert a.run_id != _spec({"hitch.pid.kp": [1.0]}, fixed={"vision": "render"}).runs()[0].run_id
+
+
+def test_bad_spec_reports_every_problem_with_field_and_range():
+    with pytest.raises(ConfigError) as e:
+        parse_spec({"campaign": {"seeds": "x", "bogus": 1}, "fixed": {"realtime": True},
+                    "axes": {"speed_kmh": []}, "extra": {}})
+    msg = str(e.value)
+    for part in ("campaign.seeds", "campaign.bogus: unknown key", "fixed.realtime",
+                 "axes.speed_kmh: expected a non-empty list", "extra: unknown table"):
+        assert part in msg
+    spec = _spec({"speed_kmh": [6, 99]}, fixed={"vision": "lidar", "hitch.pid.kpp": 1})
+    with pytest.raises(ConfigError) as e:
+        spec.runs()
+    msg = str(e.value)
+    assert "sim.driver.speed_kmh: expected 0.5..40 km/h, got 99" in msg
+    assert "vision: expected render, truth, got 'lidar'" in msg
+    assert "hitch.pid.kpp: unknown key" in msg
+    with pytest.raises(ConfigError, match="speedy: not an `ecu simulate` option"):
+        _spec({"speedy": [1]}).runs()
+
+
+def _rows(path):
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def test_serial_campaign_table_resume_and_failure(tmp_path):
+    spec = _spec({"speed_kmh": [6, 10]}, runs=[{"interface": "virtual"}, {"interface": "bogus"}])
+    buf = io.StringIO()
+    rep = run_campaign(spec, tmp_path, workers=1, stream=buf)
+    assert (rep.total, rep.ran, rep.ok, rep.failed, rep.skipped) == (4, 4, 2, 2, 0)
+    rows = _rows(tmp_path / "results.csv")
+    assert len(rows) == 4
+    header = list(rows[0])
+    assert header[:3] == ["run_id", "status", "interface"]
+    assert set(TABLE_COLUMNS) <= set(header)
+    ok = [r for r in rows if r["status"] == "ok"]
+    bad = [r for r in rows if r["status"] == "failed"]
+    assert {r["interface"] for r in bad} == {"bogus"} and len(ok) == 2
+    assert all("Unknown interface" in r["error"] for r in bad)
+    assert all(float(r["lateral_p95_cm"]) > 0 and r["error"] == "" for r in ok)
+    store = Store(tmp_path)
+    for r in ok:
+        summary = json.loads((tmp_path / "runs" / r["run_id"] / "summary.json").read_text())
+        assert summary["lateral_p95_cm"] == pytest.approx(float(r["lateral_p95_cm"]))
+        assert (tmp_path / "runs" / r["run_id"] / "trial.csv").is_file()
+        assert store.done(r["run_id"])
+    fail = store.failure(bad[0]["run_id"])
+    assert fail["status"] == "failed" and "Traceback" in fail["traceback"]
+    assert "ok 2  failed 2" in buf.getvalue()
+    # a rerun skips the done runs and tries the failed ones again
+    rep2 = run_campaign(spec, tmp_path, workers=1, progress=False)
+    assert (rep2.skipped, rep2.ran, rep2.failed) == (2, 2, 2)
+    assert _rows(tmp_path / "results.csv")[0]["lateral_p95_cm"] == rows[0]["lateral_p95_cm"]
+
+
+def test_timeout_is_recorded_and_the_campaign_goes_on(tmp_path):
+    spec = _spec({"speed_kmh": [6, 8]})
+    rep = run_campaign(spec, tmp_path, workers=1, timeout_s=1e-6, progress=False)
+    assert (rep.ran, rep.failed) == (2, 2)
+    rows = _rows(tmp_path / "results.csv")
+    assert {r["status"] for r in rows} == {"timeout"}
+    assert all("exceeded timeout_s" in r["error"] for r in rows)
+
+
+def test_progress_bar_counts_and_eta():
+    buf = io.StringIO()
+    bar = ProgressBar(10, skipped=2, stream=buf, width=10, period_s=0.0)
+    assert "ETA ?" in bar.text()
+    bar.update(3, 1, 2)
+    line = buf.getvalue().strip()
+    assert line.startswith("[######    ] 6/10  ok 3  failed 1  running 2  skipped 2  ETA ")
+    assert "ETA ?" not in line
+    bar.update(7, 1, 0, final=True)
+    assert buf.getvalue().splitlines()[-1].endswith("ETA 0s")
+
+
+def test_analyze_campaign_pivots_and_best_gains(tmp_path):
+    spec = _spec({"speed_kmh": [6, 10], "hitch.pid.kp": [0.3, 1.0], "hitch.pid.ki": [0.0, 4.0]},
+                 seeds=(1, 2))
+    run_campaign(spec, tmp_path, workers=1, progress=False)
+    a = analyze_campaign(tmp_path, tmp_path / "plots", "p95")
+    rows, _ = load_results(tmp_path)
+    assert a.by == ["speed_kmh", "hitch.pid.kp", "hitch.pid.ki"] and len(a.groups) == 8
+    g = next(g for g in a.groups if g.key == {"speed_kmh": 6.0, "hitch.pid.kp": 0.3,
+                                               "hitch.pid.ki": 4.0})
+    x = [r["lateral_p95_cm"] for r in rows if (r["speed_kmh"], r["kp"], r["ki"]) == (6, 0.3, 4)]
+    assert g.n == 2 and g.mean["lateral_p95_cm"] == pytest.approx(np.mean(x))
+    assert g.std["lateral_p95_cm"] == pytest.approx(np.std(x, ddof=1))
+    # the best gain set is the one with the lowest mean p95 over seeds and speeds
+    scores: dict[tuple, list[float]] = {}
+    for r in rows:
+        scores.setdefault((r["kp"], r["ki"], r["kd"]), []).append(r["lateral_p95_cm"])
+    want = min(scores, key=lambda k: np.mean(scores[k]))
+    best = a.best["pwm"]
+    assert (best["kp"], best["ki"], best["kd"]) == want
+    assert best["score"] == pytest.approx(np.mean(scores[want]))
+    assert a.criterion.startswith("p95: " + CRITERIA["p95"][1])
+    assert {p.rsplit("/", 1)[-1] for p in a.plots} == {"p95_vs_speed.png", "gain_heatmap_pwm.png"}
+    text = format_campaign(a)
+    assert "Best gain set per hitch" in text and "by set speed" in text
+    # the CLI writes the same to DIR/analysis.txt
+    assert main(["analyze", str(tmp_path), "--criterion", "rmse", "--json"]) == 0
+    assert "Best gain set per hitch (rmse" in (tmp_path / "analysis.txt").read_text()
+
+
+def test_failed_gain_set_is_not_eligible(tmp_path):
+    spec = _spec(runs=[{"hitch.pid.kp": 0.5}, {"hitch.pid.kp": 2.0, "interface": "bogus"}])
+    run_campaign(spec, tmp_path, workers=1, progress=False)
+    a = analyze_campaign(tmp_path)
+    ranked = a.ranking["pwm"]
+    assert [r["kp"] for r in ranked] == [0.5, 2.0]
+    assert ranked[1]["eligible"] is False and math.isnan(ranked[1]["score"])
+    assert a.best["pwm"]["kp"] == 0.5
+
+
+def test_analyze_rejects_a_directory_that_is_no_campaign(tmp_path):
+    with pytest.raises(InputError, match="not a campaign directory"):
+        load_results(tmp_path)
+
+
+def test_matrix_spec_is_the_16_cells(tmp_path):
+    spec = builtin_spec("matrix")
+    spec.seeds = (1, 2, 3, 4, 5)
+    spec.fixed.update(FAST)
+    runs = spec.runs()
+    assert len(runs) == 80 and len({r.run_id for r in runs}) == 80
+    cells = {(r.config["ecu"]["sim"]["field"]["crop"],
+              r.config["ecu"]["sim"]["field"]["crop_height_cm"],
+              r.config["ecu"]["sim"]["driver"]["speed_kmh"]) for r in runs}
+    assert cells == {(c, h, v) for c, h in (("soy", 8.0), ("soy", 12.0), ("soy", 20.0),
+                                            ("corn", 20.0)) for v in (6.0, 8.0, 10.0, 12.0)}
+    with pytest.raises(InputError, match="built-in campaign: expected one of matrix"):
+        builtin_spec("nope")
+
+
+def test_simulate_matrix_runs_as_a_campaign(tmp_path, capsys):
+    out = tmp_path / "m"
+    assert main(["simulate", "--matrix", "--duration", "2", "--vision", "truth", "--workers",
+                 "1", "--no-progress", "--out", str(out)]) == 0
+    rows = _rows(out / "results.csv")
+    assert len(rows) == 16 and {r["status"] for r in rows} == {"ok"}
+    assert {(r["cell"], r["speed_kmh"]) for r in rows} == {
+        (c, v) for c in ("soy <10", "soy 10-15", "soy >15", "corn >15")
+        for v in ("6.0", "8.0", "10.0", "12.0")}
+    assert (out / "tables.txt").is_file() and (out / "p95_by_speed.png").is_file()
+    assert "16 runs, 0 already done, ran 16" in capsys.readouterr().out
+    assert main(["simulate", "--matrix", "--speed-kmh", "6", "--out", str(out)]) == 2
+    assert "--matrix: sweeps speed, crop and height itself; got --speed-kmh 6" in \
+        capsys.readouterr().err
+
+
+def test_campaign_cli_set_and_exit_code(tmp_path, capsys):
+    spec = tmp_path / "s.toml"
+    spec.write_text('[campaign]\nseeds = [4]\n[axes]\ninterface = ["virtual", "bogus"]\n')
+    rc = main(["campaign", str(spec), "--out", str(tmp_path / "o"), "--workers", "1",
+               "--set", "duration=2", "--set", "vision=truth", "--no-progress", "--json"])
+    assert rc == 1                       # a run failed; the campaign still finished
+    rep = json.loads(capsys.readouterr().out)
+    assert (rep["total"], rep["ok"], rep["failed"]) == (2, 1, 1)
+    rows = _rows(tmp_path / "o" / "results.csv")
+    assert {r["seed"] for r in rows} == {"4"} and {r["duration_s"] for r in rows} == {"2.0"}
+    assert main(["campaign", "--out", str(tmp_path / "o")]) == 2     # neither spec nor --matrix
+    assert "expected a SPEC.toml or --matrix" in capsys.readouterr().err
