@@ -366,6 +366,9 @@ class EcuRuntime:
         self._seen_tx_errors = 0
         self._seen_rx_errors = 0
         self._seen_send_failed = 0
+        self._seen_rx_counts = (0, 0, 0)   # error frames, remote frames, dropped (runner)
+        self._bus_warn_at: float | None = None
+        self._bus_warn = ""
         self.started = False
         self.stopped = False
 
@@ -635,10 +638,16 @@ class EcuRuntime:
             self._bus_error_at = now
             self._bus_error = "bus-off"
         if self._bus_error_at is not None and now - self._bus_error_at < BUS_ERROR_HOLD_S:
-            reason = self._bus_error
-            if "off" in reason.lower():
-                return Health.failed(f"bus error: {reason}")
-            return Health.failed(f"bus error: {reason}")
+            return Health.failed(f"bus error: {self._bus_error}")
+        counts = (r.rx_error_frames, r.rx_remote_frames, r.rx_dropped)
+        if counts != self._seen_rx_counts:
+            new = [b - a for a, b in zip(self._seen_rx_counts, counts)]
+            self._seen_rx_counts = counts
+            self._bus_warn_at = now
+            self._bus_warn = ", ".join(f"{n} {what}" for n, what in zip(
+                new, ("error frames", "remote frames", "frames dropped (bus overload)")) if n)
+        if self._bus_warn_at is not None and now - self._bus_warn_at < BUS_ERROR_HOLD_S:
+            return Health.degraded(f"bus: {self._bus_warn}")
         return Health.good()
 
     def _network_health(self, now: float) -> Health:
@@ -714,7 +723,10 @@ class EcuRuntime:
                                "latency_capture_to_speed_update": self.speed_latency.summary()}
         if self.runner is not None:
             out["bus"] = {"rx": self.runner.rx, "tx": self.runner.tx,
-                          "tx_errors": self.runner.tx_errors, "rx_errors": self.runner.rx_errors}
+                          "tx_errors": self.runner.tx_errors, "rx_errors": self.runner.rx_errors,
+                          "rx_error_frames": self.runner.rx_error_frames,
+                          "rx_remote_frames": self.runner.rx_remote_frames,
+                          "rx_dropped": self.runner.rx_dropped}
             if self.node is not None:
                 out["address"] = self.node.address
                 out["ground_speed_sent"] = self.speed_sender.sent

@@ -17,11 +17,20 @@ import uuid
 import can
 
 NAME = "isobus"
-HELP = "ground-based speed period/jitter over simulated time (virtual bus, irregular ticks)"
+HELP = ("ground-based speed period/jitter over simulated time (virtual bus, irregular ticks); "
+        "--flood MIX: on the real clock under a hostile bus load (about 20 s)")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--duration", type=float, default=60.0, help="simulated seconds (60)")
+    from ecu.bench._flood import MIXES
+
+    parser.add_argument("--duration", type=float, default=None,
+                        help="simulated seconds (60); with --flood real seconds per phase (10)")
+    parser.add_argument("--flood", choices=MIXES, default=None,
+                        help="real-clock run, idle then flooded: GBSD period p50/p99/max, "
+                             "control_rate_ratio (flood/idle), cpu_pct of the ECU loop")
+    parser.add_argument("--rate", type=float, default=2000.0,
+                        help="flood frames per second (2000: about a full 250 kbit/s bus)")
     parser.add_argument("--min-tick-ms", type=float, default=1.0)
     parser.add_argument("--max-tick-ms", type=float, default=7.0)
     parser.add_argument("--seed", type=int, default=1)
@@ -97,7 +106,15 @@ def run_sim(duration_s: float = 60.0, tick_ms: tuple[float, float] = (1.0, 7.0),
 
 
 def run(args: argparse.Namespace) -> dict:
-    res = run_sim(args.duration, (args.min_tick_ms, args.max_tick_ms), args.seed)
+    if args.duration is not None and not args.duration > 0:
+        raise SystemExit(f"--duration: expected > 0 s, got {args.duration}")
+    if args.flood is not None:
+        from ecu.bench._flood import run_flood
+
+        if not args.rate > 0:
+            raise SystemExit(f"--rate: expected > 0 frames/s, got {args.rate}")
+        return run_flood(args.flood, args.duration or 10.0, args.rate, args.seed)
+    res = run_sim(args.duration or 60.0, (args.min_tick_ms, args.max_tick_ms), args.seed)
     res["pass"] = bool(abs(res.get("mean_period_ms", 0) - 100.0) <= 1.0
                        and res.get("jitter_max_ms", 99) <= 10.0)
     return res

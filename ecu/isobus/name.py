@@ -8,6 +8,7 @@ little-endian integer) wins address contention.
 from __future__ import annotations
 
 from dataclasses import dataclass, fields
+from functools import cached_property
 
 from ecu import dbc
 from ecu.errors import InputError, ProtocolError
@@ -71,11 +72,13 @@ class Name:
         raw = msg.decode(bytes(data), decode_choices=False, scaling=False)
         kw = {f: int(raw[s]) for f, s in _SIGNALS.items()}
         kw["self_configurable"] = bool(kw["self_configurable"])
-        return Name(**kw)
+        name = Name(**kw)
+        name.__dict__["value"] = int.from_bytes(data, "little")  # known: no re-encode
+        return name
 
-    @property
+    @cached_property
     def value(self) -> int:
-        """The NAME as a 64-bit unsigned integer (the arbitration value)."""
+        """The NAME as a 64-bit unsigned integer (the arbitration value), computed once."""
         return int.from_bytes(self.to_bytes(), "little")
 
     @staticmethod

@@ -27,7 +27,7 @@ import enum
 import logging
 import random
 from dataclasses import dataclass, field
-from typing import Any, Callable, Mapping
+from typing import Any, Callable, Iterator, Mapping, MutableMapping
 
 import can
 
@@ -47,6 +47,18 @@ PGN_HEARTBEAT = 61668
 CONTENTION_S = 0.25
 DELAY_STEP_S = 0.0006  # x rand 0..255 -> 0..153 ms
 HEARTBEAT_PERIOD_S = 0.1
+
+#: answers to requests: per PGN a token bucket of ANSWER_BURST answers refilled at
+#: ANSWER_RATE_HZ; a request that finds no token is answered once the next token is there
+#: (<= 100 ms later, inside the 200 ms response time of ISO 11783-3 / J1939-21), and every
+#: request that arrives meanwhile is covered by that same broadcast answer.
+ANSWER_BURST = 3
+ANSWER_RATE_HZ = 10.0
+#: NACKs (destination specific, one per requester) share one bucket; beyond it they are
+#: dropped and counted (``NodeStats.nacks_suppressed``): a request storm never becomes a flood
+NACK_BURST = 5
+NACK_RATE_HZ = 20.0
+MAX_PGN = 0x3FFFF
 
 HB_INITIAL = 251
 HB_MAX = 250
@@ -74,7 +86,11 @@ class NodeStats:
     malformed: int = 0
     claims_lost: int = 0
     requests_answered: int = 0
+    requests_coalesced: int = 0
     nacks_sent: int = 0
+    nacks_suppressed: int = 0
+    error_frames: int = 0
+    remote_frames: int = 0
     by_reason: dict[str, int] = field(default_factory=dict)
 
     def count(self, reason: str) -> None:
@@ -104,6 +120,75 @@ class Periodic:
         if self.next_s <= now:  # fell behind by more than a period: resynchronise
             self.next_s = now + self.period_s
         return True
+
+
+class TokenBucket:
+    """``burst`` tokens refilled at ``rate_hz``; :meth:`take` spends one if there is one."""
+
+    def __init__(self, burst: int, rate_hz: float) -> None:
+        self.burst = float(burst)
+        self.rate_hz = rate_hz
+        self.tokens = float(burst)
+        self.t: float | None = None
+
+    def _refill(self, now: float) -> None:
+        if self.t is not None and now > self.t:
+            self.tokens = min(self.burst, self.tokens + (now - self.t) * self.rate_hz)
+        if self.t is None or now > self.t:
+            self.t = now
+
+    def take(self, now: float) -> bool:
+        self._refill(now)
+        if self.tokens >= 1.0:
+            self.tokens -= 1.0
+            return True
+        return False
+
+    def ready_at(self, now: float) -> float:
+        """When the next token is there (``now`` if one is)."""
+        self._refill(now)
+        return now if self.tokens >= 1.0 else now + (1.0 - self.tokens) / self.rate_hz
+
+
+class AddressTable(MutableMapping[int, Name]):
+    """Address -> NAME of every claim heard, with a NAME value -> address index, so that a
+    claim (which moves a NAME) updates it in O(1) instead of a walk over every entry."""
+
+    def __init__(self) -> None:
+        self._by_addr: dict[int, Name] = {}
+        self._by_value: dict[int, int] = {}
+
+    def __getitem__(self, addr: int) -> Name:
+        return self._by_addr[addr]
+
+    def __setitem__(self, addr: int, name: Name) -> None:
+        self.pop(addr, None)
+        self.discard_name(name.value)
+        self._by_addr[addr] = name
+        self._by_value[name.value] = addr
+
+    def __delitem__(self, addr: int) -> None:
+        name = self._by_addr.pop(addr)
+        self._by_value.pop(name.value, None)
+
+    def __iter__(self) -> Iterator[int]:
+        return iter(self._by_addr)
+
+    def __len__(self) -> int:
+        return len(self._by_addr)
+
+    def __contains__(self, addr: object) -> bool:
+        return addr in self._by_addr
+
+    def discard_name(self, value: int) -> None:
+        """Forget the address held by the NAME ``value`` (if any)."""
+        addr = self._by_value.pop(value, None)
+        if addr is not None:
+            self._by_addr.pop(addr, None)
+
+    def clear(self) -> None:
+        self._by_addr.clear()
+        self._by_value.clear()
 
 
 Responder = Callable[[float], "can.Message | None"]
@@ -141,7 +226,10 @@ class Node:
         self._address: int | None = None
         self._deadline: float | None = None
         self._cannot_claim_at: float | None = None
-        self.address_table: dict[int, Name] = {}
+        self.address_table = AddressTable()
+        self._answer_buckets: dict[int, TokenBucket] = {}
+        self._pending_answers: dict[int, float] = {}   # PGN -> when to send the answer
+        self._nack_bucket = TokenBucket(NACK_BURST, NACK_RATE_HZ)
         self.stats = NodeStats()
         self._responders: dict[int, Responder] = {}
         self._handlers: dict[int | None, list[FrameHandler]] = {}
@@ -276,6 +364,8 @@ class Node:
         if self.state is ClaimState.CLAIMED:
             if self.heartbeat_enabled and self._hb.due(now):
                 self._send_heartbeat(now)
+        if self._pending_answers:
+            self._send_pending_answers(now)
         for app in self._apps:
             app.tick(now)
 
@@ -322,7 +412,15 @@ class Node:
             log.exception("%s: error handling frame %s", self.label, frame)
 
     def _on_frame(self, frame: can.Message, now: float) -> None:
-        if not frame.is_extended_id or frame.is_error_frame or frame.is_remote_frame:
+        if frame.is_error_frame:
+            self.stats.error_frames += 1
+            self.stats.count("error frame")
+            return
+        if frame.is_remote_frame:
+            self.stats.remote_frames += 1
+            self.stats.count("remote frame")
+            return
+        if not frame.is_extended_id:
             return
         fid = frame.arbitration_id
         pgn = pgn_of(fid)
@@ -338,9 +436,7 @@ class Node:
         other = Name.from_bytes(bytes(frame.data))
         if other.value == self._name_value:
             return  # our own claim echoed back
-        for a, n in list(self.address_table.items()):
-            if n.value == other.value:
-                del self.address_table[a]
+        self.address_table.discard_name(other.value)  # O(1): the NAME moved or left
         if sa == NULL_ADDRESS:
             return  # someone's Cannot Claim
         ours = self.state in (ClaimState.CLAIMING, ClaimState.CLAIMED) and self._address == sa
@@ -364,31 +460,66 @@ class Node:
         dec = self.db.decode(frame, strict_length=False)
         if dec is not None:
             pgn = int(dec.signals["RequestedPGN"])
+        if pgn > MAX_PGN:
+            raise ProtocolError(f"Request: RequestedPGN {pgn:#x} outside 0..{MAX_PGN:#x}")
         if dest not in (GLOBAL_ADDRESS,) and dest != self._address:
             return
         if self.state in (ClaimState.CLAIMING, ClaimState.CLAIMED) and sa == self._address:
             return  # our own request echoed back
         if pgn == PGN_ADDRESS_CLAIMED:
             if self.state in (ClaimState.CLAIMING, ClaimState.CLAIMED):
-                self.stats.requests_answered += 1
-                self._emit(self._claim_frame(self._address), now)  # type: ignore[arg-type]
+                self._answer(pgn, now)
             elif self.state is ClaimState.CANNOT_CLAIM:
                 self._cannot_claim_at = now + DELAY_STEP_S * self._rng.randint(0, 255)
             return
         if not self.claimed:
             return
-        responder = self._responders.get(pgn)
-        if responder is not None:
-            reply = responder(now)
-            if reply is not None:
-                self.stats.requests_answered += 1
-                self.transmit(reply, now)
+        if pgn in self._responders:
+            self._answer(pgn, now)
             return
         if dest == self._address:
-            self.stats.nacks_sent += 1
-            self.transmit(self.encode("Acknowledgement", {
-                "ControlByte": int(AckControl.NACK), "GroupFunctionValue": 255,
-                "AddressAcknowledged": sa, "AcknowledgedPGN": pgn}), now)
+            if not self._nack_bucket.take(now):
+                self.stats.nacks_suppressed += 1
+                return
+            if self.transmit(self.encode("Acknowledgement", {
+                    "ControlByte": int(AckControl.NACK), "GroupFunctionValue": 255,
+                    "AddressAcknowledged": sa, "AcknowledgedPGN": pgn}), now):
+                self.stats.nacks_sent += 1
+
+    def _answer(self, pgn: int, now: float) -> None:
+        """Answer a request for ``pgn`` now, or once the PGN's answer bucket has a token again
+        (one answer, a broadcast, covers every request that arrived meanwhile)."""
+        if pgn in self._pending_answers:
+            self.stats.requests_coalesced += 1
+            return
+        bucket = self._answer_buckets.get(pgn)
+        if bucket is None:
+            bucket = self._answer_buckets[pgn] = TokenBucket(ANSWER_BURST, ANSWER_RATE_HZ)
+        if bucket.take(now):
+            self._send_answer(pgn, now)
+        else:
+            self.stats.requests_coalesced += 1
+            self._pending_answers[pgn] = bucket.ready_at(now)
+
+    def _send_answer(self, pgn: int, now: float) -> None:
+        if pgn == PGN_ADDRESS_CLAIMED:
+            if self.state in (ClaimState.CLAIMING, ClaimState.CLAIMED):
+                self.stats.requests_answered += 1
+                self._emit(self._claim_frame(self._address), now)  # type: ignore[arg-type]
+            return
+        responder = self._responders.get(pgn)
+        if responder is None or not self.claimed:
+            return
+        reply = responder(now)
+        if reply is not None:
+            self.stats.requests_answered += 1
+            self.transmit(reply, now)
+
+    def _send_pending_answers(self, now: float) -> None:
+        for pgn, due in list(self._pending_answers.items()):
+            if now + 1e-9 >= due and self._answer_buckets[pgn].take(now + 1e-9):
+                del self._pending_answers[pgn]
+                self._send_answer(pgn, now)
 
     # ------------------------------------------------------------------ heartbeat
     def _next_hb_seq(self) -> int:

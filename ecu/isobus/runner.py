@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import logging
 import time
+from collections import deque
 from typing import Any, Callable, Iterable, Protocol
 
 import can
@@ -33,12 +34,16 @@ class BusRunner:
         every received and every sent frame.
     :param loopback: also hand our own sent frames to the other handlers of this runner (for
         several nodes sharing one bus object, e.g. the tractor's ECU and GNSS receiver).
+    :param max_frames_per_pump: the frame budget of one :meth:`pump` (frames handed to the
+        handlers); frames beyond it wait in a backlog for the next pump.
+    :param backlog: the most frames waiting for a later pump; when it is full the oldest is
+        dropped and counted in :attr:`rx_dropped` (a flood costs frames, never the timers).
     """
 
     def __init__(self, bus: can.BusABC, clock: Callable[[], float] = time.monotonic,
                  listeners: Iterable[can.Listener] = (), loopback: bool = False,
-                 max_frames_per_pump: int = 1000, channel: str | None = None,
-                 log_offset_s: float | None = None) -> None:
+                 max_frames_per_pump: int = 200, channel: str | None = None,
+                 log_offset_s: float | None = None, backlog: int = 2000) -> None:
         self.bus = bus
         self.clock = clock
         #: channel name written into frames (and so into the log)
@@ -50,6 +55,13 @@ class BusRunner:
         self.handlers: list[Any] = []
         self.loopback = loopback
         self.max_frames = max_frames_per_pump
+        self.backlog_max = backlog
+        self._backlog: deque[tuple[can.Message, float]] = deque()
+        #: received frames dropped unhandled because the backlog was full
+        self.rx_dropped = 0
+        #: error frames and remote frames received (they carry no data for the handlers)
+        self.rx_error_frames = 0
+        self.rx_remote_frames = 0
         self.rx = 0
         self.tx = 0
         self.tx_errors = 0
@@ -85,30 +97,19 @@ class BusRunner:
             h.on_frame(frame, now)
 
     def pump(self) -> int:
-        """Read every waiting frame (non-blocking), dispatch it, then tick all handlers.
+        """Read the waiting frames (non-blocking) into the bounded backlog, hand at most
+        ``max_frames_per_pump`` of them to the handlers, then tick every handler: the time a
+        pump spends on frames is bounded, so periodic sends stay on time whatever the load.
 
-        Returns the number of frames received. Bus read errors are counted, never raised.
+        Returns the number of frames handed over. Bus read errors are counted, never raised.
         """
+        self._read()
         n = 0
-        while n < self.max_frames:
-            try:
-                frame = self.bus.recv(timeout=0)
-            except (can.CanError, OSError, ValueError) as e:
-                self.rx_errors += 1
-                self.last_error = str(e)
-                log.warning("CAN receive failed: %s", e)
-                break
-            if frame is None:
-                break
-            now = self.clock()
-            frame.timestamp = now + self.log_offset_s
-            if frame.channel is None:
-                frame.channel = self.channel
-            self.rx += 1
+        backlog = self._backlog
+        while backlog and n < self.max_frames:
+            frame, t = backlog.popleft()
+            self._dispatch(frame, t)
             n += 1
-            for lst in self.listeners:
-                lst.on_message_received(frame)
-            self._dispatch(frame, now)
         now = self.clock()
         for h in self.handlers:
             h.tick(now)
@@ -117,6 +118,39 @@ class BusRunner:
             for frame, t in own:
                 self._dispatch(frame, t)
         return n
+
+    def _read(self) -> None:
+        """Move every frame waiting on the bus (at most ``backlog`` per call) to the backlog."""
+        for _ in range(self.backlog_max):
+            try:
+                frame = self.bus.recv(timeout=0)
+            except (can.CanError, OSError, ValueError) as e:
+                self.rx_errors += 1
+                self.last_error = str(e)
+                log.warning("CAN receive failed: %s", e)
+                return
+            if frame is None:
+                return
+            now = self.clock()
+            frame.timestamp = now + self.log_offset_s
+            if frame.channel is None:
+                frame.channel = self.channel
+            self.rx += 1
+            for lst in self.listeners:
+                lst.on_message_received(frame)
+            if frame.is_error_frame:
+                self.rx_error_frames += 1
+            elif frame.is_remote_frame:
+                self.rx_remote_frames += 1
+            if len(self._backlog) >= self.backlog_max:
+                self._backlog.popleft()
+                self.rx_dropped += 1
+            self._backlog.append((frame, now))
+
+    @property
+    def backlog(self) -> int:
+        """Frames received and not yet handed to the handlers."""
+        return len(self._backlog)
 
     def run(self, duration_s: float | None = None, poll_s: float = 0.001,
             should_stop: Callable[[], bool] = lambda: False,
