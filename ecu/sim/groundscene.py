@@ -7,6 +7,15 @@ from the exposure time, yaw (up to 2 deg/frame), bounce (scale change of up to 2
 distortion matching a calibration, and static parts of the implement in view.  Everything is
 deterministic from a seed.
 
+Field conditions (:class:`FieldConditions`, selectable per scene, all off by default): surface
+relief (a height field from the texture's own brightness and noise -- clods/residue -- plus
+ridges along the direction of travel) rendered with per-pixel parallax for the camera height;
+camera vibration (pitch/roll jitter, a rotation that shifts the image without any travel);
+the implement's own shadow (a sharp edge fixed in the image over a third of it); lens dirt
+(static blurred blotches); sparse texture (low contrast, low light).  Speed profiles with
+standstill, creep, stop-and-go and reverse are :class:`SpeedSchedule`; :data:`CONDITIONS`
+names the evaluated combinations (:func:`condition_scene`).
+
 Conventions (shared with :mod:`ecu.vision.tracking`):
 
 * frames are ``uint8`` BGR, ``size = (width, height)`` pixels;
@@ -206,6 +215,110 @@ def _padded_texture(surface: str, seed: int, mm: float, n: int) -> np.ndarray:
     return np.pad(tex, ((_PAD_PX, _PAD_PX), (_PAD_PX, _PAD_PX), (0, 0)), mode="wrap")
 
 
+
+# ----------------------------------------------------------------------------- field conditions
+
+@dataclass(frozen=True)
+class FieldConditions:
+    """Field nuisances of one scene (all off by default).
+
+    ``relief_mm`` amplitude (+-) of clods/residue, ``ridge_mm`` of ridges or beds running along
+    the direction of travel (period ``ridge_period_mm``), ``camera_height_mm`` H over the mean
+    ground plane (parallax and tilt); ``vibration_deg`` pitch/roll jitter amplitude at a
+    frequency drawn in ``vibration_hz``; ``shadow`` the implement's shadow (a sharp edge fixed
+    in the image, over a third of it); ``dirt`` number of static blurred blotches on the lens;
+    ``contrast`` texture contrast factor and ``light`` a brightness gain (sparse texture, low
+    light).
+    """
+
+    relief_mm: float = 0.0
+    ridge_mm: float = 0.0
+    ridge_period_mm: float = 680.0
+    camera_height_mm: float = 600.0
+    vibration_deg: float = 0.0
+    vibration_hz: tuple[float, float] = (8.0, 30.0)
+    shadow: bool = False
+    dirt: int = 0
+    contrast: float = 1.0
+    light: float = 1.0
+
+    def __post_init__(self) -> None:
+        check_range("relief_mm", self.relief_mm, 0.0, 100.0, "mm")
+        check_range("ridge_mm", self.ridge_mm, 0.0, 100.0, "mm")
+        check_range("ridge_period_mm", self.ridge_period_mm, 50.0, 5000.0, "mm")
+        check_range("camera_height_mm", self.camera_height_mm, 200.0, 3000.0, "mm")
+        check_range("vibration_deg", self.vibration_deg, 0.0, 2.0, "deg")
+        lo, hi = self.vibration_hz
+        if not 0.1 <= lo <= hi <= 200.0:
+            raise InputError(f"vibration_hz: expected 0.1 <= lo <= hi <= 200 Hz, got {lo}, {hi}")
+        check_range("dirt", self.dirt, 0, 50, "blotches")
+        check_range("contrast", self.contrast, 0.05, 2.0)
+        check_range("light", self.light, 0.1, 2.0)
+
+
+def _pixel_grid(size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    w, h = size
+    return np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+
+
+@functools.lru_cache(maxsize=8)
+def _padded_height(surface: str, seed: int, mm: float, n: int, relief_mm: float, ridge_mm: float,
+                   ridge_period_mm: float) -> np.ndarray:
+    """Height field (mm above the mean plane, float32, padded like the texture).
+
+    Clods and residue: the texture's own (blurred) brightness mixed with coarse noise, scaled
+    to +-``relief_mm``; ridges: a sine across the travel direction (texture columns) of
+    amplitude ``ridge_mm`` with a period that divides the texture.
+    """
+    z = np.zeros((n, n), np.float32)
+    if relief_mm > 0:
+        tex = _make_texture(surface, seed, mm, n)
+        lum = cv2.cvtColor(tex, cv2.COLOR_BGR2GRAY).astype(np.float32)
+        sig = max(1.0, 6.0 / mm)
+        k = int(3 * sig) + 1
+        lum = cv2.GaussianBlur(np.pad(lum, k, mode="wrap"), (0, 0), sig)[k:-k, k:-k]
+        lum = (lum - lum.mean()) / (lum.std() + 1e-6)
+        rng = np.random.default_rng([seed, 4242])
+        nz = _fractal_noise(rng, n, 3.0, lo_px=4.0 / mm, hi_px=300.0 / mm)
+        r = 0.5 * lum + 0.5 * nz
+        r = np.tanh(r / (2.0 * r.std() + 1e-6)) / math.tanh(1.5)  # soft-bounded to about +-1
+        z += np.float32(relief_mm) * np.clip(r, -1.0, 1.0).astype(np.float32)
+    if ridge_mm > 0:
+        cycles = max(1, int(round(n * mm / ridge_period_mm)))
+        col = np.arange(n, dtype=np.float32)
+        z += np.float32(ridge_mm) * np.sin(2 * np.pi * cycles * col / n)[None, :]
+    z -= z.mean()
+    return np.pad(z, ((_PAD_PX, _PAD_PX), (_PAD_PX, _PAD_PX)), mode="wrap")
+
+
+def _static_stain(size: tuple[int, int], seed: int, cond: FieldConditions
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """Per-pixel gain and offset (float32 (h, w, 3)) of the shadow and lens dirt, fixed in the
+    image: ``out = in * gain + add``."""
+    w, h = size
+    rng = np.random.default_rng([seed, 5151])
+    gain = np.ones((h, w), np.float32)
+    add = np.zeros((h, w), np.float32)
+    if cond.shadow:
+        # a sharp, slightly slanted shadow edge; the shadow covers about a third of the image
+        mask = np.zeros((h, w), np.uint8)
+        x0, x1 = int(w * rng.uniform(0.28, 0.38)), int(w * rng.uniform(0.28, 0.38))
+        cv2.fillPoly(mask, [np.array([[0, 0], [x0, 0], [x1, h], [0, h]], np.int32)], 255)
+        soft = cv2.GaussianBlur(mask.astype(np.float32) / 255.0, (0, 0), 1.0)
+        gain *= 1.0 - 0.6 * soft
+    if cond.dirt:
+        alpha = np.zeros((h, w), np.float32)
+        for _ in range(int(cond.dirt)):
+            c = (int(rng.uniform(0, w)), int(rng.uniform(0, h)))
+            ax = (int(rng.uniform(0.02, 0.08) * w), int(rng.uniform(0.02, 0.08) * w))
+            cv2.ellipse(alpha, c, ax, float(rng.uniform(0, 180)), 0, 360,
+                        float(rng.uniform(0.5, 0.9)), -1, cv2.LINE_AA)
+        alpha = np.clip(cv2.GaussianBlur(alpha, (0, 0), 0.02 * w), 0.0, 0.9)
+        gain *= 1.0 - alpha
+        add += alpha * np.float32(rng.uniform(40.0, 80.0))  # brownish-grey mud, out of focus
+    return (np.repeat(gain[:, :, None], 3, axis=2), np.repeat(add[:, :, None], 3, axis=2))
+
+
 # ----------------------------------------------------------------------------- renderer
 
 def _implement_overlay(size: tuple[int, int], seed: int) -> tuple[np.ndarray, np.ndarray]:
@@ -242,7 +355,8 @@ class GroundScene:
     def __init__(self, surface: str, seed: int = 0, mm_per_px: float = 1.0,
                  size: tuple[int, int] = (640, 480), *, calibration=None,
                  implement: bool = True, noise_sigma: float = 2.5,
-                 texture_px: int = TEXTURE_PX) -> None:
+                 texture_px: int = TEXTURE_PX,
+                 conditions: "FieldConditions | None" = None) -> None:
         if surface not in SURFACES:
             raise InputError(f"surface: expected one of {', '.join(SURFACES)}, got {surface!r}")
         check_range("mm_per_px", mm_per_px, 0.1, 10.0, "mm/px")
@@ -256,8 +370,19 @@ class GroundScene:
         self.size = (w, h)
         if not (1024 <= texture_px <= 8192):
             raise InputError(f"texture_px: expected 1024..8192 texels, got {texture_px!r}")
+        self.conditions = cond = conditions or FieldConditions()
         self._tex = _padded_texture(surface, self.seed, self.mm_per_px, int(texture_px))
+        if cond.contrast != 1.0:
+            mean = self._tex.reshape(-1, 3).mean(axis=0).astype(np.float32)
+            self._tex = np.clip(mean + cond.contrast * (self._tex.astype(np.float32) - mean),
+                                0, 255).astype(np.uint8)
         self._period = int(texture_px)
+        self._height: np.ndarray | None = None
+        if cond.relief_mm > 0 or cond.ridge_mm > 0:
+            self._height = _padded_height(surface, self.seed, self.mm_per_px, int(texture_px),
+                                          cond.relief_mm, cond.ridge_mm, cond.ridge_period_mm)
+        self._focal_px = cond.camera_height_mm / self.mm_per_px
+        self._stain = _static_stain((w, h), self.seed, cond) if (cond.shadow or cond.dirt) else None
         rng = np.random.default_rng([self.seed, 991])
         self._noise_pos: list[np.ndarray] = []
         self._noise_neg: list[np.ndarray] = []
@@ -273,15 +398,42 @@ class GroundScene:
 
     def frame(self, x_m: float, y_m: float, yaw_rad: float, scale: float = 1.0,
               exposure: float = 1.0, blur_px: float = 0.0,
-              rng: np.random.Generator | None = None) -> np.ndarray:
+              rng: np.random.Generator | None = None, pitch_rad: float = 0.0,
+              roll_rad: float = 0.0) -> np.ndarray:
         """Render the view with the camera centre over world point (x_m, y_m).
 
         ``yaw_rad`` is the vehicle heading (forward = image up), ``scale`` the footprint scale
         (bounce), ``exposure`` a brightness gain, ``blur_px`` the motion-blur length along the
-        image y axis in pixels, ``rng`` picks the sensor-noise pattern (None: no noise).
+        image y axis in pixels, ``rng`` picks the sensor-noise pattern (None: no noise),
+        ``pitch_rad`` / ``roll_rad`` the camera tilt (vibration; positive pitch looks forward,
+        i.e. shifts the view towards image -y; positive roll towards image +x).
+        With relief each pixel looks at the surface point on its ray (height z above the mean
+        ground plane seen ``(H - z) / H`` times nearer the image centre, H the camera height).
         Returns uint8 BGR of shape (h, w, 3).
         """
-        w, h = self.size
+        if self._height is not None or self._ideal is not None or pitch_rad or roll_rad:
+            out = self._render_rays(x_m, y_m, yaw_rad, scale, pitch_rad, roll_rad)
+        else:
+            out = self._render_affine(x_m, y_m, yaw_rad, scale)
+        k = int(round(blur_px))
+        if k > 1:
+            out = cv2.blur(out, (1, k))  # box blur along the direction of travel (image y)
+        if self._stain is not None:
+            gain, add = self._stain
+            out = cv2.convertScaleAbs(out.astype(np.float32) * gain + add)
+        if self._overlay is not None:
+            cv2.copyTo(self._overlay[0], self._overlay[1], out)
+        exposure = exposure * self.conditions.light
+        if exposure != 1.0:
+            out = cv2.convertScaleAbs(out, alpha=float(exposure))
+        if rng is not None and self._noise_pos:
+            i = int(rng.integers(len(self._noise_pos)))
+            out = cv2.subtract(cv2.add(out, self._noise_pos[i]), self._noise_neg[i])
+        return out
+
+    def _affine(self, x_m: float, y_m: float, yaw_rad: float, scale: float
+                ) -> tuple[float, float, float, float, float, float]:
+        """Texture = (cx, cy) + A @ (u - u0, v - v0): returns (a00, a01, a10, a11, cx, cy)."""
         p = self._period
         mm = self.mm_per_px
         # texture column = -y_world, row = -x_world (no mirror): at yaw 0 the image axes are
@@ -290,32 +442,43 @@ class GroundScene:
         cy = (-x_m * 1000.0 / mm) % p + _PAD_PX
         s, c = math.sin(yaw_rad), math.cos(yaw_rad)
         # texture = centre + scale * R(yaw) @ (u - w/2, v - h/2); forward (-v) is world +x.
-        a00, a01 = scale * c, scale * s
-        a10, a11 = -scale * s, scale * c
+        return scale * c, scale * s, -scale * s, scale * c, cx, cy
+
+    def _render_affine(self, x_m: float, y_m: float, yaw_rad: float, scale: float) -> np.ndarray:
+        w, h = self.size
+        a00, a01, a10, a11, cx, cy = self._affine(x_m, y_m, yaw_rad, scale)
         u0, v0 = (w - 1) / 2.0, (h - 1) / 2.0
-        if self._ideal is None:
-            m = np.array([[a00, a01, cx - a00 * u0 - a01 * v0],
-                          [a10, a11, cy - a10 * u0 - a11 * v0]], np.float64)
-            out = cv2.warpAffine(self._tex, m, (w, h), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                                 borderMode=cv2.BORDER_REPLICATE)
-        else:
-            iu, iv = self._ideal  # ideal (undistorted) pixel of each distorted pixel, float32
-            du = iu - np.float32(u0)
-            dv = iv - np.float32(v0)
-            mx = (du * np.float32(a00) + dv * np.float32(a01)) + np.float32(cx)
-            my = (du * np.float32(a10) + dv * np.float32(a11)) + np.float32(cy)
-            out = cv2.remap(self._tex, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        k = int(round(blur_px))
-        if k > 1:
-            out = cv2.blur(out, (1, k))  # box blur along the direction of travel (image y)
-        if self._overlay is not None:
-            cv2.copyTo(self._overlay[0], self._overlay[1], out)
-        if exposure != 1.0:
-            out = cv2.convertScaleAbs(out, alpha=float(exposure))
-        if rng is not None and self._noise_pos:
-            i = int(rng.integers(len(self._noise_pos)))
-            out = cv2.subtract(cv2.add(out, self._noise_pos[i]), self._noise_neg[i])
-        return out
+        m = np.array([[a00, a01, cx - a00 * u0 - a01 * v0],
+                      [a10, a11, cy - a10 * u0 - a11 * v0]], np.float64)
+        return cv2.warpAffine(self._tex, m, (w, h), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                              borderMode=cv2.BORDER_REPLICATE)
+
+    def _render_rays(self, x_m: float, y_m: float, yaw_rad: float, scale: float,
+                     pitch_rad: float, roll_rad: float) -> np.ndarray:
+        """Per-pixel rays: lens distortion, camera tilt and relief parallax (remap)."""
+        w, h = self.size
+        a00, a01, a10, a11, cx, cy = self._affine(x_m, y_m, yaw_rad, scale)
+        u0, v0 = (w - 1) / 2.0, (h - 1) / 2.0
+        iu, iv = self._ideal if self._ideal is not None else _pixel_grid(self.size)  # ideal (undistorted) pixel of each distorted pixel, float32
+        f = self._focal_px
+        # a tilted camera: the ray of pixel u makes angle atan(u / f) + tilt with the nadir
+        du = iu - np.float32(u0 - f * math.tan(roll_rad))
+        dv = iv - np.float32(v0 + f * math.tan(pitch_rad))
+        mx = (du * np.float32(a00) + dv * np.float32(a01)) + np.float32(cx)
+        my = (du * np.float32(a10) + dv * np.float32(a11)) + np.float32(cy)
+        if self._height is not None:
+            # the ray meets the surface z(p) where p = centre + (1 - z/H) A d: two fixed-point
+            # steps from the mean plane (z changes slowly against the 1 - z/H factor)
+            inv_h = np.float32(1.0 / self.conditions.camera_height_mm)
+            zx, zy = mx, my
+            for _ in range(2):
+                z = cv2.remap(self._height, zx, zy, cv2.INTER_LINEAR,
+                              borderMode=cv2.BORDER_REPLICATE)
+                k = np.float32(1.0) - z * inv_h
+                zx = (mx - np.float32(cx)) * k + np.float32(cx)
+                zy = (my - np.float32(cy)) * k + np.float32(cy)
+            mx, my = zx, zy
+        return cv2.remap(self._tex, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
 
 
 # ----------------------------------------------------------------------------- sequences
@@ -349,6 +512,87 @@ class Profile:
 THESIS_PROFILE = Profile()
 
 
+class SpeedSchedule:
+    """Signed speed profile from segments ``(duration_s, target_mps)``: the speed moves towards
+    each target at ``accel_mps2`` (first-order limited, then held) -- standstill, creep,
+    stop-and-go and reverse (negative speed).  Same interface as :class:`Profile`."""
+
+    def __init__(self, segments: tuple[tuple[float, float], ...], accel_mps2: float = 1.5,
+                 v0_mps: float = 0.0, step_s: float = 0.001) -> None:
+        check_range("accel_mps2", accel_mps2, 0.01, 20.0, "m/s^2")
+        if not segments:
+            raise InputError("segments: expected at least one (duration_s, target_mps)")
+        for i, (d, v) in enumerate(segments):
+            check_range(f"segments[{i}].duration_s", d, 0.0, 3600.0, "s")
+            check_range(f"segments[{i}].target_mps", v, -20.0, 20.0, "m/s")
+        self.segments = tuple((float(d), float(v)) for d, v in segments)
+        self.accel_mps2 = float(accel_mps2)
+        total = sum(d for d, _ in self.segments)
+        n = int(math.ceil(total / step_s)) + 2
+        t = np.arange(n) * step_s
+        v = np.empty(n)
+        ends = np.cumsum([d for d, _ in self.segments])
+        seg = np.minimum(np.searchsorted(ends, t, side="right"), len(self.segments) - 1)
+        cur = float(v0_mps)
+        dv = self.accel_mps2 * step_s
+        for i in range(n):
+            tgt = self.segments[seg[i]][1]
+            cur = min(cur + dv, tgt) if tgt > cur else max(cur - dv, tgt)
+            v[i] = cur
+        self._t, self._v, self._step = t, v, step_s
+        self._d = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * step_s)])
+        self._total = float(total)
+
+    def duration_s(self) -> float:
+        """Total duration of the segments (s)."""
+        return self._total
+
+    def speed(self, t_s: float) -> float:
+        """Signed speed at ``t_s`` (m/s; negative = reverse)."""
+        return float(np.interp(t_s, self._t, self._v))
+
+    def distance(self, t_s: float) -> float:
+        """Signed distance travelled after ``t_s`` (m)."""
+        return float(np.interp(t_s, self._t, self._d))
+
+
+FIELD_SCHEDULE = SpeedSchedule((
+    (1.5, 0.0), (2.0, 0.3), (3.5, 4.5), (1.0, 4.5), (2.5, 0.0), (1.2, 0.0), (2.0, 2.0),
+    (1.2, 0.0), (1.0, 0.0), (1.8, -1.2), (1.2, 0.0), (1.0, 0.5), (1.0, 0.0), (0.8, 0.0),
+    (2.0, 3.0)), accel_mps2=1.8)
+"""Field driving: standstill with the engine running, creep at 0.3 m/s, 0 -> 4.5 m/s and
+back, stop-and-go, reverse at 1.2 m/s, creep again, 3 m/s (1.8 m/s^2; 24 s)."""
+
+STANDSTILL_SCHEDULE = SpeedSchedule((
+    (2.0, 0.0), (1.5, 0.3), (1.0, 0.5), (1.0, 0.0), (1.0, 0.0), (1.5, 1.5), (1.0, 0.0),
+    (1.0, 0.0)), accel_mps2=1.5)
+"""Standstill, creep at 0.3 and 0.5 m/s, stop-and-go (1.5 m/s^2; 10 s)."""
+
+REVERSE_SCHEDULE = SpeedSchedule((
+    (1.0, 1.5), (1.5, 0.0), (2.0, -1.5), (1.5, 0.0), (1.5, 1.0), (1.0, -0.8), (1.5, 0.0)),
+    accel_mps2=1.5, v0_mps=1.0)
+"""Forward, stop, reverse, stop, forward, straight back into reverse (1.5 m/s^2; 10 s)."""
+
+CONDITIONS: dict[str, FieldConditions] = {
+    "flat": FieldConditions(),
+    "relief": FieldConditions(relief_mm=25.0, ridge_mm=15.0),
+    "vibration": FieldConditions(vibration_deg=0.3),
+    "standstill": FieldConditions(vibration_deg=0.2),
+    "reverse": FieldConditions(),
+    "shadow": FieldConditions(shadow=True),
+    "dirt": FieldConditions(dirt=8),
+    "sparse": FieldConditions(contrast=0.35, light=0.55),
+    "field": FieldConditions(relief_mm=25.0, ridge_mm=15.0, vibration_deg=0.3, shadow=True,
+                             dirt=6, contrast=0.6, light=0.8),
+}
+"""Evaluated conditions: each nuisance alone, and ``field`` = all of them together (with
+:data:`FIELD_SCHEDULE`); ``standstill`` and ``reverse`` drive their schedules with the engine
+vibrating / on flat ground; the others the thesis ramp."""
+
+CONDITION_SCHEDULES: dict[str, SpeedSchedule] = {
+    "standstill": STANDSTILL_SCHEDULE, "reverse": REVERSE_SCHEDULE, "field": FIELD_SCHEDULE}
+
+
 @dataclass(frozen=True)
 class GroundTruth:
     """Ground truth of one frame.  ``speed_mps`` and ``heading_deg`` describe the motion from
@@ -365,6 +609,10 @@ class GroundTruth:
     heading_deg: float
     exposure: float
     blur_px: float
+    reverse: bool = False
+    """Travelling backwards over the interval (the ground moves up the image)."""
+    pitch_rad: float = 0.0
+    roll_rad: float = 0.0
 
 
 def ground_sequence(surface: str, profile: Profile = THESIS_PROFILE, fps: float = 25.0,
@@ -374,7 +622,9 @@ def ground_sequence(surface: str, profile: Profile = THESIS_PROFILE, fps: float 
                     exposure_time_s: float = 0.001, blur: bool = True, calibration=None,
                     implement: bool = True, noise_sigma: float = 2.5,
                     texture_px: int = TEXTURE_PX, n_frames: int | None = None,
-                    motion_seed: int | None = None) -> Iterator[tuple[np.ndarray, GroundTruth]]:
+                    motion_seed: int | None = None,
+                    conditions: FieldConditions | None = None
+                    ) -> Iterator[tuple[np.ndarray, GroundTruth]]:
     """Yield ``(frame, truth)`` for a vehicle following ``profile``.
 
     ``frames`` (when given) compresses the profile so that it spans v0..v1 in that many frames;
@@ -384,6 +634,10 @@ def ground_sequence(surface: str, profile: Profile = THESIS_PROFILE, fps: float 
     bounded by ``yaw_deg_per_frame``; bounce is a 1.5-3.5 Hz oscillation of the footprint scale
     of amplitude ``bounce``; exposure wanders by +-``exposure_change`` with occasional steps
     (auto-exposure); motion blur length = speed x exposure time x exposure gain.
+    ``profile`` may be a :class:`SpeedSchedule` (signed: reverse, standstill); ``conditions``
+    adds relief, vibration (pitch and roll: a sinusoid in ``conditions.vibration_hz`` plus
+    20 % broadband jitter, amplitude ``conditions.vibration_deg``), shadow, dirt, sparse
+    texture.  Truth speed is the vehicle's over the mean ground plane.
     """
     check_range("fps", fps, 1.0, 1000.0, "Hz")
     check_range("yaw_deg_per_frame", yaw_deg_per_frame, 0.0, 10.0, "deg")
@@ -402,8 +656,12 @@ def ground_sequence(surface: str, profile: Profile = THESIS_PROFILE, fps: float 
         n = int(n_frames)
     else:
         n = int(profile.duration_s() * fps) + 1
+    if frames is not None and not isinstance(profile, Profile):
+        raise InputError("frames: only for a Profile ramp (use n_frames with a SpeedSchedule)")
+    cond = conditions or FieldConditions()
     scene = GroundScene(surface, seed, mm_per_px, size, calibration=calibration,
-                        implement=implement, noise_sigma=noise_sigma, texture_px=texture_px)
+                        implement=implement, noise_sigma=noise_sigma, texture_px=texture_px,
+                        conditions=cond)
     rng = np.random.default_rng([seed if motion_seed is None else motion_seed, 1234,
                                  SURFACES.index(surface)])
     dt = 1.0 / fps
@@ -417,6 +675,10 @@ def ground_sequence(surface: str, profile: Profile = THESIS_PROFILE, fps: float 
     bph = rng.uniform(0, 2 * math.pi)
     ef = rng.uniform(0.1, 0.4)
     eph = rng.uniform(0, 2 * math.pi)
+    vib = math.radians(cond.vibration_deg)
+    vrng = np.random.default_rng([seed if motion_seed is None else motion_seed, 4321])
+    vf = vrng.uniform(*cond.vibration_hz, 2)
+    vph = vrng.uniform(0, 2 * math.pi, 2)
     x = y = yaw = 0.0
     step = 0.0
     prev = None
@@ -424,7 +686,7 @@ def ground_sequence(surface: str, profile: Profile = THESIS_PROFILE, fps: float 
         t = i * dt
         if i > 0:
             rate = yaw_max * float(np.sum(ya * np.sin(2 * math.pi * yf * t + yph)))
-            d = profile.distance(t) - profile.distance(t - dt)
+            d = profile.distance(t) - profile.distance(t - dt)  # signed: < 0 in reverse
             mid_yaw = yaw + 0.5 * rate
             x += d * math.cos(mid_yaw)
             y += d * math.sin(mid_yaw)
@@ -434,17 +696,26 @@ def ground_sequence(surface: str, profile: Profile = THESIS_PROFILE, fps: float 
             step = float(rng.uniform(-0.5, 0.5)) * exposure_change
         exposure = 1.0 + exposure_change * 0.5 * math.sin(2 * math.pi * ef * t + eph) + step
         exposure = max(0.3, exposure)
-        v_now = profile.speed(t)
+        v_now = abs(profile.speed(t))
         blur_px = (v_now * exposure_time_s * exposure * 1000.0 / (mm_per_px * scale)) if blur else 0.0
-        img = scene.frame(x, y, yaw, scale, exposure, blur_px, rng)
+        pitch = roll = 0.0
+        if vib > 0:
+            pitch = vib * (0.8 * math.sin(2 * math.pi * vf[0] * t + vph[0])
+                           + 0.2 * float(vrng.uniform(-1.0, 1.0)))
+            roll = vib * (0.8 * math.sin(2 * math.pi * vf[1] * t + vph[1])
+                          + 0.2 * float(vrng.uniform(-1.0, 1.0)))
+        img = scene.frame(x, y, yaw, scale, exposure, blur_px, rng, pitch, roll)
+        back = profile.speed(t) < 0
         if prev is None:
             speed = v_now
-            heading = 90.0
+            heading = 270.0 if back else 90.0
         else:
             px, py, pyaw = prev
             speed = math.hypot(x - px, y - py) / dt
             # motion direction in the previous frame's image: forward (world) -> ground moves down
             ang = math.atan2(y - py, x - px) - pyaw  # vehicle-frame direction of travel (left +)
             heading = (90.0 - math.degrees(ang)) % 360.0
+            back = speed > 0 and math.cos(ang) < 0
         prev = (x, y, yaw)
-        yield img, GroundTruth(i, t, x, y, yaw, scale, speed, heading, exposure, blur_px)
+        yield img, GroundTruth(i, t, x, y, yaw, scale, speed, heading, exposure, blur_px, back,
+                               pitch, roll)
