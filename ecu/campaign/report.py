@@ -100,7 +100,7 @@ def group_by(rows: Sequence[dict], by: Sequence[str]) -> list[Group]:
             x = np.array([r[m] for r in ok if r.get(m) is not None], float)
             mean[m] = float(x.mean()) if x.size else math.nan
             std[m] = float(x.std(ddof=1)) if x.size > 1 else (0.0 if x.size else math.nan)
-        out.append(Group(dict(zip(by, key)), len(ok), len(rs) - len(ok), mean, std))
+        out.append(Group(dict(zip(by, key, strict=True)), len(ok), len(rs) - len(ok), mean, std))
     return out
 
 
@@ -109,8 +109,7 @@ def axis_columns(meta: dict, rows: Sequence[dict]) -> list[str]:
     its parts), without the seed, that the table has."""
     cols: list[str] = []
     have = set(rows[0]) if rows else set()
-    for name, values in meta.get("axes", {}).items():
-        cols.append(name)
+    cols.extend(meta.get("axes", {}))
     for r in meta.get("runs", []):
         for k in r.get("labels", {}):
             if k not in cols and k != "seed" and _joint_part(meta, k) is None:
@@ -287,7 +286,7 @@ def plot_campaign(rows: Sequence[dict], by: Sequence[str], out: Path,
                 allz.append(z)
             vmin = np.nanmin([np.nanmin(z) for z in allz])
             vmax = np.nanmax([np.nanmax(z) for z in allz])
-            for ax, pv, z in zip(axes[0], panels, allz):
+            for ax, pv, z in zip(axes[0], panels, allz, strict=True):
                 im = ax.imshow(z, origin="lower", cmap="viridis_r", vmin=vmin, vmax=vmax,
                                aspect="auto")
                 ax.set_xticks(range(len(xs)), [_g(x) for x in xs])

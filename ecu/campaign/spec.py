@@ -129,7 +129,7 @@ class CampaignSpec:
                 labels: dict[str, Any] = {}
                 values.update(row)
                 labels.update(row)
-                for n, v in zip(names, combo):
+                for n, v in zip(names, combo, strict=True):
                     if isinstance(v, dict):
                         sets = {k: x for k, x in v.items() if k != "label"}
                         values.update(sets)
