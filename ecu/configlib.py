@@ -13,8 +13,11 @@ A section may add cross-field checks by overriding :meth:`Section.cross_check`.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
+import os
+import sys
 import tomllib
 import typing
 from pathlib import Path
@@ -247,6 +250,46 @@ class Section:
     def replace(self: T, **changes: Any) -> T:
         """A copy with some fields changed (checked again)."""
         return dataclasses.replace(self, **changes)
+
+
+_INTERNAL = {os.path.abspath(__file__), os.path.abspath(dataclasses.__file__)}
+
+
+def leaf_paths(cls: type, prefix: str = "") -> dict[str, tuple[type, str]]:
+    """Every key of section class ``cls``: dotted path -> (owning section class, field name)."""
+    out: dict[str, tuple[type, str]] = {}
+    for f in dataclasses.fields(cls):
+        if f.metadata.get(_KIND) == "section":
+            out.update(leaf_paths(f.metadata["cls"], _join(prefix, f.name)))
+        else:
+            out[_join(prefix, f.name)] = (cls, f.name)
+    return out
+
+
+@contextlib.contextmanager
+def track_reads() -> typing.Iterator[set[tuple[type, str]]]:
+    """Record which config fields the code reads while the block runs (as Klipper tracks the
+    options it was asked for): yields a set that fills with (section class, field name).
+
+    Reads by this module, by :mod:`dataclasses` and by ``cross_check`` methods (checks,
+    ``replace``, ``to_dict``) do not count: only code that uses a value.  For tests (it slows every config attribute access).
+    """
+    reads: set[tuple[type, str]] = set()
+    get = object.__getattribute__
+
+    def tracking(self: Any, name: str) -> Any:
+        if name in type(self).__dataclass_fields__:
+            code = sys._getframe(1).f_code
+            if code.co_name != "cross_check" and \
+                    os.path.abspath(code.co_filename) not in _INTERNAL:
+                reads.add((type(self), name))
+        return get(self, name)
+
+    Section.__getattribute__ = tracking  # type: ignore[method-assign]
+    try:
+        yield reads
+    finally:
+        del Section.__getattribute__
 
 
 def to_toml(data: dict[str, Any]) -> str:

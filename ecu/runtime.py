@@ -280,6 +280,16 @@ class _Stat:
                 "p95_ms": float(np.percentile(a, 95)), "max_ms": float(a.max())}
 
 
+def make_ground_tracker(cfg: Any) -> Any:
+    """The tracker ``ground.method`` names, with the camera calibration ``ground.calibration``
+    (a TOML file written by ``ecu calibrate``; '' = none) undistorting its frames."""
+    from ecu.vision.calibration import CameraCalibration
+    from ecu.vision.tracking import make_tracker
+
+    cal = CameraCalibration.load(cfg.calibration) if cfg.calibration else None
+    return make_tracker(cfg.method, cfg, cal)
+
+
 def _health_of(obj: Any, now: float) -> Health:
     """Health of a part that exposes ``health`` as a property, a method of now, or neither."""
     h = getattr(obj, "health", None)
@@ -339,9 +349,7 @@ class EcuRuntime:
         self.hitch = hitch
         self.tracker = tracker
         if self.tracker is None and ground is not None:
-            from ecu.vision.tracking import make_tracker
-
-            self.tracker = make_tracker(cfg.ground.method, cfg.ground)
+            self.tracker = make_ground_tracker(cfg.ground)
         self.on_step = on_step
         self.events: list[HealthEvent] = []
         self.errors = 0

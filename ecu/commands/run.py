@@ -25,13 +25,15 @@ def _is_device(spec: str) -> bool:
     return spec.strip().lstrip("-").isdigit() or spec.startswith("/dev/")
 
 
-def open_camera(spec: str, fps: float, name: str, clock=time.monotonic):
+def open_camera(spec: str, fps: float, name: str, clock=time.monotonic,
+                size: tuple[int, int] | None = None):
     """A threaded camera (:class:`ecu.runtime.ThreadedCamera`) on
-    :func:`ecu.vision.camera.open_source`; files and image sequences are paced at ``fps``."""
+    :func:`ecu.vision.camera.open_source` (a device asked for ``size`` px); files and image
+    sequences are paced at ``fps``."""
     from ecu.runtime import ThreadedCamera
     from ecu.vision.camera import open_source
 
-    src = open_source(spec, clock)
+    src = open_source(spec, clock, size)
     return ThreadedCamera(src, 1.0 / fps, name, pace_s=0.0 if _is_device(spec) else 1.0 / fps)
 
 
@@ -97,10 +99,12 @@ def run(args: argparse.Namespace) -> int:
 
         listeners.append(open_log(b.log_file))
     srcs = {}
-    for key, spec, fps in (("left", cfg.rows.left.source, 25.0),
-                           ("right", cfg.rows.right.source, 25.0),
-                           ("ground", cfg.ground.source, cfg.ground.fps)):
-        srcs[key] = open_camera(spec, fps, f"{key}_camera") if spec else None
+    left, right = cfg.rows.left, cfg.rows.right
+    for key, spec, fps, size in (
+            ("left", left.source, 25.0, (left.width_px, left.height_px)),
+            ("right", right.source, 25.0, (right.width_px, right.height_px)),
+            ("ground", cfg.ground.source, cfg.ground.fps, None)):
+        srcs[key] = open_camera(spec, fps, f"{key}_camera", size=size) if spec else None
     rows = []
     ecu = EcuRuntime(cfg, bus, left=srcs["left"], right=srcs["right"], ground=srcs["ground"],
                      hitch="auto", listeners=listeners,

@@ -79,6 +79,7 @@ class CanopenValveOutput(HitchOutput):
 
     def __init__(self, cfg: HitchConfig, bus: can.BusABC) -> None:
         super().__init__(cfg)
+        self.percent_per_unit = cfg.canopen_percent_per_unit   # u -> cylinder set-point %
         self.node_id = cfg.canopen_node_id
         self.network = canopen.Network(bus)
         self.network.notifier = can.Notifier(bus, self.network.listeners, 0.02)
@@ -154,11 +155,6 @@ class CanopenValveOutput(HitchOutput):
             return False
         self._reset_next = False
         return True
-
-    def percent_for(self, u: float) -> float:
-        """u (PID units) -> cylinder position set-point in % of half stroke:
-        ``u * hitch.canopen_percent_per_unit``, clamped to +-100 %."""
-        return max(-100.0, min(100.0, u * self.cfg.canopen_percent_per_unit))
 
     def _send_command(self, u: float, now: float) -> OutputCommand:
         pct = self.percent_for(u)

@@ -96,8 +96,6 @@ class HitchConfig(Section):
     heartbeat_timeout_s: float = bounded(0.3, 0.01, 10.0, "s")
     command_timeout_s: float = bounded(0.25, 0.01, 10.0, "s",
                                        "host watchdog: no command() for this long -> neutral")
-    percent_per_unit: float = bounded(1.0, 0.0, 100.0, "%",
-                                      "digital outputs: % of full command per unit of PID output")
     j1939_mode: str = choice("lateral", ("lateral", "valve"),
                              "J1939 command: lateral position set-point or valve command in %")
     # The J1939 lateral set-point is the stabilizer cylinder position in % of half stroke

@@ -142,9 +142,12 @@ class HitchOutput(abc.ABC):
     def _close(self) -> None:
         pass
 
+    #: digital outputs: % of full command per unit of PID output (from their config key)
+    percent_per_unit: float = 0.0
+
     def percent_for(self, u: float) -> float:
-        """Digital outputs: u -> % of full command, clamped to -100..100."""
-        return max(-100.0, min(100.0, u * self.cfg.percent_per_unit))
+        """Digital outputs: u (PID units) -> % (``u * percent_per_unit``), clamped to +-100."""
+        return max(-100.0, min(100.0, u * self.percent_per_unit))
 
 
 class PwmSerialOutput(HitchOutput):

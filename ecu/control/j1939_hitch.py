@@ -172,6 +172,7 @@ class J1939HitchOutput(HitchOutput):
                  controller_address: Callable[[], int | None] | None = None,
                  db: J1939Db | None = None) -> None:
         super().__init__(cfg)
+        self.percent_per_unit = cfg.j1939_percent_per_unit   # u -> set-point %
         self.node = node
         self.db = db or hitch_db()
         self._lookup = controller_address or self._from_claims
@@ -225,10 +226,6 @@ class J1939HitchOutput(HitchOutput):
         if not ok:
             self.unsent += 1
         return ok
-
-    def percent_for(self, u: float) -> float:
-        """u (PID units) -> set-point in %: ``u * hitch.j1939_percent_per_unit``, +-100 %."""
-        return max(-100.0, min(100.0, u * self.cfg.j1939_percent_per_unit))
 
     def _send_command(self, u: float, now: float) -> OutputCommand:
         pct = self.percent_for(u)

@@ -6,8 +6,8 @@ The thesis writes the controller per sample k, run at ``rate_hz`` (16 Hz)::
 
 with Kp = 1.0, Ki = 4.0, Kd = 0.5, N = 16, M = 8.  ``e`` is the row offset (cm, positive when the
 row lies to the right of the implement centre); ``u`` is in controller units (the PWM map turns
-one unit into ``hitch.pwm.volts_per_unit`` volts, the digital outputs into
-``hitch.percent_per_unit`` %).
+one unit into ``hitch.pwm.volts_per_unit`` volts, the J1939 and CANopen outputs into
+``hitch.j1939_percent_per_unit`` / ``hitch.canopen_percent_per_unit`` %).
 
 How dt enters
 -------------

@@ -21,7 +21,6 @@ class ImplementConfig(Section):
                         "pivot: tool-bar swings about a drawbar pin; sideshift: cylinder shifts it")
     stabilizer_distance_m: float = bounded(1.65, 0.1, 10.0, "m",
                                            "stabilizer axle behind the tool-bar")
-    stabilizer_spacing_m: float = bounded(1.48, 0.1, 10.0, "m", "between the two stabilizers")
     travel_deg: float = bounded(75.0, 1.0, 89.0, "deg", "stabilizer travel each side")
     rate_deg_s: float = bounded(22.0, 0.1, 500.0, "deg/s", "cylinder speed at full valve")
     steer_gain: float = bounded(0.8, 0.0, 2.0, "",

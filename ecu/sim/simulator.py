@@ -34,7 +34,8 @@ import numpy as np
 
 from ecu.config import EcuConfig
 from ecu.errors import SourceError
-from ecu.runtime import CapturedFrame, EcuRuntime, ErrorInjectingBus, StepRecord
+from ecu.runtime import (CapturedFrame, EcuRuntime, ErrorInjectingBus, StepRecord,
+                         make_ground_tracker)
 from ecu.sim.config import SimConfig
 from ecu.sim.dynamics import HitchRig
 from ecu.sim.field import Field, TractorPath, crop_stage
@@ -284,7 +285,7 @@ class Simulation:
                                         fc.row_spacing_cm, cpp_r)
             size = (s.ground_width_px, s.ground_height_px)
             self.ground_scene = _ground_scene(fc.surface, s.seed, cfg.ground.mm_per_px, size)
-            tracker = make_sim_tracker(cfg)
+            tracker = make_ground_tracker(cfg.ground)
         else:
             from ecu.sim.sensors import TruthGroundTracker, TruthRowDetector
 
@@ -736,14 +737,6 @@ class Simulation:
             health_events=[{"t_s": round(ev.t_s, 3), "component": ev.component,
                             "state": ev.state, "reason": ev.reason} for ev in self.ecu.events],
             runtime=self.ecu.stats(), trial=rows)
-
-
-def make_sim_tracker(cfg: EcuConfig) -> Any:
-    """The configured ground tracker, :func:`ecu.vision.tracking.make_tracker` (errors raise:
-    the simulator never falls back to another tracker)."""
-    from ecu.vision.tracking import make_tracker
-
-    return make_tracker(cfg.ground.method, cfg.ground)
 
 
 class _Counter(can.Listener):

@@ -42,9 +42,11 @@ class FrameSource(Protocol):
 class CaptureSource:
     """A ``cv2.VideoCapture``: a device index ("0"), a video file or an image sequence pattern
     (``left/%05d.png``).  Raises :class:`~ecu.errors.SourceError` when it cannot be opened or
-    when its first frame cannot be read."""
+    when its first frame cannot be read.  ``size`` (width, height px) is asked of a camera
+    device before the first frame (files keep their own size)."""
 
-    def __init__(self, spec: str | int, clock: Clock = time.monotonic) -> None:
+    def __init__(self, spec: str | int, clock: Clock = time.monotonic,
+                 size: tuple[int, int] | None = None) -> None:
         self.name = str(spec)
         self._clock = clock
         target: str | int = spec
@@ -58,6 +60,9 @@ class CaptureSource:
         if not self._cap.isOpened():
             raise SourceError(f"source {spec!r}: cv2.VideoCapture cannot open it (expected a "
                               f"camera index, a video file or an image sequence pattern)")
+        if size is not None and isinstance(target, int):
+            self._cap.set(cv2.CAP_PROP_FRAME_WIDTH, size[0])
+            self._cap.set(cv2.CAP_PROP_FRAME_HEIGHT, size[1])
         self._first: tuple[np.ndarray | None, float] | None = None
         ok, frame = self._cap.read()
         t = self._clock()
@@ -110,9 +115,11 @@ class SyntheticSource:
         pass
 
 
-def open_source(spec: str | int, clock: Clock = time.monotonic) -> CaptureSource:
-    """Open anything ``cv2.VideoCapture`` opens; raise SourceError with a clear message if not."""
+def open_source(spec: str | int, clock: Clock = time.monotonic,
+                size: tuple[int, int] | None = None) -> CaptureSource:
+    """Open anything ``cv2.VideoCapture`` opens (a device at ``size`` px when given); raise
+    SourceError with a clear message if not."""
     if isinstance(spec, str) and not spec.strip():
         raise SourceError("source: expected a camera index, a video file or an image sequence "
                           "pattern, got an empty string")
-    return CaptureSource(spec, clock)
+    return CaptureSource(spec, clock, size)
