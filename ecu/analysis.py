@@ -37,6 +37,8 @@ TRIAL_COLUMNS = (
     "crop_stage",         # <10 | 10-15 | >15 (cm)
     "set_speed_kmh",      # the trial's set speed, km/h
     "hitch",              # pwm | j1939 | canopen
+    "kp",                 # proportional gain in use at this step (after the gain schedule)
+    "change",             # operator change applied before this step and who made it (or empty)
 )
 
 SAVGOL_WINDOW = 25   # samples (about 1.6 s at 16 Hz)

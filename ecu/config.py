@@ -13,6 +13,7 @@ from ecu.configlib import Section, section
 from ecu.control.config import HitchConfig
 from ecu.isobus.config import IsobusConfig
 from ecu.sim.config import SimConfig
+from ecu.ui.config import UiConfig
 from ecu.vision.config import PlantConfig, RowConfig
 from ecu.vision.ground_config import GroundConfig
 
@@ -27,6 +28,7 @@ class EcuConfig(Section):
     isobus: IsobusConfig = section(IsobusConfig)
     hitch: HitchConfig = section(HitchConfig)
     sim: SimConfig = section(SimConfig)
+    ui: UiConfig = section(UiConfig)
 
 
 def load_config(path: str | Path | None) -> EcuConfig:

@@ -112,6 +112,8 @@ class StepRecord:
     wheel_speed_mps: float | None
     latency_s: float | None
     hitch_neutral: bool
+    kp: float | None = None       # proportional gain in use (after the gain schedule)
+    change: str = ""              # an operator change applied just before this step, and who
 
 
 class ThreadedCamera:
@@ -368,6 +370,14 @@ class EcuRuntime:
         self._seen_send_failed = 0
         self.started = False
         self.stopped = False
+        # the operator UI (ecu.ui.bridge.UiBridge): publishes snapshots and applies queued
+        # change requests between steps; None = no UI
+        self.ui: Any = None
+        self.operator_hold = ""       # non-empty: the operator holds the hitch at neutral
+        self.last_record: StepRecord | None = None
+        self.last_estimate: Any = None
+        self.last_frames: dict[str, CapturedFrame] = {}   # newest frame per camera, good or bad
+        self._change_note = ""
 
         self.runner = None
         self.node = None
@@ -456,6 +466,8 @@ class EcuRuntime:
         if self.hitch is not None:
             self._safe(lambda: self.hitch.tick(now), "hitch tick")
         self._safe(lambda: self._update_health(now), "health")
+        if self.ui is not None:     # after the command left: publishing never delays it
+            self._safe(lambda: self.ui.between_steps(self, now), "ui")
 
     def _safe(self, fn: Callable[[], Any], what: str) -> Any:
         try:
@@ -486,9 +498,11 @@ class EcuRuntime:
             if self.sources[key] is None:
                 continue
             for fr in self._grab(key, now):
+                self.last_frames[key] = fr
                 self._latest[key] = fr if self.monitors[key].check(fr) else None
         if self.sources["ground_camera"] is not None:
             for fr in self._grab("ground_camera", now):
+                self.last_frames["ground_camera"] = fr
                 ok = self.monitors["ground_camera"].check(fr)
                 self._ground(fr, ok, now)
 
@@ -552,6 +566,7 @@ class EcuRuntime:
             self._used_seq["right_camera"] = right.seq
         est = self.detector.estimate(lf.image if lf else None, rf.image if rf else None) \
             if (lf or rf) else None
+        self.last_estimate = est
         valid = bool(est is not None and est.valid and est.offset_cm is not None)
         speed = self.optical_speed()
         u = None
@@ -591,14 +606,19 @@ class EcuRuntime:
             # valid == False but within ROW_LOST_NEUTRAL_S: hold (the PID is frozen; the last
             # command stays on the output, which keeps its own keep-alive)
         self.steps += 1
+        gains = self.pid.last.gains if self.pid.last is not None else None
+        rec = StepRecord(
+            t_s=now, est_offset_cm=float(est.offset_cm) if valid else None, est_valid=valid,
+            fusion=getattr(getattr(est, "case", None), "value", "") if est else "none",
+            u=u, command=command, command_unit=unit, optical_speed_mps=speed,
+            gnss_speed_mps=self._reading(self.gnss, now),
+            wheel_speed_mps=self._reading(self.wheel, now), latency_s=latency,
+            hitch_neutral=self._hitch_neutral, kp=gains.kp if gains else None,
+            change=self._change_note)
+        self._change_note = ""
+        self.last_record = rec
         if self.on_step is not None:
-            self.on_step(StepRecord(
-                t_s=now, est_offset_cm=float(est.offset_cm) if valid else None, est_valid=valid,
-                fusion=getattr(getattr(est, "case", None), "value", "") if est else "none",
-                u=u, command=command, command_unit=unit, optical_speed_mps=speed,
-                gnss_speed_mps=self._reading(self.gnss, now),
-                wheel_speed_mps=self._reading(self.wheel, now), latency_s=latency,
-                hitch_neutral=self._hitch_neutral))
+            self.on_step(rec)
 
     def _command_value(self, res: Any, u: float) -> float | None:
         """The command as sent (V or %) from what the hitch output returned."""
@@ -612,11 +632,42 @@ class EcuRuntime:
 
     def _neutral_reason(self, now: float) -> str:
         """Why the hitch must be at neutral now ('' = it may be commanded)."""
+        if self.operator_hold:
+            return self.operator_hold
         if self._row_lost_since is not None and now - self._row_lost_since >= ROW_LOST_NEUTRAL_S:
             return self._row_health.reason or "row lost"
         if self.cfg.hitch.output != "pwm" and self.node is not None and not self.node.claimed:
             return "no address claimed"
         return ""
+
+    # ------------------------------------------------------------------ operator changes
+    def apply_config(self, cfg: EcuConfig, who: str, changed: Iterable[str] = ()) -> None:
+        """Use ``cfg`` from the next control step on (an operator's tuning, checked by the
+        caller against the schema and the limits).  Only what can change live is taken: PID
+        gains, limits and schedule, the hitch mapping, plant and row parameters; the hitch
+        output, rates, buses and ports stay as built.  Recorded in the events and the next
+        trial-log line as ``changed`` by ``who``."""
+        note = ", ".join(changed) or "config"
+        self.cfg = cfg
+        self.pid = self.pid.retuned(cfg.hitch.pid)
+        from ecu.vision.rows import RowDetector
+
+        if type(self.detector) is RowDetector:
+            self.detector = RowDetector(cfg.plants, cfg.rows)
+        if self.hitch is not None and hasattr(self.hitch, "cfg"):
+            self.hitch.cfg = cfg.hitch     # its mapping reads cfg on every command
+        self._change_note = f"{note} by {who}"
+        t = self._last_control if self._last_control is not None else 0.0
+        self.events.append(HealthEvent(t, "config", "changed", self._change_note))
+        log.warning("config changed: %s", self._change_note)
+
+    def set_guidance(self, engaged: bool, who: str) -> None:
+        """Engage guidance, or hold the hitch at neutral (from the next control step)."""
+        self.operator_hold = "" if engaged else f"operator hold ({who})"
+        t = self._last_control if self._last_control is not None else 0.0
+        what = "engaged" if engaged else "hold"
+        self.events.append(HealthEvent(t, "guidance", what, f"guidance {what} by {who}"))
+        log.warning("guidance %s by %s", what, who)
 
     # ------------------------------------------------------------------ health
     def _bus_health(self, now: float) -> Health:

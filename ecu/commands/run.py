@@ -8,6 +8,7 @@ import sys
 import time
 
 from ecu.cli import add_config_option, config_from_args
+from ecu.commands._ui import add_ui_options, start_ui, ui_wanted
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -17,6 +18,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="validate the config and open the hardware it names, then exit")
     p.add_argument("--duration", type=float, default=None, help="stop after this many s")
     p.add_argument("--trial-csv", metavar="FILE", help="trial log (one line per control step)")
+    add_ui_options(p)
     p.set_defaults(func=run)
 
 
@@ -105,6 +107,9 @@ def run(args: argparse.Namespace) -> int:
     ecu = EcuRuntime(cfg, bus, left=srcs["left"], right=srcs["right"], ground=srcs["ground"],
                      hitch="auto", listeners=listeners,
                      on_step=rows.append if args.trial_csv else None)
+    server = None
+    if ui_wanted(args, cfg):
+        ecu.ui, server = start_ui(args, cfg)
     stop = {"flag": False}
 
     def _sig(signum, frame):
@@ -121,6 +126,8 @@ def run(args: argparse.Namespace) -> int:
             ecu.step(now)
             time.sleep(0.002)
     finally:
+        if server is not None:
+            server.stop()
         ecu.shutdown(time.monotonic())
         ecu.close()
         bus.shutdown()
@@ -132,6 +139,7 @@ def run(args: argparse.Namespace) -> int:
                                           "command_unit": r.command_unit,
                                           "optical_speed_mps": r.optical_speed_mps,
                                           "gnss_speed_mps": r.gnss_speed_mps,
-                                          "hitch": cfg.hitch.output} for r in rows))
+                                          "hitch": cfg.hitch.output, "kp": r.kp,
+                                          "change": r.change} for r in rows))
     print(f"stopped: {ecu.steps} control steps, {ecu.errors} errors", file=sys.stderr)
     return 0

@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 from ecu.cli import add_config_option
+from ecu.commands._ui import add_ui_options, start_ui, ui_wanted
 
 MATRIX_SPEEDS_KMH = (6.0, 8.0, 10.0, 12.0)
 MATRIX_CROPS = (("soy", 8.0), ("soy", 12.0), ("soy", 20.0), ("corn", 20.0))
@@ -47,6 +48,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--vision", choices=("render", "truth"), default="render",
                    help="render: scene renderers + the real vision (default); truth: truth-based "
                         "sensor models, no image processing (bus-level runs on slow machines)")
+    add_ui_options(p)
     p.set_defaults(func=run)
 
 
@@ -119,10 +121,18 @@ def run(args: argparse.Namespace) -> int:
                          f"{cfg.hitch.output!r} (the PWM path has no bus device to command)")
     if args.matrix:
         return _matrix(args, cfg, sim)
-    r = Simulation(sim, cfg, interface=args.interface, channel=args.channel,
-                   bus_log=args.bus_log, external_tractor=args.external_tractor,
-                   realtime=args.realtime, firmware=args.firmware, vision=args.vision,
-                   external_hitch=args.external_hitch).run()
+    simulation = Simulation(sim, cfg, interface=args.interface, channel=args.channel,
+                            bus_log=args.bus_log, external_tractor=args.external_tractor,
+                            realtime=args.realtime, firmware=args.firmware, vision=args.vision,
+                            external_hitch=args.external_hitch)
+    server = None
+    if ui_wanted(args, cfg):
+        simulation.ui, server = start_ui(args, simulation.ecu_cfg)
+    try:
+        r = simulation.run()
+    finally:
+        if server is not None:
+            server.stop()
     if args.trial_csv:
         from ecu.analysis import write_trial
 

@@ -111,6 +111,18 @@ class Pid:
         """The last output u (0 before the first update and after a reset)."""
         return self.last.u if self.last else 0.0
 
+    def retuned(self, cfg: PidConfig) -> "Pid":
+        """A PID with new settings (gains, limits, schedule, N, M) that keeps this one's
+        windows, last output and freeze, so a live retune does not kick the output (a smaller
+        N or M keeps the newest samples)."""
+        new = Pid(cfg)
+        new._ints.extend(self._ints)
+        new._diffs.extend(self._diffs)
+        new._prev_error = self._prev_error
+        new._frozen = self._frozen
+        new.last = self.last
+        return new
+
     def reset(self) -> None:
         """Forget all history; the next update starts from scratch."""
         self._ints.clear()

@@ -254,6 +254,7 @@ class Simulation:
         self.records: list[dict] = []
         self.health_log: list[dict] = []
         self._rogue = None
+        self.ui: Any = None     # an ecu.ui.bridge.UiBridge the runtime publishes to (--ui)
 
     # ------------------------------------------------------------------ setup
     def _open(self) -> can.BusABC:
@@ -311,6 +312,7 @@ class Simulation:
                               clock=self.clock,
                               listeners=listeners, on_step=self._on_step,
                               rng=random.Random(s.seed))
+        self.ecu.ui = self.ui
         self._barrier = None
         if getattr(self, "_canopen_spy", None) is not None:
             ecu_net = getattr(getattr(self.ecu.hitch, "network", None), "notifier", None)
@@ -528,7 +530,8 @@ class Simulation:
             "optical_speed_mps": rec.optical_speed_mps, "gnss_speed_mps": rec.gnss_speed_mps,
             "crop": fc.crop, "crop_stage": crop_stage(fc.crop_height_cm),
             "set_speed_kmh": self.sim.driver.speed_kmh, "hitch": self.ecu_cfg.hitch.output,
-            "latency_ms": None if rec.latency_s is None else rec.latency_s * 1000.0})
+            "latency_ms": None if rec.latency_s is None else rec.latency_s * 1000.0,
+            "kp": rec.kp, "change": rec.change})
 
     def _fault(self, kind: str, target: str | None = None) -> bool:
         return any(f.kind == kind and f.active(self.t) and (target is None or f.target == target)
