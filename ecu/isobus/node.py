@@ -14,11 +14,18 @@ Address claim sequence:
    self-configurable) the first free address of ``address_range`` (default 128..247); with no
    address left, send Cannot Claim (Address Claimed from 254) and stop transmitting;
 5. 250 ms after the claim the address is ours (:attr:`claimed`); only then are application
-   messages (:meth:`transmit`) and the heartbeat sent.
+   messages (:meth:`transmit`) and the heartbeat sent.  The 250 ms are measured on the clock
+   the bus sees (``bus_clock``, default: ``now``), from the moment the bus accepted the claim.
+
+A claim step advances only when its frame was accepted by the bus: a send that fails is tried
+again once (:data:`CLAIM_SEND_ATTEMPTS`); when it still fails the procedure goes back to the
+random delay and starts over (counted in :attr:`NodeStats.claim_send_failed`), so a node whose
+frames never reach the bus never believes it holds an address.
 
 A claim of our address by another NAME is contested: the lower NAME wins; we re-send our claim
 when we win and move (or give up) when we lose.  A Request for PGN 60928 is answered with our
-claim (or Cannot Claim).  Malformed frames are counted in :attr:`stats` and never raise.
+claim (or Cannot Claim), a global one we sent ourselves included (J1939-81: a node that holds
+an address answers every global Request for Address Claimed).  Malformed frames are counted in :attr:`stats` and never raise.
 """
 
 from __future__ import annotations
@@ -27,7 +34,7 @@ import enum
 import logging
 import random
 from dataclasses import dataclass, field
-from typing import Any, Callable, Mapping
+from typing import Any, Callable, Iterator, Mapping, MutableMapping
 
 import can
 
@@ -47,6 +54,19 @@ PGN_HEARTBEAT = 61668
 CONTENTION_S = 0.25
 DELAY_STEP_S = 0.0006  # x rand 0..255 -> 0..153 ms
 HEARTBEAT_PERIOD_S = 0.1
+CLAIM_SEND_ATTEMPTS = 2  # a network-management frame the bus refused is sent once more
+
+#: answers to requests: per PGN a token bucket of ANSWER_BURST answers refilled at
+#: ANSWER_RATE_HZ; a request that finds no token is answered once the next token is there
+#: (<= 100 ms later, inside the 200 ms response time of ISO 11783-3 / J1939-21), and every
+#: request that arrives meanwhile is covered by that same broadcast answer.
+ANSWER_BURST = 3
+ANSWER_RATE_HZ = 10.0
+#: NACKs (destination specific, one per requester) share one bucket; beyond it they are
+#: dropped and counted (``NodeStats.nacks_suppressed``): a request storm never becomes a flood
+NACK_BURST = 5
+NACK_RATE_HZ = 20.0
+MAX_PGN = 0x3FFFF
 
 HB_INITIAL = 251
 HB_MAX = 250
@@ -73,8 +93,13 @@ class NodeStats:
     dropped_unclaimed: int = 0
     malformed: int = 0
     claims_lost: int = 0
+    claim_send_failed: int = 0   # claim steps whose frame the bus refused (procedure restarted)
     requests_answered: int = 0
+    requests_coalesced: int = 0
     nacks_sent: int = 0
+    nacks_suppressed: int = 0
+    error_frames: int = 0
+    remote_frames: int = 0
     by_reason: dict[str, int] = field(default_factory=dict)
 
     def count(self, reason: str) -> None:
@@ -106,6 +131,75 @@ class Periodic:
         return True
 
 
+class TokenBucket:
+    """``burst`` tokens refilled at ``rate_hz``; :meth:`take` spends one if there is one."""
+
+    def __init__(self, burst: int, rate_hz: float) -> None:
+        self.burst = float(burst)
+        self.rate_hz = rate_hz
+        self.tokens = float(burst)
+        self.t: float | None = None
+
+    def _refill(self, now: float) -> None:
+        if self.t is not None and now > self.t:
+            self.tokens = min(self.burst, self.tokens + (now - self.t) * self.rate_hz)
+        if self.t is None or now > self.t:
+            self.t = now
+
+    def take(self, now: float) -> bool:
+        self._refill(now)
+        if self.tokens >= 1.0:
+            self.tokens -= 1.0
+            return True
+        return False
+
+    def ready_at(self, now: float) -> float:
+        """When the next token is there (``now`` if one is)."""
+        self._refill(now)
+        return now if self.tokens >= 1.0 else now + (1.0 - self.tokens) / self.rate_hz
+
+
+class AddressTable(MutableMapping[int, Name]):
+    """Address -> NAME of every claim heard, with a NAME value -> address index, so that a
+    claim (which moves a NAME) updates it in O(1) instead of a walk over every entry."""
+
+    def __init__(self) -> None:
+        self._by_addr: dict[int, Name] = {}
+        self._by_value: dict[int, int] = {}
+
+    def __getitem__(self, addr: int) -> Name:
+        return self._by_addr[addr]
+
+    def __setitem__(self, addr: int, name: Name) -> None:
+        self.pop(addr, None)
+        self.discard_name(name.value)
+        self._by_addr[addr] = name
+        self._by_value[name.value] = addr
+
+    def __delitem__(self, addr: int) -> None:
+        name = self._by_addr.pop(addr)
+        self._by_value.pop(name.value, None)
+
+    def __iter__(self) -> Iterator[int]:
+        return iter(self._by_addr)
+
+    def __len__(self) -> int:
+        return len(self._by_addr)
+
+    def __contains__(self, addr: object) -> bool:
+        return addr in self._by_addr
+
+    def discard_name(self, value: int) -> None:
+        """Forget the address held by the NAME ``value`` (if any)."""
+        addr = self._by_value.pop(value, None)
+        if addr is not None:
+            self._by_addr.pop(addr, None)
+
+    def clear(self) -> None:
+        self._by_addr.clear()
+        self._by_value.clear()
+
+
 Responder = Callable[[float], "can.Message | None"]
 FrameHandler = Callable[[can.Message, float], None]
 
@@ -120,11 +214,16 @@ class Node:
     :param rng: source of the random claim delay (inject a seeded ``random.Random`` in tests).
     :param address_range: inclusive range of addresses to move to when self-configurable.
     :param heartbeat: send the ISO 11783-7 heartbeat every 100 ms while claimed.
+    :param bus_clock: the clock the bus sees (s); the 250 ms after our claim are measured on
+        it from the moment the claim was accepted (default: the ``now`` of the calls).  Give
+        it when the node's ``now`` is not the bus's time (a simulated clock paced to a real
+        bus).
     """
 
     def __init__(self, name: Name, preferred_address: int, send: Callable[[can.Message], Any],
                  rng: random.Random | None = None, *, address_range: tuple[int, int] = (128, 247),
-                 heartbeat: bool = True, db: J1939Db | None = None, label: str = "node") -> None:
+                 heartbeat: bool = True, db: J1939Db | None = None, label: str = "node",
+                 bus_clock: Callable[[], float] | None = None) -> None:
         if not 0 <= preferred_address <= 253:
             raise InputError(f"preferred_address: expected 0..253, got {preferred_address!r}")
         lo, hi = address_range
@@ -141,7 +240,12 @@ class Node:
         self._address: int | None = None
         self._deadline: float | None = None
         self._cannot_claim_at: float | None = None
-        self.address_table: dict[int, Name] = {}
+        self._bus_clock = bus_clock
+        self._claim_on_bus_at: float | None = None   # bus time the claim was accepted
+        self.address_table = AddressTable()
+        self._answer_buckets: dict[int, TokenBucket] = {}
+        self._pending_answers: dict[int, float] = {}   # PGN -> when to send the answer
+        self._nack_bucket = TokenBucket(NACK_BURST, NACK_RATE_HZ)
         self.stats = NodeStats()
         self._responders: dict[int, Responder] = {}
         self._handlers: dict[int | None, list[FrameHandler]] = {}
@@ -199,6 +303,29 @@ class Node:
         self.stats.sent += 1
         return True
 
+    def _emit_nm(self, frame: can.Message, now: float) -> bool:
+        """Send a network-management frame, once more if the bus refused it."""
+        for _ in range(CLAIM_SEND_ATTEMPTS):
+            if self._emit(frame, now):
+                return True
+        return False
+
+    def _bus_now(self, now: float) -> float:
+        return self._bus_clock() if self._bus_clock is not None else now
+
+    def _quiet_over(self, now: float) -> bool:
+        """250 ms have passed on the bus's clock since the bus accepted our claim."""
+        at = self._claim_on_bus_at
+        return at is None or self._bus_now(now) - at >= CONTENTION_S - 1e-9
+
+    def _claim_failed(self, now: float, what: str) -> None:
+        """A claim step's frame did not reach the bus: back to the random delay."""
+        self.stats.claim_send_failed += 1
+        log.warning("%s: %s not accepted by the bus: claiming again after the delay",
+                    self.label, what)
+        self._address = None
+        self.start(now)
+
     def _claim_frame(self, source: int) -> can.Message:
         msg = self.db.message("AddressClaimed")
         frame = self.db.encode("AddressClaimed", msg.decode(self.name.to_bytes(), decode_choices=False,
@@ -227,12 +354,20 @@ class Node:
         return self._emit(frame, now)
 
     def request(self, pgn: int, now: float, destination: int = GLOBAL_ADDRESS) -> bool:
-        """Send a Request for ``pgn`` (only while claimed)."""
+        """Send a Request for ``pgn`` (only while claimed).
+
+        A global Request for Address Claimed is answered by us too (J1939-81): our claim
+        follows the request, as every other node's does.
+        """
         if not self.claimed:
             self.stats.dropped_unclaimed += 1
             return False
-        return self.transmit(self.encode("Request", {"RequestedPGN": pgn},
-                                         destination=destination), now)
+        ok = self.transmit(self.encode("Request", {"RequestedPGN": pgn},
+                                       destination=destination), now)
+        if ok and pgn == PGN_ADDRESS_CLAIMED and destination == GLOBAL_ADDRESS:
+            self.stats.requests_answered += 1
+            self._emit_nm(self._claim_frame(self._address), now)  # type: ignore[arg-type]
+        return ok
 
     # ------------------------------------------------------------------ lifecycle
     def start(self, now: float) -> None:
@@ -261,21 +396,25 @@ class Node:
         """Advance timers: claim procedure, Cannot Claim, heartbeat, then the apps."""
         st = self.state
         if st is ClaimState.DELAY and now >= self._deadline:  # type: ignore[operator]
-            self._emit(self.db.encode("Request", {"RequestedPGN": PGN_ADDRESS_CLAIMED},
-                                      source=NULL_ADDRESS), now)
-            self._set_state(ClaimState.CONTENTION, now)
-            self._deadline = now + CONTENTION_S
+            if self._emit_nm(self.db.encode("Request", {"RequestedPGN": PGN_ADDRESS_CLAIMED},
+                                            source=NULL_ADDRESS), now):
+                self._set_state(ClaimState.CONTENTION, now)
+                self._deadline = now + CONTENTION_S
+            else:
+                self._claim_failed(now, "request for address claimed")
         elif st is ClaimState.CONTENTION and now >= self._deadline:  # type: ignore[operator]
             self._claim_best(now)
-        elif st is ClaimState.CLAIMING and now >= self._deadline:  # type: ignore[operator]
+        elif st is ClaimState.CLAIMING and now >= self._deadline and self._quiet_over(now):
             self._set_state(ClaimState.CLAIMED, now)
         if self.state is ClaimState.CANNOT_CLAIM and self._cannot_claim_at is not None \
                 and now >= self._cannot_claim_at:
             self._cannot_claim_at = None
-            self._emit(self._claim_frame(NULL_ADDRESS), now)
+            self._emit_nm(self._claim_frame(NULL_ADDRESS), now)
         if self.state is ClaimState.CLAIMED:
             if self.heartbeat_enabled and self._hb.due(now):
                 self._send_heartbeat(now)
+        if self._pending_answers:
+            self._send_pending_answers(now)
         for app in self._apps:
             app.tick(now)
 
@@ -300,10 +439,13 @@ class Node:
             self._address = None
             self._set_state(ClaimState.CANNOT_CLAIM, now)
             log.warning("%s: cannot claim an address", self.label)
-            self._emit(self._claim_frame(NULL_ADDRESS), now)
+            self._emit_nm(self._claim_frame(NULL_ADDRESS), now)
+            return
+        if not self._emit_nm(self._claim_frame(choice), now):
+            self._claim_failed(now, f"address claim of {choice}")
             return
         self._address = choice
-        self._emit(self._claim_frame(choice), now)
+        self._claim_on_bus_at = self._bus_now(now)
         self._deadline = now + CONTENTION_S
         self._set_state(ClaimState.CLAIMING, now)
 
@@ -322,7 +464,15 @@ class Node:
             log.exception("%s: error handling frame %s", self.label, frame)
 
     def _on_frame(self, frame: can.Message, now: float) -> None:
-        if not frame.is_extended_id or frame.is_error_frame or frame.is_remote_frame:
+        if frame.is_error_frame:
+            self.stats.error_frames += 1
+            self.stats.count("error frame")
+            return
+        if frame.is_remote_frame:
+            self.stats.remote_frames += 1
+            self.stats.count("remote frame")
+            return
+        if not frame.is_extended_id:
             return
         fid = frame.arbitration_id
         pgn = pgn_of(fid)
@@ -338,9 +488,7 @@ class Node:
         other = Name.from_bytes(bytes(frame.data))
         if other.value == self._name_value:
             return  # our own claim echoed back
-        for a, n in list(self.address_table.items()):
-            if n.value == other.value:
-                del self.address_table[a]
+        self.address_table.discard_name(other.value)  # O(1): the NAME moved or left
         if sa == NULL_ADDRESS:
             return  # someone's Cannot Claim
         ours = self.state in (ClaimState.CLAIMING, ClaimState.CLAIMED) and self._address == sa
@@ -349,7 +497,7 @@ class Node:
             return
         if self._name_value < other.value:
             log.info("%s: defending address %d against %s", self.label, sa, other)
-            self._emit(self._claim_frame(sa), now)
+            self._emit_nm(self._claim_frame(sa), now)
             return
         log.warning("%s: lost address %d to %s", self.label, sa, other)
         self.address_table[sa] = other
@@ -364,31 +512,66 @@ class Node:
         dec = self.db.decode(frame, strict_length=False)
         if dec is not None:
             pgn = int(dec.signals["RequestedPGN"])
+        if pgn > MAX_PGN:
+            raise ProtocolError(f"Request: RequestedPGN {pgn:#x} outside 0..{MAX_PGN:#x}")
         if dest not in (GLOBAL_ADDRESS,) and dest != self._address:
             return
         if self.state in (ClaimState.CLAIMING, ClaimState.CLAIMED) and sa == self._address:
             return  # our own request echoed back
         if pgn == PGN_ADDRESS_CLAIMED:
             if self.state in (ClaimState.CLAIMING, ClaimState.CLAIMED):
-                self.stats.requests_answered += 1
-                self._emit(self._claim_frame(self._address), now)  # type: ignore[arg-type]
+                self._answer(pgn, now)
             elif self.state is ClaimState.CANNOT_CLAIM:
                 self._cannot_claim_at = now + DELAY_STEP_S * self._rng.randint(0, 255)
             return
         if not self.claimed:
             return
-        responder = self._responders.get(pgn)
-        if responder is not None:
-            reply = responder(now)
-            if reply is not None:
-                self.stats.requests_answered += 1
-                self.transmit(reply, now)
+        if pgn in self._responders:
+            self._answer(pgn, now)
             return
         if dest == self._address:
-            self.stats.nacks_sent += 1
-            self.transmit(self.encode("Acknowledgement", {
-                "ControlByte": int(AckControl.NACK), "GroupFunctionValue": 255,
-                "AddressAcknowledged": sa, "AcknowledgedPGN": pgn}), now)
+            if not self._nack_bucket.take(now):
+                self.stats.nacks_suppressed += 1
+                return
+            if self.transmit(self.encode("Acknowledgement", {
+                    "ControlByte": int(AckControl.NACK), "GroupFunctionValue": 255,
+                    "AddressAcknowledged": sa, "AcknowledgedPGN": pgn}), now):
+                self.stats.nacks_sent += 1
+
+    def _answer(self, pgn: int, now: float) -> None:
+        """Answer a request for ``pgn`` now, or once the PGN's answer bucket has a token again
+        (one answer, a broadcast, covers every request that arrived meanwhile)."""
+        if pgn in self._pending_answers:
+            self.stats.requests_coalesced += 1
+            return
+        bucket = self._answer_buckets.get(pgn)
+        if bucket is None:
+            bucket = self._answer_buckets[pgn] = TokenBucket(ANSWER_BURST, ANSWER_RATE_HZ)
+        if bucket.take(now):
+            self._send_answer(pgn, now)
+        else:
+            self.stats.requests_coalesced += 1
+            self._pending_answers[pgn] = bucket.ready_at(now)
+
+    def _send_answer(self, pgn: int, now: float) -> None:
+        if pgn == PGN_ADDRESS_CLAIMED:
+            if self.state in (ClaimState.CLAIMING, ClaimState.CLAIMED):
+                self.stats.requests_answered += 1
+                self._emit_nm(self._claim_frame(self._address), now)  # type: ignore[arg-type]
+            return
+        responder = self._responders.get(pgn)
+        if responder is None or not self.claimed:
+            return
+        reply = responder(now)
+        if reply is not None:
+            self.stats.requests_answered += 1
+            self.transmit(reply, now)
+
+    def _send_pending_answers(self, now: float) -> None:
+        for pgn, due in list(self._pending_answers.items()):
+            if now + 1e-9 >= due and self._answer_buckets[pgn].take(now + 1e-9):
+                del self._pending_answers[pgn]
+                self._send_answer(pgn, now)
 
     # ------------------------------------------------------------------ heartbeat
     def _next_hb_seq(self) -> int:
