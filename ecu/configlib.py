@@ -156,8 +156,12 @@ def _check_value(owner: type, f: dataclasses.Field, value: Any, path: str,
 
 def _build(cls: type[T], data: dict[str, Any], prefix: str, problems: list[str]) -> T:
     fields = {f.name: f for f in dataclasses.fields(cls)}
+    renamed = getattr(cls, "RENAMED", {})
     for key in data:
-        if key not in fields:
+        if key in renamed:
+            problems.append(f"{_join(prefix, key)}: renamed to {_join(prefix, renamed[key])} "
+                            f"(write {renamed[key]} = {data[key]!r}), got {key} = {data[key]!r}")
+        elif key not in fields:
             problems.append(f"{_join(prefix, key)}: unknown key (allowed: {', '.join(fields)})")
     kwargs = {}
     for name, f in fields.items():

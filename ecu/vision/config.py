@@ -9,26 +9,31 @@ from ecu.configlib import Section, bounded, choice, flag, section, text
 
 @dataclass(frozen=True)
 class PlantConfig(Section):
-    """BPPD plant segmentation: hue band (degrees, 0..360) and per-frame percentile bounds."""
+    """Plant segmentation (see :mod:`ecu.vision.plants`): the method, the frame's bands, and the
+    thesis band-pass bounds (used only by ``method = "thesis"``)."""
 
-    color_order: str = choice("bgr", ("bgr", "rgb"), "channel order of input frames")
-    hue_min_deg: float = bounded(45.0, 0.0, 360.0, "deg")
-    hue_max_deg: float = bounded(105.0, 0.0, 360.0, "deg")
-    sat_lo_pct: float = bounded(45.0, 0.0, 100.0, "%", "thesis/issue value 33; 45 by default "
-                                "(fused p95 on seeds 1..5 and 7: 1.36 -> 1.29 cm with the value "
-                                "bounds below): rejects more low-saturation soil and straw")
-    sat_hi_pct: float = bounded(100.0, 0.0, 100.0, "%", "thesis/issue value 99; 100 by default "
-                                "because with plants under 1 % of the frame (corn 0-5 cm) the "
-                                "99th percentile lies inside the plant pixels and removes them")
-    val_lo_pct: float = bounded(1.0, 0.0, 100.0, "%", "thesis/issue value 15; 1 by default: "
-                                "when plants cover more than 15 % of the frame and are darker "
-                                "than the soil (over-exposure clips the soil to white, an "
-                                "implement shadow darkens part of the row) the 15th percentile "
-                                "lies inside the plant pixels and removes them")
-    val_hi_pct: float = bounded(100.0, 0.0, 100.0, "%", "thesis/issue value 95; 100 by default: "
-                                "with plants over 5 % of the frame and brighter than the soil "
-                                "(corn > 10 cm) the 95th percentile cuts the brightest leaves")
-    opening_kernel_px: int = bounded(3, 1, 15, "px", "elliptical opening kernel size (1 = off)")
+    RENAMED = {"color_order": "channels"}
+
+    method: str = choice("index", ("index", "thesis"),
+                         "index: vegetation index (ExG without a NIR band, NIR - red with one) "
+                         "with Otsu's per-frame threshold above a physical floor; thesis: the "
+                         "thesis HSV band-pass with per-frame percentiles and a 3x3 opening")
+    channels: str = text("bgr", "what each channel of the decoded frame holds, in order, three "
+                         "letters from b g r n (n = near-infrared): bgr (OpenCV's decode), "
+                         "rgb, or e.g. rnr for a red/NIR/red false-colour camera")
+    hue_min_deg: float = bounded(45.0, 0.0, 360.0, "deg", "thesis method: lowest plant hue")
+    hue_max_deg: float = bounded(105.0, 0.0, 360.0, "deg", "thesis method: highest plant hue")
+    sat_lo_pct: float = bounded(33.0, 0.0, 100.0, "%", "thesis method: saturation floor, this "
+                                "percentile of the frame's saturation (thesis 33)")
+    sat_hi_pct: float = bounded(99.0, 0.0, 100.0, "%", "thesis method: saturation ceiling "
+                                "percentile (thesis 99)")
+    val_lo_pct: float = bounded(15.0, 0.0, 100.0, "%", "thesis method: value floor percentile "
+                                "(thesis 15)")
+    val_hi_pct: float = bounded(95.0, 0.0, 100.0, "%", "thesis method: value ceiling "
+                                "percentile (thesis 95)")
+    opening_kernel_px: int = bounded(3, 1, 15, "px", "thesis method: elliptical opening kernel "
+                                     "(1 = off); the index method never opens (it would erase "
+                                     "leaves 1-2 px wide)")
 
     def cross_check(self) -> list[str]:
         out = []
@@ -36,6 +41,15 @@ class PlantConfig(Section):
                        ("val_lo_pct", "val_hi_pct")):
             if getattr(self, lo) > getattr(self, hi):
                 out.append(f"{lo}: must be <= {hi} ({getattr(self, hi)!r}), got {getattr(self, lo)!r}")
+        from ecu.errors import InputError
+        from ecu.vision.plants import parse_channels
+        try:
+            parse_channels(self.channels)
+        except InputError as e:
+            out.append(str(e).removeprefix("plants."))
+        if self.method == "thesis" and self.channels not in ("bgr", "rgb"):
+            out.append(f"channels: the thesis method needs a true-colour frame (bgr or rgb), "
+                       f"got {self.channels!r}")
         return out
 
 

@@ -1,19 +1,33 @@
-"""BPPD plant segmentation: a binary plant mask from one colour frame.
+"""Plant segmentation: a binary plant mask from one camera frame.
 
-Pipeline (every stage is a public ndarray-in, ndarray-out function):
+Two methods (``PlantConfig.method``):
 
-1. :func:`to_hsv` -- BGR or RGB ``uint8`` (H, W, 3) -> OpenCV HSV ``uint8`` (hue 0..179 = deg / 2,
-   saturation and value 0..255).
-2. :func:`percentile_u8` -- percentiles of one ``uint8`` channel from a 256-bin histogram, with
-   numpy's default ("linear") interpolation; 5x faster than a sort.
-3. :func:`hsv_bounds` -- the inclusive integer bounds: hue ``hue_min_deg..hue_max_deg``,
-   saturation between its own ``sat_lo_pct`` and ``sat_hi_pct`` percentile in this frame, value
-   between its own ``val_lo_pct`` and ``val_hi_pct`` percentile.
-4. :func:`threshold` -- ``cv2.inRange`` on the three channels at once (mask ``uint8`` 0/255).
-5. :func:`open_mask` -- morphological opening with a k x k elliptical kernel (3 x 3 default).
+``"index"`` (default) -- a vegetation index with a per-frame automatic threshold.
+    Leaves absorb red and blue light (chlorophyll) and reflect green, and reflect near-infrared
+    strongly (leaf cell structure); soil and residue have smooth, slowly rising spectra, so a
+    soil pixel's green lies near the mean of its red and blue, and its NIR near its red.
+    The index is ``target - reference`` per pixel, from the frame's bands
+    (``PlantConfig.channels``): with a NIR band, target = NIR and reference = red (the difference
+    vegetation index NIR - R); without, target = green and reference = the mean of the other
+    bands (excess green, ExG / 2 = G - (R + B) / 2).  Both are *linear* in the pixel values, so a pixel that is half
+    leaf and half soil has the index half-way between the two (the threshold between the two
+    classes is then the half-cover boundary, what a hand-drawn mask at this resolution marks).
+    The threshold is Otsu's (the one that best separates the index histogram into two
+    classes) but never below a physical floor (:data:`INDEX_FLOOR`): the target band must
+    exceed the reference by a fraction of the frame's mean brightness, so that a frame of bare
+    soil gives an empty mask instead of Otsu's split of the soil into two halves.
 
-:func:`plant_mask` runs them all and returns a ``uint8`` mask, 255 = plant, 0 = background, with
-the frame's height and width.
+``"thesis"`` -- the thesis band-pass (BPPD): hue in ``hue_min_deg..hue_max_deg``, saturation
+    and value between per-frame percentiles (thesis values 45-105 deg, saturation 33-99 %,
+    value 15-95 %), then a ``opening_kernel_px`` elliptical opening.  Kept to reproduce the
+    thesis; it needs a true-colour camera.
+
+Every stage is a public ndarray-in, ndarray-out function: :func:`band_means` (target and
+reference band of a frame), :func:`index_u8` (the index as ``uint8``, 128 + index),
+:func:`index_threshold` (Otsu with the floor), and for the thesis method :func:`to_hsv`,
+:func:`hsv_bounds`, :func:`threshold`, :func:`open_mask`.  :func:`plant_mask` runs the chosen
+method and returns a ``uint8`` mask, 255 = plant, 0 = background, with the frame's height and
+width.
 """
 
 from __future__ import annotations
@@ -31,7 +45,8 @@ from ecu.vision.config import PlantConfig
 
 log = logging.getLogger(__name__)
 
-__all__ = ["validate_frame", "to_hsv", "histogram_u8", "percentile_u8", "percentiles_from_hist",
+__all__ = ["validate_frame", "parse_channels", "index_bands", "band_means", "index_u8",
+           "index_threshold", "noise_sigma", "INDEX_FLOOR", "NOISE_K", "to_hsv", "histogram_u8", "percentile_u8", "percentiles_from_hist",
            "hsv_bounds", "threshold", "open_mask", "plant_mask", "hue_bounds"]
 
 
@@ -50,16 +65,119 @@ def validate_frame(frame: object, name: str = "frame") -> np.ndarray:
     return frame
 
 
-def to_hsv(frame: np.ndarray, color_order: str = "bgr") -> np.ndarray:
-    """Colour frame (``uint8`` H x W x 3, ``color_order`` 'bgr' or 'rgb') -> OpenCV HSV ``uint8``.
+BANDS = "bgrn"   # letters of PlantConfig.channels: blue, green, red, near-infrared
 
-    Hue is 0..179 (degrees / 2), saturation and value 0..255.
+#: Floor of the index threshold, as a fraction of the frame's mean brightness (mean of all its
+#: channels), per target band.  Green: soil spectra are smooth, so a soil pixel's green is within
+#: a few per cent of the mean of its red and blue (on the carrot-weed photos, 99.9 % of soil
+#: pixels lie below 0.10 and 95 % of plant pixels above 0.20).  NIR: soil reflects NIR about
+#: 1.1-1.3x its red, a leaf 5-10x, so NIR - R over the mean brightness is ~0.2 for soil and
+#: above 1 for leaves; 0.5 lies between.
+INDEX_FLOOR = {"g": 0.10, "n": 0.50}
+
+#: The floor also sits this many noise standard deviations above zero index: a soil pixel
+#: passes by noise alone with probability 3e-5 (one-sided Gaussian), about 2 pixels of a
+#: 320 x 240 frame, far below ``rows.min_plant_px``.
+NOISE_K = 4.0
+
+
+def parse_channels(channels: str) -> str:
+    """``channels`` checked: three letters from ``b g r n`` naming each channel of the frame in
+    order (``"bgr"`` as OpenCV decodes, ``"rgb"``, ``"rnr"`` for a red/NIR/red camera), with
+    a green or a NIR band and something to compare it with."""
+    c = str(channels).lower()
+    if len(c) != 3 or any(ch not in BANDS for ch in c):
+        raise InputError(f"plants.channels: expected 3 letters from b, g, r, n (one per frame "
+                         f"channel, e.g. 'bgr', 'rgb', 'rnr'), got {channels!r}")
+    if "n" not in c and "g" not in c:
+        raise InputError(f"plants.channels: expected a green (g) or near-infrared (n) band, got "
+                         f"{channels!r}")
+    target = "n" if "n" in c else "g"
+    if all(ch == target for ch in c):
+        raise InputError(f"plants.channels: expected a reference band besides {target!r}, got "
+                         f"{channels!r}")
+    return c
+
+
+def index_bands(channels: str) -> tuple[str, tuple[int, ...], tuple[int, ...]]:
+    """(target letter, target channel indices, reference channel indices) of the index.
+
+    With ``n``: target NIR, reference the red channels (else every other channel); without:
+    target green, reference every other channel."""
+    c = parse_channels(channels)
+    target = "n" if "n" in c else "g"
+    tgt = tuple(i for i, ch in enumerate(c) if ch == target)
+    ref = tuple(i for i, ch in enumerate(c) if ch == "r") if target == "n" else ()
+    if not ref:
+        ref = tuple(i for i, ch in enumerate(c) if ch != target)
+    return target, tgt, ref
+
+
+def _mean_of(chans: Sequence[np.ndarray]) -> np.ndarray:
+    """Rounded mean of one to three ``uint8`` planes (``uint8``)."""
+    if len(chans) == 1:
+        return chans[0]
+    if len(chans) == 2:
+        return cv2.addWeighted(chans[0], 0.5, chans[1], 0.5, 0.0)
+    return cv2.addWeighted(cv2.addWeighted(chans[0], 0.5, chans[1], 0.5, 0.0), 2.0 / 3.0,
+                           chans[2], 1.0 / 3.0, 0.0)
+
+
+def band_means(frame: np.ndarray, channels: str = "bgr") -> tuple[np.ndarray, np.ndarray]:
+    """(target, reference) ``uint8`` planes of a frame (see :func:`index_bands`)."""
+    _, tgt, ref = index_bands(channels)
+    planes = cv2.split(frame)
+    return _mean_of([planes[i] for i in tgt]), _mean_of([planes[i] for i in ref])
+
+
+def index_u8(frame: np.ndarray, channels: str = "bgr") -> np.ndarray:
+    """The vegetation index ``target - reference`` of each pixel as ``uint8`` ``128 + index``
+    (saturated at 0 and 255: |index| > 127 of 255 is far beyond either class boundary)."""
+    t, r = band_means(frame, channels)
+    return cv2.addWeighted(t, 1.0, r, -1.0, 128.0)
+
+
+def noise_sigma(index: np.ndarray) -> float:
+    """Robust standard deviation (index units) of the pixel noise of an :func:`index_u8` image.
+
+    From the differences of horizontally adjacent pixels: for independent noise of standard
+    deviation ``s`` they have standard deviation ``s sqrt(2)``, and their median absolute value is
+    ``0.6745 s sqrt(2)``; plant edges are a small share of the pixel pairs and barely move the
+    median (Immerkaer's idea with a median instead of a mean)."""
+    if index.shape[1] < 2:
+        return 0.0
+    d = cv2.absdiff(index[:, 1:], index[:, :-1])
+    hist = cv2.calcHist([d], [0], None, [256], (0, 256)).ravel()
+    med = float(np.searchsorted(np.cumsum(hist), hist.sum() / 2.0))
+    return med / (0.6745 * math.sqrt(2.0))
+
+
+def index_threshold(index: np.ndarray, frame: np.ndarray, channels: str = "bgr") -> int:
+    """Threshold on an :func:`index_u8` image: a pixel is a plant when its value is above it.
+
+    Otsu's threshold of ``index``, raised to the floor ``128 + INDEX_FLOOR[target] * mean
+    brightness + NOISE_K * noise`` when it lies below: the target band must exceed the
+    reference by a physical margin (:data:`INDEX_FLOOR`) and by more than the camera's noise
+    can (:func:`noise_sigma`, :data:`NOISE_K`)."""
+    target, _, _ = index_bands(channels)
+    otsu, _ = cv2.threshold(index, 0, 255, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
+    mean_b = float(np.mean(cv2.mean(frame)[:3]))
+    floor = 128.0 + INDEX_FLOOR[target] * mean_b + NOISE_K * noise_sigma(index)
+    return int(min(255, max(int(otsu), math.ceil(floor))))
+
+
+def to_hsv(frame: np.ndarray, channels: str = "bgr") -> np.ndarray:
+    """Colour frame (``uint8`` H x W x 3, ``channels`` 'bgr' or 'rgb') -> OpenCV HSV ``uint8``.
+
+    Hue is 0..179 (degrees / 2), saturation and value 0..255.  Only true-colour frames have a
+    hue: other ``channels`` raise InputError.
     """
-    if color_order == "bgr":
+    if channels == "bgr":
         return cv2.cvtColor(frame, cv2.COLOR_BGR2HSV)
-    if color_order == "rgb":
+    if channels == "rgb":
         return cv2.cvtColor(frame, cv2.COLOR_RGB2HSV)
-    raise InputError(f"color_order: expected one of bgr, rgb, got {color_order!r}")
+    raise InputError(f"plants.channels: the thesis method needs a true-colour frame, expected "
+                     f"one of bgr, rgb, got {channels!r}")
 
 
 def histogram_u8(image: np.ndarray, channel: int = 0) -> np.ndarray:
@@ -156,14 +274,18 @@ def open_mask(mask: np.ndarray, kernel_px: int = 3) -> np.ndarray:
 
 
 def plant_mask(frame: np.ndarray, cfg: PlantConfig | None = None) -> np.ndarray:
-    """BPPD plant mask of one frame.
+    """Plant mask of one frame by ``cfg.method`` (see module doc).
 
-    ``frame``: ``uint8`` (H, W, 3), channel order ``cfg.color_order`` ('bgr' default, as
+    ``frame``: ``uint8`` (H, W, 3), channels as ``cfg.channels`` names them ('bgr' default, as
     ``cv2.VideoCapture`` delivers). Returns a ``uint8`` (H, W) mask, 255 = plant, 0 = not.
     Raises :class:`~ecu.errors.InputError` on a wrong dtype, channel count or an empty frame.
     """
     cfg = cfg or PlantConfig()
     validate_frame(frame)
-    hsv = to_hsv(frame, cfg.color_order)
-    lower, upper = hsv_bounds(hsv, cfg)
-    return open_mask(threshold(hsv, lower, upper), cfg.opening_kernel_px)
+    if cfg.method == "thesis":
+        hsv = to_hsv(frame, cfg.channels)
+        lower, upper = hsv_bounds(hsv, cfg)
+        return open_mask(threshold(hsv, lower, upper), cfg.opening_kernel_px)
+    idx = index_u8(frame, cfg.channels)
+    t = index_threshold(idx, frame, cfg.channels)
+    return cv2.threshold(idx, t, 255, cv2.THRESH_BINARY)[1]

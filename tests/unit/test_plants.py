@@ -1,4 +1,7 @@
-"""BPPD plant mask: every stage, the histogram percentile, and input validation."""
+"""Plant mask: the vegetation-index method (default) and the thesis band-pass, every stage,
+the histogram percentile, the channel names, and input validation."""
+
+import math
 
 import cv2
 import numpy as np
@@ -7,9 +10,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from ecu.errors import InputError
+from ecu.config import EcuConfig
+from ecu.errors import ConfigError, InputError
 from ecu.vision import plants as P
-from ecu.vision.config import PlantConfig
+from ecu.vision.config import PlantConfig, RowConfig
 
 
 @settings(max_examples=200, deadline=None)
@@ -91,9 +95,10 @@ def _soil_with_plant(order="bgr"):
     return img if order == "bgr" else img[..., ::-1].copy()
 
 
+@pytest.mark.parametrize("method", ["index", "thesis"])
 @pytest.mark.parametrize("order", ["bgr", "rgb"])
-def test_plant_mask_finds_leaf(order):
-    m = P.plant_mask(_soil_with_plant(order), PlantConfig(color_order=order))
+def test_plant_mask_finds_leaf(order, method):
+    m = P.plant_mask(_soil_with_plant(order), PlantConfig(channels=order, method=method))
     assert m.dtype == np.uint8 and m.shape == (240, 320)
     assert set(np.unique(m)) <= {0, 255}
     ys, xs = np.nonzero(m)
@@ -101,10 +106,93 @@ def test_plant_mask_finds_leaf(order):
     assert abs(ys.mean() - 80) < 3 and abs(xs.mean() - 160) < 10
 
 
-def test_plant_mask_wrong_order_misses_leaf():
+def test_thesis_wrong_order_misses_leaf():
     # the leaf read as RGB has a blue-ish hue outside 45..105 deg
-    m = P.plant_mask(_soil_with_plant("bgr"), PlantConfig(color_order="rgb"))
+    m = P.plant_mask(_soil_with_plant("bgr"), PlantConfig(channels="rgb", method="thesis"))
     assert (m[60:100, 140:180] > 0).mean() < 0.1
+
+
+def test_excess_green_does_not_care_which_end_is_red():
+    """ExG = G - (R + B) / 2 is symmetric in R and B: a frame decoded as RGB instead of BGR
+    gives the same index mask (a mislabelled camera still finds its plants)."""
+    f = _soil_with_plant("bgr")
+    a = P.plant_mask(f, PlantConfig(channels="bgr"))
+    b = P.plant_mask(f, PlantConfig(channels="rgb"))
+    assert np.array_equal(a, b) and np.count_nonzero(a) > 300
+
+
+def test_index_is_linear_in_the_pixel_values():
+    """index_u8 = 128 + G - (R + B) / 2, saturated: a half-leaf, half-soil pixel lies half-way."""
+    leaf, soil = np.array([60, 160, 90]), np.array([80, 110, 140])   # BGR
+    f = np.array([[leaf, soil, (leaf + soil) // 2, (0, 255, 0), (255, 0, 255)]], np.uint8)
+    u = P.index_u8(f).astype(int)[0]
+    assert u[0] == 128 + 160 - 75 and u[1] == 128 + 110 - 110
+    assert abs(u[2] - (u[0] + u[1]) / 2) <= 1
+    assert u[3] == 255 and u[4] == 0
+
+
+def test_bare_soil_gives_an_empty_mask():
+    """Otsu alone splits a frame of bare soil into two halves; the physical floor (green must
+    exceed the mean of red and blue by 10 % of the mean brightness) keeps it empty (a few noise
+    pixels, far fewer than the row stage needs to call it a row)."""
+    rng = np.random.default_rng(5)
+    img = np.clip(rng.normal((85, 112, 145), 9, (240, 320, 3)), 0, 255).astype(np.uint8)
+    img = cv2.GaussianBlur(img, (3, 3), 0)   # soil texture, not pixel noise
+    assert np.count_nonzero(P.plant_mask(img)) <= 10 < RowConfig().min_plant_px
+    otsu, _ = cv2.threshold(P.index_u8(img), 0, 255, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
+    assert np.count_nonzero(P.index_u8(img) > otsu) > 1000   # what Otsu alone would keep
+    assert P.index_threshold(P.index_u8(img), img) > otsu
+
+
+@pytest.mark.parametrize("sigma", [3.0, 8.0, 20.0])
+def test_camera_noise_alone_finds_no_plant(sigma):
+    """Independent per-channel noise of up to 20 DN on bare soil: the noise term of the floor
+    (4 robust standard deviations of the index) keeps the mask (nearly) empty."""
+    rng = np.random.default_rng(6)
+    img = np.clip(rng.normal((90, 118, 150), sigma, (240, 320, 3)), 0, 255).astype(np.uint8)
+    assert np.count_nonzero(P.plant_mask(img)) < RowConfig().min_plant_px
+    ex = P.noise_sigma(P.index_u8(img))
+    assert ex == pytest.approx(sigma * math.sqrt(1.5), rel=0.15)   # sd of G - (R + B) / 2
+
+
+def test_nir_false_colour_frame_uses_the_nir_band():
+    """A red / NIR / red camera ('rnr'): leaves are bright in NIR, soil about like its red.
+    Read as a true-colour frame it finds nothing; with channels = 'rnr' it finds the leaves."""
+    rng = np.random.default_rng(4)
+    red = np.clip(rng.normal(120, 8, (240, 320)), 0, 255)
+    nir = red * 1.2
+    yy, xx = np.mgrid[:240, :320]
+    leaf = (yy - 120) ** 2 + (xx - 100) ** 2 < 20 ** 2
+    red[leaf], nir[leaf] = 25, 200
+    f = np.stack([red, nir, red], -1).astype(np.uint8)
+    m = P.plant_mask(f, PlantConfig(channels="rnr"))
+    assert np.count_nonzero(m[leaf]) >= 0.98 * leaf.sum()
+    assert np.count_nonzero(m[~leaf]) <= 0.001 * (~leaf).sum()
+    assert P.index_bands("rnr") == ("n", (1,), (0, 2))
+    assert P.index_bands("bgr") == ("g", (1,), (0, 2))
+    assert P.index_bands("rgn") == ("n", (2,), (0,))
+
+
+@pytest.mark.parametrize("channels,match", [
+    ("bg", "3 letters"), ("bgx", "3 letters"), ("brb", "green .g. or near-infrared"),
+    ("ggg", "reference band"), ("nnn", "reference band"),
+])
+def test_channels_are_checked(channels, match):
+    with pytest.raises(InputError, match=match):
+        P.parse_channels(channels)
+    with pytest.raises(ConfigError, match="channels"):
+        PlantConfig(channels=channels)
+
+
+def test_thesis_method_needs_true_colour():
+    with pytest.raises(ConfigError, match="thesis method needs a true-colour frame"):
+        PlantConfig(method="thesis", channels="rnr")
+
+
+def test_color_order_is_renamed_with_a_clear_error():
+    with pytest.raises(ConfigError, match=r"plants.color_order: renamed to plants.channels "
+                                          r"\(write channels = 'rgb'\)"):
+        EcuConfig.from_dict({"plants": {"color_order": "rgb"}})
 
 
 @pytest.mark.parametrize("frame,match", [
@@ -119,33 +207,33 @@ def test_plant_mask_bad_input(frame, match):
         P.plant_mask(frame)
 
 
-def test_default_sat_upper_bound_keeps_sparse_plants():
+def test_sparse_plants_kept_by_the_index_cut_by_the_thesis_bounds():
     """With plants under 1 % of the frame the thesis 99th saturation percentile lies inside the
-    plant pixels and drops them; the default (100) keeps them."""
+    plant pixels and drops them; the index method keeps them."""
     rng = np.random.default_rng(2)
     img = np.clip(rng.normal((88, 117, 148), 6, (240, 320, 3)), 0, 255).astype(np.uint8)
     img[100:106, 50:60] = (55, 150, 105)  # 60 px of leaf = 0.08 % of the frame
-    thesis = P.plant_mask(img, PlantConfig(sat_hi_pct=99.0))
+    thesis = P.plant_mask(img, PlantConfig(method="thesis"))
     default = P.plant_mask(img, PlantConfig())
     assert int(np.count_nonzero(thesis[100:106, 50:60])) == 0
-    assert int(np.count_nonzero(default[100:106, 50:60])) >= 40
+    assert int(np.count_nonzero(default[100:106, 50:60])) >= 55
+    assert int(np.count_nonzero(default)) <= 70
 
 
 @pytest.mark.parametrize("leaf_bgr, soil_bgr", [
     ((96, 230, 170), (245, 250, 255)),   # over-exposed: soil clipped near white, leaves darker
     ((60, 245, 150), (80, 110, 140)),    # large bright canopy over darker soil
 ])
-def test_default_value_bounds_keep_a_large_canopy(leaf_bgr, soil_bgr):
+def test_large_canopy_kept_by_the_index_cut_by_the_thesis_bounds(leaf_bgr, soil_bgr):
     """With leaves over 15 % of the frame, darker than the soil (first case) or over 5 % and
     brighter (second), the thesis 15th / 95th value percentiles lie inside the leaf pixels and
-    cut them; the default bounds (1 .. 100 %) keep the canopy."""
+    cut them; the index method keeps the canopy."""
     rng = np.random.default_rng(3)
     img = np.clip(rng.normal(soil_bgr, 4, (240, 320, 3)), 0, 255).astype(np.uint8)
     leaf = np.clip(rng.normal(leaf_bgr, 6, (60, 320, 3)), 0, 255).astype(np.uint8)
     img[90:150] = leaf                    # 25 % of the frame
     region = (slice(92, 148), slice(2, 318))
-    thesis = P.plant_mask(img, PlantConfig(sat_lo_pct=33, sat_hi_pct=99, val_lo_pct=15,
-                                           val_hi_pct=95))
+    thesis = P.plant_mask(img, PlantConfig(method="thesis"))
     default = P.plant_mask(img, PlantConfig())
     n = 56 * 316
     assert np.count_nonzero(default[region]) >= 0.95 * n

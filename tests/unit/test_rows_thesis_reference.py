@@ -11,7 +11,7 @@ from ecu.sim.rowscene import row_pair_test_set
 from ecu.vision.config import PlantConfig, RowConfig
 from ecu.vision.rows import FusionCase, RowDetector
 
-THESIS_PLANTS = PlantConfig(sat_lo_pct=33.0, sat_hi_pct=99.0, val_lo_pct=15.0, val_hi_pct=95.0,
+THESIS_PLANTS = PlantConfig(method="thesis", sat_lo_pct=33.0, sat_hi_pct=99.0, val_lo_pct=15.0, val_hi_pct=95.0,
                             opening_kernel_px=3)
 THESIS_ROWS = RowConfig(centroid="thesis", fusion_strength="column_sum", peak_percentile=95.0,
                         agree_px=30.0)
