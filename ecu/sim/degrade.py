@@ -10,6 +10,10 @@ vision must hold on photos degraded this way (issue 10's generalisation check).
 - :func:`jpeg` -- a JPEG encode / decode round trip at ``quality``.
 - :func:`motion_blur` -- a box blur of ``length_px`` along image ``axis`` (travel during the
   exposure).
+
+:data:`DEGRADATIONS` applies them to a photo at the camera's own resolution, before the ECU
+resizes it (a camera balances, exposes, blurs and compresses its own full frame).  The motion
+blur there is 7 px of an 816 px wide photo of ~45 cm: 3.9 mm, 1.2 ms of exposure at 12 km/h.
 """
 
 from __future__ import annotations
@@ -71,8 +75,8 @@ def jpeg(frame: np.ndarray, quality: int = 50) -> np.ndarray:
 
 def motion_blur(frame: np.ndarray, length_px: int = 7, axis: str = "y") -> np.ndarray:
     """Box blur of ``length_px`` along image ``axis`` ('x' or 'y')."""
-    k = (1, int(length_px)) if axis == "x" else (int(length_px), 1)
-    return cv2.blur(frame, (k[1], k[0]) if axis == "y" else (k[1], k[0]))
+    n = int(length_px)
+    return cv2.blur(frame, (n, 1) if axis == "x" else (1, n))
 
 
 #: The degradations of issue 10's generalisation check, by name.

@@ -72,8 +72,10 @@ BANDS = "bgrn"   # letters of PlantConfig.channels: blue, green, red, near-infra
 #: a few per cent of the mean of its red and blue (on the carrot-weed photos, 99.9 % of soil
 #: pixels lie below 0.10 and 95 % of plant pixels above 0.20).  NIR: soil reflects NIR about
 #: 1.1-1.3x its red, a leaf 5-10x, so NIR - R over the mean brightness is ~0.2 for soil and
-#: above 1 for leaves; 0.5 lies between.
-INDEX_FLOOR = {"g": 0.10, "n": 0.50}
+#: 1-2 for leaves; a pixel half leaf, half soil lies at 0.6-1.1.  0.35 is above soil and below
+#: every half-covered pixel (both floors sit between the soil level and the half-cover level,
+#: so that the half-cover boundary is Otsu's to find, not the floor's).
+INDEX_FLOOR = {"g": 0.10, "n": 0.35}
 
 #: The floor also sits this many noise standard deviations above zero index: a soil pixel
 #: passes by noise alone with probability 3e-5 (one-sided Gaussian), about 2 pixels of a

@@ -157,7 +157,7 @@ def test_camera_noise_alone_finds_no_plant(sigma):
 
 def test_nir_false_colour_frame_uses_the_nir_band():
     """A red / NIR / red camera ('rnr'): leaves are bright in NIR, soil about like its red.
-    Read as a true-colour frame it finds nothing; with channels = 'rnr' it finds the leaves."""
+    With channels = 'rnr' the index is NIR - red and finds the leaves, not the soil."""
     rng = np.random.default_rng(4)
     red = np.clip(rng.normal(120, 8, (240, 320)), 0, 255)
     nir = red * 1.2

@@ -1,0 +1,79 @@
+"""Plant segmentation on real field photographs (``../shared/realdata/carrot-weed``).
+
+The photos stay outside the repository (licence); CI has the folder.  Figures measured on this
+machine (320 x 240, vegetation IoU, mean / worst image over 39 photos): default (index) method
+0.876 / 0.837; ExG + Otsu, the classic two-line baseline, 0.876 / 0.835; thesis band-pass 0.49 /
+0.26.  Anything chosen on these photos was chosen on the ``tune`` half; the degradation check
+runs on the ``holdout`` half only.
+"""
+
+import cv2
+import numpy as np
+import pytest
+
+from ecu.sim import degrade
+from ecu.sim import realset
+from ecu.vision.config import PlantConfig
+from ecu.vision.plants import plant_mask
+
+
+@pytest.fixture(scope="module")
+def photos():
+    try:
+        return realset.load_carrot_weed()
+    except FileNotFoundError as e:
+        pytest.skip(f"real photos not here ({e}); CI has ../shared/realdata")
+
+
+def _ious(frames_truth, cfg=None):
+    cfg = cfg or PlantConfig()
+    return np.array([realset.iou(plant_mask(f, cfg), t) for f, t in frames_truth])
+
+
+def _exg_otsu(frame):
+    """The baseline: ExG = 2G - R - B on the BGR frame, Otsu on its min-max scaled histogram."""
+    f = frame.astype(np.float32)
+    e = 2 * f[..., 1] - f[..., 2] - f[..., 0]
+    u = cv2.normalize(e, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
+    t, _ = cv2.threshold(u, 0, 255, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
+    return u > t
+
+
+def test_default_segmentation_on_real_photos(photos):
+    v = _ious([(p.frame, p.plant) for p in photos])
+    base = np.array([realset.iou(_exg_otsu(p.frame), p.plant) for p in photos])
+    assert len(v) == 39
+    assert v.mean() >= 0.87 and v.min() >= 0.83
+    assert v.mean() >= base.mean() - 0.005     # the floor costs nothing where plants are
+
+
+def test_thesis_band_pass_fails_on_real_photos_as_measured(photos):
+    """The thesis method is kept as it was: on real leaves (hue up to 145 deg) it misses most."""
+    v = _ious([(p.frame, p.plant) for p in photos], PlantConfig(method="thesis"))
+    d = _ious([(p.frame, p.plant) for p in photos])
+    assert v.mean() < 0.6 and v.mean() < d.mean() - 0.3
+
+
+@pytest.mark.parametrize("name", sorted(degrade.DEGRADATIONS))
+def test_holdout_photos_degraded_as_cameras_degrade_them(photos, name):
+    """White balance off by 1000 K either way, -2 EV, +1.5 EV, JPEG q50, motion blur: each
+    applied at the camera's own resolution (the stored 816 x 612), then the ECU's area resize to
+    320 x 240; on the held-out half the mean IoU drops by at most 0.05."""
+    held = realset.split(photos, "holdout")
+    fn = degrade.DEGRADATIONS[name]
+    clean = _ious([(p.frame, p.plant) for p in held])
+    frames = [cv2.resize(fn(realset.full_resolution(p.name)), (320, 240),
+                         interpolation=cv2.INTER_AREA) for p in held]
+    v = _ious(list(zip(frames, [p.plant for p in held])))
+    assert clean.mean() - v.mean() <= 0.05, (name, clean.mean(), v.mean())
+
+
+def test_nir_false_colour_frames_are_segmented_with_rnr(photos):
+    """A red / NIR / red camera's frames of the same scenes (realset.nir_false_colour's model)."""
+    cfg = PlantConfig(channels="rnr")
+    v = _ious([(realset.nir_false_colour(p), p.plant) for p in photos], cfg)
+    assert v.mean() >= 0.89 and v.min() >= 0.8
+    # read as true colour (the NIR band taken for green) the thesis hue band finds nothing useful
+    t = _ious([(realset.nir_false_colour(p), p.plant) for p in photos[:5]],
+              PlantConfig(method="thesis"))
+    assert t.mean() < 0.3
