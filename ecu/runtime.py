@@ -569,7 +569,9 @@ class EcuRuntime:
             self.pid.freeze()
             if self._row_lost_since is None:
                 self._row_lost_since = now
-            self._row_health = Health.degraded("row lost" if (lf or rf) else "no row frames")
+            why = getattr(est, "reason", "") if est is not None else ""
+            self._row_health = Health.degraded(
+                (f"row lost: {why}" if why else "row lost") if (lf or rf) else "no row frames")
         hitch_ok = self.hitch is not None
         if hitch_ok:
             must_neutral = self._neutral_reason(now)

@@ -1,4 +1,4 @@
-"""`ecu rows LEFT RIGHT --csv OUT`: row offsets of a pair of recordings; `ecu rows --demo`."""
+"""`ecu rows LEFT [RIGHT] --csv OUT`: row offsets of one or two recordings; `ecu rows --demo`."""
 
 from __future__ import annotations
 
@@ -20,12 +20,15 @@ log = logging.getLogger(__name__)
 def register(sub: argparse._SubParsersAction) -> None:
     from ecu.cli import add_config_option
 
-    p = sub.add_parser("rows", help="crop-row offsets from two row cameras (CSV), or --demo",
-                       description="Read LEFT and RIGHT (camera index, video file or image "
-                                   "pattern like left/%%05d.png) frame by frame and write the "
-                                   "fused row offset per frame pair to --csv.")
-    p.add_argument("left", nargs="?", help="left row camera source")
-    p.add_argument("right", nargs="?", help="right row camera source")
+    p = sub.add_parser("rows", help="crop-row offsets from one or two row cameras (CSV), or "
+                                    "--demo",
+                       description="Read LEFT and, if given, RIGHT (camera index, video file "
+                                   "or image pattern like left/%%05d.png) frame by frame and "
+                                   "write the row offset per frame (pair) to --csv: the fused "
+                                   "offset of two cameras, or the single-camera estimate of "
+                                   "one. Prints how many frames had no plant or no row line.")
+    p.add_argument("left", nargs="?", help="left (or the only) row camera source")
+    p.add_argument("right", nargs="?", help="right row camera source (optional)")
     p.add_argument("--csv", metavar="OUT", help="output CSV (- for stdout)")
     p.add_argument("--cm-per-px", type=float, default=None,
                    help="ground resolution of both cameras (cm/px; default from config, 0.2)")
@@ -66,42 +69,59 @@ def _fmt(v: float | None) -> str:
 def run(args: argparse.Namespace) -> int:
     if args.demo:
         return demo(args)
-    if not args.left or not args.right or not args.csv:
-        raise InputError("ecu rows: expected LEFT RIGHT --csv OUT (or --demo)")
+    if not args.left or not args.csv:
+        raise InputError("ecu rows: expected LEFT [RIGHT] --csv OUT (or --demo)")
+    if args.max_frames < 0:
+        raise InputError(f"--max-frames: expected 0 (all) or more, got {args.max_frames}")
     from ecu.vision.camera import open_source
-    from ecu.vision.rows import RowDetector
+    from ecu.vision.rows import NO_PLANT, FusedRow, FusionCase, RowDetector
 
     plants, rows = _configs(args)
     det = RowDetector(plants, rows)
-    left = open_source(args.left)
+    sources = [open_source(args.left)]
     try:
-        right = open_source(args.right)
+        if args.right:
+            sources.append(open_source(args.right))
     except Exception:
-        left.close()
+        sources[0].close()
         raise
+    two = len(sources) == 2
     out = sys.stdout if args.csv == "-" else open(args.csv, "w", newline="", encoding="utf-8")
     n = 0
+    counts = {"no_plant_left": 0, "no_plant_right": 0, "no_row": 0}
     try:
         w = csv.writer(out)
         w.writerow(["frame", "offset_cm", "left_offset_cm", "right_offset_cm", "fused",
-                    "confidence", "valid"])
+                    "confidence", "valid", "reason"])
         while not args.max_frames or n < args.max_frames:
-            lf, _ = left.read()
-            rf, _ = right.read()
-            if lf is None or rf is None:
+            frames = [src.read()[0] for src in sources]
+            if any(f is None for f in frames):
                 break
-            r = det.estimate(lf, rf)
+            if two:
+                r = det.estimate(frames[0], frames[1])
+            else:
+                e = det.estimate_one(frames[0], rows.left, "left")
+                r = FusedRow(e.offset_cm, e.offset_cm, None,
+                             FusionCase.LEFT_ONLY if e.valid else FusionCase.NONE,
+                             e.confidence, e.valid, e, None)
+            for side, est in (("left", r.left), ("right", r.right)):
+                if est is not None and est.reason == NO_PLANT:
+                    counts[f"no_plant_{side}"] += 1
+            counts["no_row"] += 0 if r.valid else 1
             w.writerow([n, _fmt(r.offset_cm), _fmt(r.left_offset_cm), _fmt(r.right_offset_cm),
-                        r.case.value, f"{r.confidence:.3f}", int(r.valid)])
+                        r.case.value if two else "single", f"{r.confidence:.3f}",
+                        int(r.valid), r.reason])
             n += 1
     finally:
-        left.close()
-        right.close()
+        for src in sources:
+            src.close()
         if out is not sys.stdout:
             out.close()
-    log.info("rows: %d frame pairs", n)
-    if args.csv != "-":
-        print(f"ecu rows: {n} frame pairs -> {args.csv}", file=sys.stderr)
+    log.info("rows: %d frames", n)
+    extra = f", {counts['no_plant_right']} with no plant (right)" if two else ""
+    print(f"ecu rows: {n} frame{' pairs' if two else 's'} -> {args.csv}: {counts['no_row']} "
+          f"without a row, {counts['no_plant_left']} with no plant (left){extra}",
+          file=sys.stderr)
     return 0
 
 
@@ -124,7 +144,7 @@ def demo(args: argparse.Namespace) -> int:
         est = det.estimate(left, right)
         t_det += time.perf_counter() - t1
         n += 1
-        e = abs(est.offset_cm - truth) if est is not None and est.valid else float("inf")
+        e = abs(est.offset_cm - truth) if est.valid and est.offset_cm is not None else float("inf")
         for key in (f"crop {p.crop} {p.stage} cm", f"weeds {p.weeds}", f"light {p.light}", "all"):
             errs[key].append(e)
     print(f"fused two-camera row detection on {n} synthetic frame pairs (seed {args.seed}, method {rows.centroid}), "

@@ -48,7 +48,7 @@ from ecu.vision.plants import plant_mask, validate_frame
 
 log = logging.getLogger(__name__)
 
-__all__ = ["FusionCase", "RowEstimate", "FusedRow", "lateral_sums", "percentile_linear",
+__all__ = ["FusionCase", "RowEstimate", "FusedRow", "NO_PLANT", "NO_LINE", "lateral_sums", "percentile_linear",
            "row_centroid", "stem_votes", "stem_peak", "stem_line", "offset_cm", "camera_confidence", "estimate_camera", "fuse",
            "RowDetector"]
 
@@ -84,11 +84,19 @@ class RowEstimate:
     confidence: float
     cm_per_px: float
     occupancy: int = 0
+    reason: str = ""
 
     @staticmethod
-    def none(cm_per_px: float, plant_px: int = 0) -> "RowEstimate":
-        """The 'no row' estimate."""
-        return RowEstimate(False, None, None, None, 0, plant_px, 0.0, cm_per_px)
+    def none(cm_per_px: float, plant_px: int = 0, reason: str = "") -> "RowEstimate":
+        """The 'no row' estimate; ``reason`` NO_PLANT or NO_LINE (the default)."""
+        return RowEstimate(False, None, None, None, 0, plant_px, 0.0, cm_per_px,
+                           reason=reason or NO_LINE)
+
+
+#: why a camera has no row: too few plant pixels to be a row (bare soil, the camera sees
+#: nothing green, a wrong ``plants.channels``), or plants without a row line among them
+NO_PLANT = "no plant in view"
+NO_LINE = "plants but no row line"
 
 
 @dataclass(frozen=True)
@@ -103,6 +111,16 @@ class FusedRow:
     valid: bool
     left: RowEstimate | None = None
     right: RowEstimate | None = None
+
+    @property
+    def reason(self) -> str:
+        """'' when valid; NO_PLANT when no camera with a frame saw a plant; else NO_LINE."""
+        if self.valid:
+            return ""
+        cams = [c for c in (self.left, self.right) if c is not None]
+        if cams and all(c.reason == NO_PLANT for c in cams):
+            return NO_PLANT
+        return NO_LINE if cams else "no row frames"
 
 
 def median(values: np.ndarray) -> float:
@@ -455,7 +473,7 @@ def estimate_camera(mask: np.ndarray, cam: RowCameraConfig, cfg: RowConfig | Non
     sums = lateral_sums(mask, cfg.travel_axis)
     plant_px = int(sums.sum())
     if plant_px < cfg.min_plant_px:
-        return RowEstimate.none(cam.cm_per_px, plant_px)
+        return RowEstimate.none(cam.cm_per_px, plant_px, NO_PLANT)
     occ = 0
     if cfg.centroid == "occupancy":
         if counts is None:
@@ -565,7 +583,7 @@ class RowDetector:
         cfg = self.rows
         lat = frame.shape[0] if cfg.travel_axis == "x" else frame.shape[1]
         if not est.valid or est.centroid_px is None:
-            return RowEstimate.none(cam.cm_per_px, est.plant_px * s * s)
+            return RowEstimate.none(cam.cm_per_px, est.plant_px * s * s, est.reason)
         c = est.centroid_px * s + (s - 1) / 2.0
         votes = _stem_votes(_lateral_first(mask, cfg.travel_axis), c, s)
         if votes is not None:

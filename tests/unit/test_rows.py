@@ -266,3 +266,18 @@ def test_fast_median_equals_numpy_median(values):
 def test_fast_median_of_nothing_is_a_clear_error():
     with pytest.raises(InputError, match="median: expected at least one value"):
         R.median(np.array([], dtype=np.int64))
+
+
+def test_no_plant_and_no_line_are_told_apart():
+    """Bare soil: every camera says NO_PLANT and so does the fused result; a single camera
+    missing its frame does not turn NO_PLANT into a row."""
+    rng = np.random.default_rng(0)
+    soil = np.clip(rng.normal((90, 118, 150), 4, (240, 320, 3)), 0, 255).astype(np.uint8)
+    det = R.RowDetector(PlantConfig(), RowConfig())
+    f = det.estimate(soil, soil)
+    assert not f.valid and f.left.reason == R.NO_PLANT and f.reason == R.NO_PLANT
+    assert det.estimate(soil, None).reason == R.NO_PLANT
+    assert det.estimate(None, None).reason == "no row frames"
+    none = R.RowEstimate.none(0.2, 500)
+    assert none.reason == R.NO_LINE
+    assert R.fuse(none, R.RowEstimate.none(0.2, 3, R.NO_PLANT)).reason == R.NO_LINE

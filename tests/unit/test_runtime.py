@@ -67,6 +67,7 @@ class _Est:
     valid: bool
     offset_cm: float | None
     case: None = None
+    reason: str = ""
 
 
 class FakeDetector:
@@ -74,10 +75,11 @@ class FakeDetector:
 
     def __init__(self) -> None:
         self.row_lost = False
+        self.reason = ""
 
     def estimate(self, left, right) -> _Est:
         if self.row_lost:
-            return _Est(False, None)
+            return _Est(False, None, reason=self.reason)
         return _Est(True, 1.0)
 
 
@@ -237,6 +239,20 @@ def test_lost_row_freezes_pid_and_sends_hitch_to_neutral(rig):
     rig.detector.row_lost = False
     rig.run(0.2)
     assert not rig.ecu.pid.frozen and not rig.hitch.at_neutral
+    _assert_all_ok(rig)
+
+
+def test_no_plant_in_view_is_named_in_the_row_health(rig):
+    """A frame with no plant is reported as such, not as a silent loss."""
+    from ecu.vision.rows import NO_PLANT
+
+    rig.detector.row_lost, rig.detector.reason = True, NO_PLANT
+    rig.run(0.3)
+    assert rig.health("row").reason == "row lost: no plant in view"
+    rig.run(0.3)
+    assert rig.hitch.at_neutral and rig.hitch.neutral_reasons[-1] == "row lost: no plant in view"
+    rig.detector.row_lost = False
+    rig.run(0.2)
     _assert_all_ok(rig)
 
 
