@@ -51,7 +51,8 @@ TUNABLE_PREFIXES = (
     "hitch.percent_per_unit", "hitch.j1939_percent_per_unit", "hitch.canopen_percent_per_unit",
     "hitch.pwm.volts_per_unit", "hitch.pwm.centre_voltage", "hitch.pwm.min_voltage",
     "hitch.pwm.max_voltage",
-    "plants.hue_min_deg", "plants.hue_max_deg", "plants.sat_lo_pct", "plants.sat_hi_pct",
+    "plants.method", "plants.hue_min_deg", "plants.hue_max_deg", "plants.sat_lo_pct",
+    "plants.sat_hi_pct",
     "plants.val_lo_pct", "plants.val_hi_pct", "plants.opening_kernel_px",
     "rows.left.cm_per_px", "rows.left.mount_offset_cm", "rows.right.cm_per_px",
     "rows.right.mount_offset_cm", "rows.crop", "rows.peak_percentile", "rows.agree_px",
@@ -189,7 +190,7 @@ class FrameView:
     """What the encoder needs for one camera view: the newest frame (not a copy: frames are
     never written after capture) and what the runtime made of it."""
 
-    image: Any                # uint8 (H, W, 3), plants.color_order
+    image: Any                # uint8 (H, W, 3), bands as plants.channels
     t_s: float
     seq: int
     estimate: Any = None      # ecu.vision.rows.RowEstimate for a row camera

@@ -20,56 +20,36 @@ import cv2
 import numpy as np
 
 from ecu.vision.config import PlantConfig, RowConfig
+from ecu.vision.overlay import draw_overlay
 from ecu.vision.plants import plant_mask
 
 log = logging.getLogger(__name__)
 
 CAMERAS = ("left_camera", "right_camera", "ground_camera")
-TINT_BGR = (60, 255, 60)       # plant pixels are blended towards this colour
-LINE_BGR = (0, 0, 255)         # the detected row
-CENTRE_BGR = (255, 255, 255)   # the camera's centre line (where the row should be)
 WIDTH_STEP_PX = 40             # requested widths are rounded to this (bounds the variants)
 MAX_WIDTHS = 2                 # distinct widths encoded per camera at most
 WIDTH_IDLE_S = 5.0             # a width nobody asked for this long is dropped
 
 
-def _bgr(frame: np.ndarray, color_order: str) -> np.ndarray:
-    return frame if color_order == "bgr" else frame[..., ::-1]
+def _display(frame: np.ndarray, channels: str) -> np.ndarray:
+    """A frame to show: RGB frames flipped to BGR, every other band order shown as it is."""
+    return frame[..., ::-1] if channels == "rgb" else frame
 
 
 def row_view(frame: np.ndarray, estimate: Any, plants: PlantConfig,
              rows: RowConfig) -> np.ndarray:
-    """A BGR ``uint8`` picture of one row camera frame (``uint8`` (H, W, 3) in
-    ``plants.color_order``): plant-mask pixels tinted green, the camera's centre line in white
-    and the detected row (``estimate.centroid_px``, lateral px; none when not valid) in red."""
-    mask = plant_mask(frame, plants) > 0
-    img = _bgr(frame, plants.color_order).copy()
-    tint = np.array(TINT_BGR, np.float32)
-    img[mask] = (0.45 * img[mask] + 0.55 * tint).astype(np.uint8)
-    h, w = img.shape[:2]
-    lateral = h if rows.travel_axis == "x" else w
-    t = max(1, lateral // 120)
-    c = lateral // 2
-    for k in range(0, w if rows.travel_axis == "x" else h, 12):   # dashed centre line
-        if rows.travel_axis == "x":
-            cv2.line(img, (k, c), (min(w - 1, k + 6), c), CENTRE_BGR, t)
-        else:
-            cv2.line(img, (c, k), (c, min(h - 1, k + 6)), CENTRE_BGR, t)
-    px = getattr(estimate, "centroid_px", None)
-    if estimate is not None and getattr(estimate, "valid", False) and px is not None:
-        p = int(round(px))
-        if rows.travel_axis == "x":
-            cv2.line(img, (0, p), (w - 1, p), LINE_BGR, 2 * t)
-        else:
-            cv2.line(img, (p, 0), (p, h - 1), LINE_BGR, 2 * t)
-    return img
+    """A BGR ``uint8`` picture of one row camera frame (``uint8`` (H, W, 3), bands as
+    ``plants.channels``): :func:`ecu.vision.overlay.draw_overlay` of the plant mask, the
+    centre line and the detected row (``estimate.centroid_px``, lateral px)."""
+    return draw_overlay(np.ascontiguousarray(_display(frame, plants.channels)),
+                        plant_mask(frame, plants), estimate, rows.travel_axis)
 
 
-def ground_view(frame: np.ndarray, speed: Any, color_order: str = "bgr") -> np.ndarray:
+def ground_view(frame: np.ndarray, speed: Any, channels: str = "bgr") -> np.ndarray:
     """A BGR picture of the ground camera frame with the tracked motion as an arrow from the
     centre (direction ``speed.heading_deg``, length growing with ``speed.speed_mps``; no arrow
     when the sample is not valid)."""
-    img = _bgr(frame, color_order).copy()
+    img = np.ascontiguousarray(_display(frame, channels)).copy()
     if img.ndim == 2:
         img = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
     h, w = img.shape[:2]
@@ -198,7 +178,7 @@ class FrameEncoder:
             if not todo:
                 continue
             if cam == "ground_camera":
-                img = ground_view(fv.image, fv.speed, snap.cfg.plants.color_order)
+                img = ground_view(fv.image, fv.speed, snap.cfg.plants.channels)
             elif fv.image.ndim == 3:
                 img = row_view(fv.image, fv.estimate, snap.cfg.plants, snap.cfg.rows)
             else:

@@ -9,8 +9,8 @@ import pytest
 
 from ecu.config import EcuConfig
 from ecu.ui.bridge import FrameView, Snapshot
-from ecu.ui.frames import (LINE_BGR, MAX_WIDTHS, FrameEncoder, encode_jpeg, ground_view,
-                           row_view)
+from ecu.ui.frames import MAX_WIDTHS, FrameEncoder, encode_jpeg, ground_view, row_view
+from ecu.vision.overlay import ROW_BGR
 from ecu.vision.rows import RowEstimate
 from ecu.vision.tracking import SpeedSample
 
@@ -33,30 +33,32 @@ def _est(c: float | None) -> RowEstimate:
     return RowEstimate(True, 0.0, c - 120.0, c, 16, 5000, 0.9, 0.2)
 
 
+def _is_row(px) -> bool:
+    return bool(np.all(np.abs(px.astype(int) - np.array(ROW_BGR)) <= 40))
+
+
 def test_row_view_tints_plants_and_draws_the_row_line():
     img = _field(100)
     view = row_view(img, _est(100.0), CFG.plants, CFG.rows)
     assert view.shape == img.shape and view.dtype == np.uint8
-    assert tuple(view[100, 7]) == LINE_BGR          # the row line along the travel axis
-    plant = view[94, 150].astype(int)               # a plant pixel off the line: tinted greener
-    assert plant[1] > img[94, 150, 1] and plant[0] >= img[94, 150, 0]
-    soil = view[200, 150]
-    assert (soil == img[200, 150]).all()            # soil untouched
-    assert (view[120, 3] == 255).all()              # the dashed centre line
+    assert _is_row(view[100, 7]) and _is_row(view[100, 300])   # the row line along x
+    plant = view[94, 150].astype(int)               # a plant pixel off the line: tinted
+    assert (plant != img[94, 150]).any()
+    assert not _is_row(view[94, 150])
+    assert (view[200, 150] == img[200, 150]).all()  # soil untouched
     assert (img == _field(100)).all()               # the runtime's frame is never written
 
 
 def test_row_view_without_a_valid_row_draws_no_line():
     img = _field(100)
     view = row_view(img, _est(None), CFG.plants, CFG.rows)
-    reds = np.all(view == np.array(LINE_BGR, np.uint8), axis=2)
-    assert not reds.any()
+    assert not _is_row(view[100, 300]) and not _is_row(view[100, 7])
 
 
 def test_row_view_travel_axis_y_draws_a_vertical_line():
     img = np.ascontiguousarray(_field(100).transpose(1, 0, 2))   # the row along image y
     view = row_view(img, _est(100.0), CFG.plants, CFG.rows.replace(travel_axis="y"))
-    assert tuple(view[7, 100]) == LINE_BGR
+    assert _is_row(view[300, 100]) and not _is_row(view[300, 60])
 
 
 def test_ground_view_arrow_only_for_a_valid_sample():

@@ -18,7 +18,7 @@ const TUNE = [                      // the tuning form: dotted config paths
   ["rows.min_plant_px", "min plant px"], ["rows.agree_px", "fusion agree px"],
   ["plants.hue_min_deg", "hue min, deg"], ["plants.hue_max_deg", "hue max, deg"],
   ["plants.sat_lo_pct", "saturation low, %"], ["plants.val_lo_pct", "value low, %"],
-  ["rows.crop", "crop", ["generic", "soy", "corn"]],
+  ["rows.crop", "crop", ["generic", "soy", "corn"]], ["plants.method", "plant method", ["index", "thesis"]],
 ];
 
 const ui = {state: null, history: [], views: {}, frames: 0, states: 0, lastChange: null};
