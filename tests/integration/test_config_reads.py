@@ -27,6 +27,8 @@ OVERRIDES: dict[str, Any] = {
     "isobus.bus.interface": "socketcan",
     "sim.duration_s": 1.5,
     "ground.flow_window_px": 23,        # odd
+    "plants.channels": "rgb",           # a valid channel order
+    "ui.bind": "127.0.0.1:0",           # any free port
 }
 
 
@@ -81,7 +83,10 @@ def _calibration_file() -> str:
 
 
 def nondefault_config(**hitch: Any) -> EcuConfig:
+    import tempfile
+
     data = _nondefault(EcuConfig)
+    data["ui"]["token_file"] = str(Path(tempfile.gettempdir()) / "config-reads-ui-token")
     data["ground"]["calibration"] = _calibration_file()
     data["hitch"].update(hitch)
     return EcuConfig.from_dict(data)
