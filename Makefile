@@ -22,9 +22,10 @@ toolchain:
 	@if [ -x tools/install-avr-toolchain ]; then tools/install-avr-toolchain || \
 	  echo "make: AVR toolchain missing and not root: firmware tests will be skipped"; fi
 
-# Command-line tools the tests use (tshark for the bus-log check), with apt when root.
+# Command-line tools the tests use (tshark for the bus-log check, chromium for the UI browser
+# test), with apt when root.
 testtools:
-	@tools/install-test-tools || echo "make: tshark missing and not root: the Wireshark bus-log test will be skipped"
+	@tools/install-test-tools || echo "make: tshark or chromium missing and not root: the tests that need them will be skipped"
 
 test: $(STAMP) toolchain testtools
 	$(BIN)/python -m pytest

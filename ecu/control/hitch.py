@@ -147,6 +147,9 @@ class HitchOutput(abc.ABC):
         return max(-100.0, min(100.0, u * self.cfg.percent_per_unit))
 
 
+STATUS_PERIOD_S = 1.0   # PWM board: $STA (duty, watchdog timeouts, bad lines) this often
+
+
 class PwmSerialOutput(HitchOutput):
     """Analog controllers (Sukup Auto-Guide) through the AVR firmware on a serial link."""
 
@@ -155,6 +158,8 @@ class PwmSerialOutput(HitchOutput):
     def __init__(self, cfg: HitchConfig, link: SerialLink) -> None:
         super().__init__(cfg)
         self.link = link
+        self._pinged_connect = 0           # the connection we asked for the version on
+        self._status_at: float | None = None
 
     def _send_command(self, u: float, now: float) -> OutputCommand:
         m = pwm.map_output(u, self.cfg.pwm)
@@ -168,7 +173,18 @@ class PwmSerialOutput(HitchOutput):
                              duty, None, sent)
 
     def _service(self, now: float) -> None:
-        self.link.tick(now)
+        """Tick the link; on each new connection ask the board its version ($PNG), then its
+        duty and counters ($STA) every STATUS_PERIOD_S (for the status page and logs)."""
+        link = self.link
+        link.tick(now)
+        if not link.up:
+            return
+        if self._pinged_connect != link.counters.connects:
+            self._pinged_connect = link.counters.connects
+            link.ping(now)
+        if self._status_at is None or now - self._status_at >= STATUS_PERIOD_S:
+            self._status_at = now
+            link.request_status(now)
 
     def _transport_health(self, now: float) -> Health:
         return self.link.health(now)

@@ -65,11 +65,11 @@ def test_watchdog_edges_and_neutral_at_control_rate():
     assert out.in_neutral and out.counters.watchdog_trips == 1
     out.tick(clock.t)
     assert port.emu.duty == 106 and out.last_command.neutral
-    sent = out.link.counters.sent
+    sent = port.written.count(b"$NEU")
     for _ in range(16):                          # 1 s: neutral keeps going out at 16 Hz
         clock.t += DT
         out.tick(clock.t)
-    assert out.link.counters.sent - sent == 16
+    assert port.written.count(b"$NEU") - sent == 16
     assert port.emu.timeouts == 0                # the firmware never had to time out itself
     assert out.health.state is State.DEGRADED and "no command" in out.health.reason
     clock.t += DT
@@ -104,3 +104,32 @@ def test_unplugged_port_fails_health_without_raising():
 def test_factory_needs_transport(output, kw, match):
     with pytest.raises(ConfigError, match=match):
         make_hitch_output(HitchConfig(output=output), **kw)
+
+
+def test_board_version_once_per_connection_and_status_every_second():
+    from ecu.control.hitch import STATUS_PERIOD_S
+    from ecu.sim.firmware_emu import VERSION
+
+    clock, port, out = rig()
+    for _ in range(int(2 * STATUS_PERIOD_S / DT)):   # 2 s at the control rate
+        clock.t += DT
+        out.tick(clock.t)
+    assert port.written.count(b"$PNG") == 1
+    assert port.written.count(b"$STA") in (2, 3)     # at 0, 1 (and 2) s
+    assert out.link.last_pong.version == VERSION
+    assert out.link.last_status.duty == port.emu.duty
+    assert out.link.counters.missed_replies == 0 and out.link.counters.unexpected_replies == 0
+    port.unplug()                                     # a reconnect asks the version again
+    clock.t += DT
+    out.tick(clock.t)
+
+    def replug():
+        port.unplugged, port.is_open = False, True
+        return port
+
+    out.link.opener = replug
+    for _ in range(40):
+        clock.t += DT
+        out.tick(clock.t)
+    assert out.link.up and out.link.counters.connects == 2
+    assert port.written.count(b"$PNG") == 2
