@@ -45,7 +45,11 @@ def load(name: str) -> "J1939Db":
 
 
 def pgn_of(frame_id: int) -> int:
-    """The PGN of a 29-bit J1939 frame id (PS is part of the PGN only for PDU2)."""
+    """The PGN of a 29-bit J1939 frame id (PS is part of the PGN only for PDU2).
+
+    The one PGN helper of the package; the same as ``cantools.j1939.pgn_from_frame_id``
+    (tests/unit/test_dbc.py checks it against it), without its bit-struct packing, since it
+    runs on every received frame."""
     pf = (frame_id >> 16) & 0xFF
     dp = (frame_id >> 24) & 0x3
     ps = (frame_id >> 8) & 0xFF

@@ -32,7 +32,6 @@ from __future__ import annotations
 import logging
 import re
 import math
-import random
 import threading
 import time
 from collections import deque
@@ -283,13 +282,22 @@ class _Stat:
 
 
 def make_ground_tracker(cfg: Any) -> Any:
-    """The tracker ``ground.method`` names, with the camera calibration ``ground.calibration``
-    (a TOML file written by ``ecu calibrate``; '' = none) undistorting its frames."""
-    from ecu.vision.calibration import CameraCalibration
-    from ecu.vision.tracking import make_tracker
+    """See :func:`ecu.build.make_ground_tracker`."""
+    from ecu.build import make_ground_tracker as make
 
-    cal = CameraCalibration.load(cfg.calibration) if cfg.calibration else None
-    return make_tracker(cfg.method, cfg, cal)
+    return make(cfg)
+
+
+def _build_compat(cfg: EcuConfig, bus: can.BusABC | None, kw: dict[str, Any]) -> Any:
+    """``EcuRuntime(cfg, bus, left=, right=, ground=, hitch=, hitch_port=, hitch_bus=, ...)``
+    -> :func:`ecu.build.build_ecu` (``hitch`` "auto"/"pwm" = the configured output)."""
+    from ecu.build import build_ecu
+
+    cams = {k: kw.pop(k, None) for k in ("left", "right", "ground")}
+    hitch, port, hbus = kw.pop("hitch", None), kw.pop("hitch_port", None), kw.pop("hitch_bus", None)
+    configured = isinstance(hitch, str)
+    return build_ecu(cfg, bus, cameras=cams, output=True if configured else hitch,
+                     hitch=(hbus if hbus is not None else port) if configured else None, **kw)
 
 
 def _health_of(obj: Any, now: float) -> Health:
@@ -306,53 +314,47 @@ def _health_of(obj: Any, now: float) -> Health:
 
 
 class EcuRuntime:
-    """The ECU (see the module docstring).
+    """The ECU (see the module docstring): runs the parts :func:`ecu.build.build_ecu` built.
 
-    :param cfg: the whole configuration.
-    :param bus: an open python-can bus (the caller owns it), or None for no CAN at all.
-    :param left, right, ground: frame sources (None = not fitted).
-    :param hitch: a hitch output with ``command(u, now)``, ``neutral(now, reason)``,
-        ``tick(now)``, ``health``; ``"auto"`` or ``"pwm"`` = build the one ``cfg.hitch.output``
-        names with :func:`ecu.control.hitch.make_hitch_output` (on this runtime's node / bus,
-        and ``hitch_port`` for PWM: a pyserial URL, an opener or a port object;
-        ``hitch_bus``: a separate bus object for the CANopen network); None = no hitch.
-    :param tracker: ground tracker with ``update(frame, t_s) -> SpeedSample``; None = built from
-        ``cfg.ground`` when a ground source is given.
-    :param clock: the runtime clock (for latency and bus timestamps); default ``time.monotonic``.
-    :param bus_clock: the clock the bus sees (the address claim's 250 ms quiet time is measured
-        on it); default ``clock``.  The simulator paced to a real bus passes wall time.
-    :param listeners: python-can listeners that see every frame (e.g. a ``can.Logger``).
+    ``EcuRuntime(parts, on_step=...)`` runs built parts (``ecu run`` and ``ecu simulate`` do);
+    ``EcuRuntime(cfg, bus, **build_ecu_options)`` builds them first (a shortcut for tests and
+    tools), where ``left`` / ``right`` / ``ground`` are the cameras and ``hitch`` is an output
+    object, None (no hitch) or ``"auto"`` (the configured one on ``hitch_port`` /
+    ``hitch_bus``), as before :func:`~ecu.build.build_ecu` existed.
+
     :param on_step: called with every :class:`StepRecord` (the trial log).
-    :param rng: source of the address-claim delay.
     """
 
-    def __init__(self, cfg: EcuConfig, bus: can.BusABC | None, *, left: FrameSource | None = None,
-                 right: FrameSource | None = None, ground: FrameSource | None = None,
-                 hitch: Any = None, hitch_port: Any = None, hitch_bus: Any = None,
-                 tracker: Any = None,
-                 detector: Any = None,
-                 clock: Callable[[], float] = time.monotonic,
-                 bus_clock: Callable[[], float] | None = None,
-                 listeners: Iterable[can.Listener] = (),
-                 on_step: Callable[[StepRecord], None] | None = None,
-                 rng: random.Random | None = None) -> None:
-        from ecu.control.pid import Pid
-        from ecu.vision.rows import RowDetector
+    def __init__(self, parts: Any, bus: can.BusABC | None = None, *,
+                 on_step: Callable[[StepRecord], None] | None = None, **build: Any) -> None:
+        from ecu.build import EcuParts
 
-        self.cfg = cfg
-        self.bus = bus
-        self.clock = clock
-        self.sources = {"left_camera": left, "right_camera": right, "ground_camera": ground}
+        if not isinstance(parts, EcuParts):
+            parts = _build_compat(parts, bus, build)
+        elif build or bus is not None:
+            raise TypeError("EcuRuntime(parts): the parts are built; pass no build options")
+        self.parts = parts
+        cfg = self.cfg = parts.cfg
+        self.bus = parts.bus
+        self.clock = parts.clock
+        self.sources = {f"{k}_camera": parts.cameras.get(k) for k in ("left", "right", "ground")}
         self.monitors = {k: CameraMonitor(k, getattr(s, "period_s", 0.04))
                          for k, s in self.sources.items() if s is not None}
-        self.detector = detector or RowDetector(cfg.plants, cfg.rows)
-        self.pid = Pid(cfg.hitch.pid)
+        self.detector = parts.detector
+        self.pid = parts.pid
         self.period_s = 1.0 / cfg.hitch.pid.rate_hz
-        self.hitch = hitch
-        self.tracker = tracker
-        if self.tracker is None and ground is not None:
-            self.tracker = make_ground_tracker(cfg.ground)
+        self.hitch = parts.hitch
+        self.tracker = parts.tracker
+        self.runner = parts.runner
+        self.node = parts.node
+        self.speed_sender = parts.speed_sender
+        self.wheel = parts.wheel
+        self.gnss = parts.gnss
         self.on_step = on_step
+        self._init_state()
+
+    def _init_state(self) -> None:
+        """Counters, health bookkeeping and the state of the control step."""
         self.events: list[HealthEvent] = []
         self.errors = 0
         self.claim_retries = 0
@@ -370,7 +372,7 @@ class EcuRuntime:
         self._ground_health = Health.good()
         self._speed: Any = None
         self._speed_valid_at: float | None = None
-        self.speed_stale_s = cfg.isobus.speed_stale_ms / 1000.0
+        self.speed_stale_s = self.cfg.isobus.speed_stale_ms / 1000.0
         self._hitch_neutral = True
         self._hitch_neutral_reason = "start"
         self._claim_lost_since: float | None = None
@@ -392,41 +394,6 @@ class EcuRuntime:
         self.last_estimate: Any = None
         self.last_frames: dict[str, CapturedFrame] = {}   # newest frame per camera, good or bad
         self._change_note = ""
-
-        self.runner = None
-        self.node = None
-        self.speed_sender = None
-        self.wheel = None
-        self.gnss = None
-        if bus is not None:
-            from ecu.isobus.name import Name
-            from ecu.isobus.node import Node
-            from ecu.isobus.runner import BusRunner
-            from ecu.isobus.speed import GnssSpeedReceiver, GroundSpeedSender, WheelSpeedReceiver
-
-            self.runner = BusRunner(bus, clock=clock, listeners=listeners)
-            self.node = Node(Name.from_config(cfg.isobus.name), cfg.isobus.preferred_address,
-                             self.runner.send, rng=rng or random.Random(),
-                             address_range=(cfg.isobus.address_min, cfg.isobus.address_max),
-                             heartbeat=cfg.isobus.heartbeat, label="ecu",
-                             bus_clock=bus_clock)
-            self.speed_sender = GroundSpeedSender(
-                self.node, period_s=cfg.isobus.speed_period_ms / 1000.0,
-                stale_s=self.speed_stale_s,
-                machine_selected_speed=cfg.isobus.send_machine_selected_speed)
-            self.node.add_app(self.speed_sender)
-            self.wheel = WheelSpeedReceiver(stale_s=self.speed_stale_s)
-            self.wheel.attach(self.node)
-            self.gnss = GnssSpeedReceiver(stale_s=self.speed_stale_s)
-            self.gnss.attach(self.node)
-            self.runner.add(self.node)
-        if isinstance(hitch, str):
-            from ecu.control.hitch import make_hitch_output
-
-            # the CANopen network reads its bus in its own notifier thread: give it its own
-            # bus object on the same channel (``hitch_bus``) so the ISOBUS runner keeps ours
-            self.hitch = make_hitch_output(cfg.hitch, bus=hitch_bus if hitch_bus is not None
-                                           else bus, port=hitch_port, node=self.node)
 
     # ------------------------------------------------------------------ lifecycle
     def start(self, now: float) -> None:
@@ -566,72 +533,78 @@ class EcuRuntime:
         r = rx.reading(now)
         return r.speed_mps if r.valid else None
 
-    def _control(self, now: float) -> None:
-        left = self._latest["left_camera"]
-        right = self._latest["right_camera"]
-        # a frame is used once; an old frame is not a new estimate
+    def _fresh_row_frames(self, now: float) -> tuple[CapturedFrame | None, CapturedFrame | None]:
+        """The newest left / right frames not used yet and not too old (each is used once; an
+        old frame is not a new estimate)."""
         fresh = []
-        for key, fr in (("left_camera", left), ("right_camera", right)):
-            if fr is not None and self._used_seq.get(key) != fr.seq and \
-                    now - fr.t_s <= 2 * self.period_s + 0.1:
-                fresh.append(fr)
-            else:
-                fresh.append(None)
-        lf, rf = fresh
-        if left is not None:
-            self._used_seq["left_camera"] = left.seq
-        if right is not None:
-            self._used_seq["right_camera"] = right.seq
-        est = self.detector.estimate(lf.image if lf else None, rf.image if rf else None) \
-            if (lf or rf) else None
-        self.last_estimate = est
-        valid = bool(est is not None and est.valid and est.offset_cm is not None)
-        speed = self.optical_speed()
-        u = None
-        command = None
-        unit = "V" if self.cfg.hitch.output == "pwm" else "%"
-        latency = None
-        dt = self.period_s if self._last_control is None else max(1e-3, now - self._last_control)
-        self._last_control = now
-        if valid:
+        for key in ("left_camera", "right_camera"):
+            fr = self._latest[key]
+            ok = fr is not None and self._used_seq.get(key) != fr.seq and \
+                now - fr.t_s <= 2 * self.period_s + 0.1
+            fresh.append(fr if ok else None)
+            if fr is not None:
+                self._used_seq[key] = fr.seq
+        return fresh[0], fresh[1]
+
+    def _guide(self, est: Any, any_frame: bool, now: float, dt: float,
+               speed: float | None) -> float | None:
+        """PID on a valid estimate (returns u); else freeze it and flag the row lost."""
+        if est is not None and est.valid and est.offset_cm is not None:
             self._row_lost_since = None
             self._row_health = Health.good()
             self.pid.unfreeze()
-            u = self.pid.update(float(est.offset_cm), dt, speed)
-        else:
-            self.pid.freeze()
-            if self._row_lost_since is None:
-                self._row_lost_since = now
-            why = getattr(est, "reason", "") if est is not None else ""
-            self._row_health = Health.degraded(
-                (f"row lost: {why}" if why else "row lost") if (lf or rf) else "no row frames")
-        hitch_ok = self.hitch is not None
-        if hitch_ok:
-            must_neutral = self._neutral_reason(now)
-            if must_neutral:
-                if not self._hitch_neutral or self._hitch_neutral_reason != must_neutral:
-                    log.info("hitch to neutral: %s", must_neutral)
-                self.hitch.neutral(now, must_neutral)
-                self._hitch_neutral = True
-                self._hitch_neutral_reason = must_neutral
-            elif valid:
-                res = self.hitch.command(u, now)
-                self._hitch_neutral = False
-                self._hitch_neutral_reason = ""
-                command = self._command_value(res, u)
-                used = [f.t_s for f in (lf, rf) if f is not None]
-                if used:
-                    latency = max(0.0, self.clock() - min(used))
-                    self.latency.add(latency)
-            # valid == False but within ROW_LOST_NEUTRAL_S: hold (the PID is frozen; the last
-            # command stays on the output, which keeps its own keep-alive)
+            return self.pid.update(float(est.offset_cm), dt, speed)
+        self.pid.freeze()
+        if self._row_lost_since is None:
+            self._row_lost_since = now
+        why = getattr(est, "reason", "") if est is not None else ""
+        self._row_health = Health.degraded(
+            (f"row lost: {why}" if why else "row lost") if any_frame else "no row frames")
+        return None
+
+    def _drive_hitch(self, u: float | None, used_t: list[float],
+                     now: float) -> tuple[float | None, float | None]:
+        """Neutral when it must be, else the command ``u`` (None: hold, the PID is frozen and
+        the output keeps its own keep-alive).  Returns (command as sent, latency s)."""
+        if self.hitch is None:
+            return None, None
+        must_neutral = self._neutral_reason(now)
+        if must_neutral:
+            if not self._hitch_neutral or self._hitch_neutral_reason != must_neutral:
+                log.info("hitch to neutral: %s", must_neutral)
+            self.hitch.neutral(now, must_neutral)
+            self._hitch_neutral = True
+            self._hitch_neutral_reason = must_neutral
+            return None, None
+        if u is None:
+            return None, None
+        res = self.hitch.command(u, now)
+        self._hitch_neutral = False
+        self._hitch_neutral_reason = ""
+        latency = None
+        if used_t:
+            latency = max(0.0, self.clock() - min(used_t))
+            self.latency.add(latency)
+        return self._command_value(res, u), latency
+
+    def _control(self, now: float) -> None:
+        lf, rf = self._fresh_row_frames(now)
+        est = self.detector.estimate(lf.image if lf else None, rf.image if rf else None) \
+            if (lf or rf) else None
+        self.last_estimate = est
+        speed = self.optical_speed()
+        dt = self.period_s if self._last_control is None else max(1e-3, now - self._last_control)
+        self._last_control = now
+        u = self._guide(est, bool(lf or rf), now, dt, speed)
+        valid = u is not None
+        command, latency = self._drive_hitch(u, [f.t_s for f in (lf, rf) if f is not None], now)
         self.steps += 1
         gains = self.pid.last.gains if self.pid.last is not None else None
         rec = StepRecord(
             t_s=now, est_offset_cm=float(est.offset_cm) if valid else None, est_valid=valid,
             fusion=getattr(getattr(est, "case", None), "value", "") if est else "none",
-            u=u, command=command, command_unit=unit, optical_speed_mps=speed,
-            gnss_speed_mps=self._reading(self.gnss, now),
+            u=u, command=command, command_unit=getattr(self.hitch, "unit", "%"),
+            optical_speed_mps=speed, gnss_speed_mps=self._reading(self.gnss, now),
             wheel_speed_mps=self._reading(self.wheel, now), latency_s=latency,
             hitch_neutral=self._hitch_neutral, kp=gains.kp if gains else None,
             change=self._change_note)
@@ -656,7 +629,8 @@ class EcuRuntime:
             return self.operator_hold
         if self._row_lost_since is not None and now - self._row_lost_since >= ROW_LOST_NEUTRAL_S:
             return self._row_health.reason or "row lost"
-        if self.cfg.hitch.output != "pwm" and self.node is not None and not self.node.claimed:
+        if getattr(self.hitch, "needs_address", False) and self.node is not None \
+                and not self.node.claimed:
             return "no address claimed"
         return ""
 

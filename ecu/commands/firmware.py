@@ -12,7 +12,7 @@ import argparse
 import time
 
 from ecu.cli import add_config_option, config_from_args
-from ecu.control.hitch import serial_neutral_duty
+from ecu.control.pwm_output import serial_neutral_duty
 from ecu.control.serial_link import SerialLink, url_opener
 from ecu.errors import LinkError
 

@@ -91,6 +91,7 @@ def run(args: argparse.Namespace) -> int:
         return 0 if not bad else 1
     import can
 
+    from ecu.build import build_ecu
     from ecu.runtime import EcuRuntime
 
     b = cfg.isobus.bus
@@ -108,8 +109,8 @@ def run(args: argparse.Namespace) -> int:
             ("ground", cfg.ground.source, cfg.ground.fps, None)):
         srcs[key] = open_camera(spec, fps, f"{key}_camera", size=size) if spec else None
     rows = []
-    ecu = EcuRuntime(cfg, bus, left=srcs["left"], right=srcs["right"], ground=srcs["ground"],
-                     hitch="auto", listeners=listeners,
+    parts = build_ecu(cfg, bus, cameras=srcs, listeners=listeners)   # the configured hitch
+    ecu = EcuRuntime(parts,
                      on_step=rows.append if args.trial_csv else None)
     server = None
     if ui_wanted(args, cfg):

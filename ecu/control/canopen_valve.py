@@ -44,6 +44,7 @@ import canopen
 from ecu.control.config import HitchConfig
 from ecu.control.hitch import HitchOutput, OutputCommand
 from ecu.dbc import dbc_dir
+from ecu.errors import ConfigError
 from ecu.health import Health
 
 log = logging.getLogger(__name__)
@@ -76,6 +77,19 @@ class CanopenValveOutput(HitchOutput):
     """See the module docstring. ``bus`` is an open python-can bus (the caller shuts it down)."""
 
     kind = "canopen"
+    # the CANopen network has node ids, not claimed addresses, but the valve shares the ISOBUS
+    # segment: it is commanded only once our address claim is complete, like the J1939 hitch
+    needs_address = True
+
+    @classmethod
+    def build(cls, cfg: HitchConfig, *, bus: Any = None, transport: Any = None,
+              **_: Any) -> "CanopenValveOutput":
+        """On the open CAN bus ``transport`` (its own bus object), else ``bus`` (a
+        ``canopen.Network`` is made on it)."""
+        bus = transport if transport is not None else bus
+        if bus is None:
+            raise ConfigError("hitch.output: canopen needs a CAN bus (bus=...)")
+        return cls(cfg, bus)
 
     def __init__(self, cfg: HitchConfig, bus: can.BusABC) -> None:
         super().__init__(cfg)

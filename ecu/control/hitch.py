@@ -11,20 +11,22 @@ Every output (PWM over serial, J1939 hitch controller, CANopen valve) is a :clas
 * ``last_command`` -- what went out last (:class:`OutputCommand`: volts/duty or %);
 * ``close()`` -- send neutral once more and release the transport (the caller owns buses).
 
-Time is an argument everywhere (seconds, any monotonic origin).  The transports are passed in:
-:func:`make_hitch_output` takes an open bus / serial opener / isobus node.
+Each output states its ``unit`` (of what it sends: V or %) and whether it ``needs_address``
+(a claimed ISOBUS address before it may command), so the runtime never branches on names.
+Outputs are listed by name in :data:`OUTPUTS` and imported when chosen; this module imports
+none of them.  Time is an argument everywhere (seconds, any monotonic origin).  The transports
+are passed in: :func:`make_hitch_output` takes an open bus / serial opener / isobus node.
 """
 
 from __future__ import annotations
 
 import abc
+import importlib
 import logging
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
-from ecu.control import pwm
 from ecu.control.config import HitchConfig
-from ecu.control.serial_link import SerialLink, url_opener
 from ecu.errors import ConfigError
 from ecu.health import Health, worst
 
@@ -57,6 +59,10 @@ class HitchOutput(abc.ABC):
     """Base class: the watchdog and the neutral state; subclasses implement the transport."""
 
     kind = "abstract"
+    #: unit of the command as sent ("V" for the analog path, "%" for the digital ones)
+    unit = "%"
+    #: True when the output commands over ISOBUS and needs our claimed address first
+    needs_address = False
 
     def __init__(self, cfg: HitchConfig) -> None:
         self.cfg = cfg
@@ -127,6 +133,15 @@ class HitchOutput(abc.ABC):
             self._close()
 
     # -- for subclasses ---------------------------------------------------------------------
+    @classmethod
+    @abc.abstractmethod
+    def build(cls, cfg: HitchConfig, *, bus: Any = None, port: Any = None, node: Any = None,
+              controller_address: Callable[[], int | None] | None = None,
+              transport: Any = None) -> "HitchOutput":
+        """Construct this output from the config and the transports (takes what it needs;
+        ``transport``, when given, is this output's own: the serial port of ``pwm``, the bus
+        object of ``canopen``)."""
+
     @abc.abstractmethod
     def _send_command(self, u: float, now: float) -> OutputCommand: ...
 
@@ -150,90 +165,42 @@ class HitchOutput(abc.ABC):
         return max(-100.0, min(100.0, u * self.percent_per_unit))
 
 
-STATUS_PERIOD_S = 1.0   # PWM board: $STA (duty, watchdog timeouts, bad lines) this often
+#: hitch outputs by name (``hitch.output``) -> "module:class", imported when chosen (as
+#: python-can lists its interfaces): the base module never imports a transport.
+OUTPUTS: dict[str, str] = {
+    "pwm": "ecu.control.pwm_output:PwmSerialOutput",
+    "j1939": "ecu.control.j1939_hitch:J1939HitchOutput",
+    "canopen": "ecu.control.canopen_valve:CanopenValveOutput",
+}
 
 
-class PwmSerialOutput(HitchOutput):
-    """Analog controllers (Sukup Auto-Guide) through the AVR firmware on a serial link."""
-
-    kind = "pwm"
-
-    def __init__(self, cfg: HitchConfig, link: SerialLink) -> None:
-        super().__init__(cfg)
-        self.link = link
-        self._pinged_connect = 0           # the connection we asked for the version on
-        self._status_at: float | None = None
-
-    def _send_command(self, u: float, now: float) -> OutputCommand:
-        m = pwm.map_output(u, self.cfg.pwm)
-        sent = self.link.send_duty(m.duty, now)
-        return OutputCommand(now, u, False, "", m.volts, m.duty, None, sent)
-
-    def _send_neutral(self, now: float, reason: str) -> OutputCommand:
-        sent = self.link.send_neutral(now)
-        duty = self.link.neutral_duty
-        return OutputCommand(now, None, True, reason, pwm.volts_for_duty(duty, self.cfg.pwm),
-                             duty, None, sent)
-
-    def _service(self, now: float) -> None:
-        """Tick the link; on each new connection ask the board its version ($PNG), then its
-        duty and counters ($STA) every STATUS_PERIOD_S (for the status page and logs)."""
-        link = self.link
-        link.tick(now)
-        if not link.up:
-            return
-        if self._pinged_connect != link.counters.connects:
-            self._pinged_connect = link.counters.connects
-            link.ping(now)
-        if self._status_at is None or now - self._status_at >= STATUS_PERIOD_S:
-            self._status_at = now
-            link.request_status(now)
-
-    def _transport_health(self, now: float) -> Health:
-        return self.link.health(now)
-
-    def _close(self) -> None:
-        self.link.close()
-
-
-def serial_neutral_duty(cfg: HitchConfig) -> int:
-    """Firmware neutral duty: ``serial.neutral_duty`` or the duty of ``pwm.centre_voltage``."""
-    if cfg.serial.neutral_duty >= 0:
-        return cfg.serial.neutral_duty
-    return pwm.neutral_duty(cfg.pwm)
+def output_class(name: str) -> type[HitchOutput]:
+    """The :class:`HitchOutput` subclass registered as ``name``."""
+    try:
+        module, _, cls = OUTPUTS[name].partition(":")
+    except KeyError:
+        raise ConfigError(f"hitch.output: expected one of {', '.join(OUTPUTS)}, "
+                          f"got {name!r}") from None
+    return getattr(importlib.import_module(module), cls)
 
 
 def make_hitch_output(cfg: HitchConfig, bus: Any = None, port: Any = None,
                       node: Any = None,
-                      controller_address: Callable[[], int | None] | None = None) -> HitchOutput:
-    """Build the output chosen by ``cfg.output``; the transport is passed in.
+                      controller_address: Callable[[], int | None] | None = None,
+                      transport: Any = None) -> HitchOutput:
+    """Build the output ``cfg.output`` names (:data:`OUTPUTS`); the transport is passed in
+    (each class's :meth:`HitchOutput.build` takes what it needs):
 
     * ``pwm``: ``port`` is a pyserial URL string, an opener ``() -> serial port``, or None
       (``cfg.serial.port``).  Opening happens in ``tick()``, never here.
-    * ``j1939``: ``node`` is our claimed :class:`ecu.isobus.node.Node` (frames go out through it
-      and it must hand received frames to the output: the factory subscribes); the controller's
-      address comes from ``controller_address()`` or the node's address-claim table.
+    * ``j1939``: ``node`` is our :class:`ecu.isobus.node.Node` (frames go out through it and it
+      hands received frames to the output); the controller's address comes from
+      ``controller_address()`` or the node's address-claim table.
     * ``canopen``: ``bus`` is an open ``can.BusABC``; a ``canopen.Network`` is made on it.
+
+    ``transport`` is the output's own transport when it has one (the serial port for ``pwm``,
+    a bus object of its own for ``canopen``); it takes precedence over ``port`` / ``bus``.
     """
-    if cfg.output == "pwm":
-        if port is None or isinstance(port, str):
-            opener = url_opener(port or cfg.serial.port, cfg.serial.baudrate)
-        elif callable(port):
-            opener = port
-        else:
-            obj = port
-            opener = lambda: obj  # noqa: E731  (an already open port object)
-        return PwmSerialOutput(cfg, SerialLink(cfg.serial, serial_neutral_duty(cfg), opener))
-    if cfg.output == "j1939":
-        from ecu.control.j1939_hitch import J1939HitchOutput
-
-        if node is None:
-            raise ConfigError("hitch.output: j1939 needs an isobus node (node=...)")
-        return J1939HitchOutput(cfg, node, controller_address=controller_address)
-    if cfg.output == "canopen":
-        from ecu.control.canopen_valve import CanopenValveOutput
-
-        if bus is None:
-            raise ConfigError("hitch.output: canopen needs a CAN bus (bus=...)")
-        return CanopenValveOutput(cfg, bus)
-    raise ConfigError(f"hitch.output: expected one of pwm, j1939, canopen, got {cfg.output!r}")
+    return output_class(cfg.output).build(cfg, bus=bus, port=port, node=node,
+                                          controller_address=controller_address,
+                                          transport=transport)

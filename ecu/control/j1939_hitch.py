@@ -39,7 +39,7 @@ from ecu import dbc as dbcmod
 from ecu.control.config import HitchConfig
 from ecu.control.hitch import HitchOutput, OutputCommand
 from ecu.dbc import GLOBAL_ADDRESS, J1939Db
-from ecu.errors import ProtocolError
+from ecu.errors import ConfigError, ProtocolError
 from ecu.health import Health
 
 log = logging.getLogger(__name__)
@@ -167,6 +167,16 @@ class J1939HitchOutput(HitchOutput):
     """
 
     kind = "j1939"
+    needs_address = True
+
+    @classmethod
+    def build(cls, cfg: HitchConfig, *, node: Any = None,
+              controller_address: Callable[[], int | None] | None = None,
+              **_: Any) -> "J1939HitchOutput":
+        """On our isobus ``node`` (frames out through it; it hands us the status frames)."""
+        if node is None:
+            raise ConfigError("hitch.output: j1939 needs an isobus node (node=...)")
+        return cls(cfg, node, controller_address=controller_address)
 
     def __init__(self, cfg: HitchConfig, node: Any,
                  controller_address: Callable[[], int | None] | None = None,

@@ -24,7 +24,7 @@ from __future__ import annotations
 import collections
 import enum
 import logging
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Callable
 
 import serial
@@ -342,17 +342,3 @@ class SerialLink:
 
 class _Nak(Exception):
     pass
-
-
-@dataclass
-class LinkReport:
-    """Snapshot for logs and the CLI."""
-
-    state: str
-    health: Health
-    counters: dict[str, int] = field(default_factory=dict)
-
-
-def report(link: SerialLink, now: float) -> LinkReport:
-    """A snapshot of the link for logging."""
-    return LinkReport(link.state.value, link.health(now), link.counters.as_dict())

@@ -11,18 +11,13 @@ from __future__ import annotations
 import logging
 import time
 from collections import deque
-from typing import Any, Callable, Iterable, Protocol
+from typing import Any, Callable, Iterable
 
 import can
 
 from ecu.errors import BusError
 
 log = logging.getLogger(__name__)
-
-
-class Handler(Protocol):
-    def on_frame(self, frame: can.Message, now: float) -> None: ...
-    def tick(self, now: float) -> None: ...
 
 
 class BusRunner:

@@ -75,13 +75,6 @@ class AckControl(enum.IntEnum):
     CANNOT_RESPOND = 3
 
 
-class CogReference(enum.IntEnum):
-    TRUE = 0
-    MAGNETIC = 1
-    ERROR = 2
-    NOT_AVAILABLE = 3
-
-
 class Range(enum.Enum):
     """Where a raw J1939 value falls."""
 

@@ -34,8 +34,8 @@ import numpy as np
 
 from ecu.config import EcuConfig
 from ecu.errors import SourceError
-from ecu.runtime import (CapturedFrame, EcuRuntime, ErrorInjectingBus, StepRecord,
-                         make_ground_tracker)
+from ecu.build import build_ecu, make_ground_tracker
+from ecu.runtime import CapturedFrame, EcuRuntime, ErrorInjectingBus, StepRecord
 from ecu.sim.config import SimConfig
 from ecu.sim.dynamics import HitchRig
 from ecu.sim.field import Field, TractorPath, crop_stage
@@ -171,13 +171,10 @@ class _BusStats(can.Listener):
         self.last = msg.timestamp
 
     def summary(self, duration_s: float) -> dict:
-        from ecu.dbc import load
+        from ecu.dbc import load, pgn_of
 
         db = load("isobus")
-        names = {}
-        for m in db.db.messages if hasattr(db, "db") else []:
-            names[(m.frame_id >> 8) & 0x3FFFF if ((m.frame_id >> 16) & 0xFF) >= 240
-                  else (m.frame_id >> 8) & 0x3FF00] = m.name
+        names = {pgn_of(m.frame_id): m.name for m in db.db.messages}
         per = {names.get(p, str(p)): n for p, n in sorted(self.per_pgn.items())}
         load_pct = self.count * 128 / 250_000 / max(duration_s, 1e-9) * 100.0
         return {"frames": self.count, "frames_per_s": self.count / max(duration_s, 1e-9),
@@ -297,7 +294,7 @@ class Simulation:
                                         noise_cm=0.3, rng=random.Random(s.seed))
             tracker = TruthGroundTracker(self.path.speed_mps, noise_mps=0.005,
                                          rng=random.Random(s.seed + 1))
-        self.hitch, self._hitch_sim = self._make_hitch()
+        hitch_transport, self._hitch_sim = self._make_hitch()
         self.bus_stats = _BusStats()
         listeners: list[can.Listener] = [self.bus_stats]
         if self.bus_log:
@@ -305,16 +302,13 @@ class Simulation:
 
             listeners.append(open_log(self.bus_log))
 
-        port = getattr(self, "_port_opener", None)
-        self.ecu = EcuRuntime(cfg, self.ecu_bus, left=self.cams["left"], right=self.cams["right"],
-                              ground=self.cams["ground"], hitch=self.hitch, hitch_port=port,
-                              hitch_bus=getattr(self, "hitch_bus", None),
-                              tracker=tracker, detector=detector,
-                              clock=self.clock,
-                              # paced to wall time, the bus (and whoever is on it) sees wall time
-                              bus_clock=time.monotonic if self.realtime else None,
-                              listeners=listeners, on_step=self._on_step,
-                              rng=random.Random(s.seed))
+        # the emulated transports go where `ecu run` passes the real ones
+        parts = build_ecu(cfg, self.ecu_bus, cameras=self.cams, hitch=hitch_transport,
+                          tracker=tracker, detector=detector, clock=self.clock,
+                          # paced to wall time, the bus (and whoever is on it) sees wall time
+                          bus_clock=time.monotonic if self.realtime else None,
+                          listeners=listeners, rng=random.Random(s.seed))
+        self.ecu = EcuRuntime(parts, on_step=self._on_step)
         self.ecu.ui = self.ui
         self._barrier = None
         if getattr(self, "_canopen_spy", None) is not None:
@@ -330,7 +324,9 @@ class Simulation:
         self._rogue = None
 
     def _make_hitch(self) -> tuple[Any, Callable[[float, float, float], float]]:
-        """The hitch transport the ECU gets and the physics step that reads its actuator.
+        """The hitch transport the ECU gets (:func:`ecu.build.build_ecu`'s ``hitch``: the
+        serial port opener for ``pwm``, the valve's own bus object for ``canopen``, None for
+        ``j1939``) and the physics step that reads its actuator.
 
         ``pwm``: the firmware emulator behind an in-memory serial port on the simulated clock;
         its duty becomes the guidance voltage of the analog controller.  ``j1939``: the hitch
@@ -345,81 +341,87 @@ class Simulation:
         out = self.ecu_cfg.hitch.output
         self._closers: list[Callable[[], None]] = []
         self._extra_runners: list[Any] = []
-        rig = self.rig
-        travel = self.sim.implement.travel_deg
-        if out == "pwm" and self.firmware_kind == "simavr":
-            return "pwm", self._make_simavr()
         if out == "pwm":
-            import serial
-
-            from ecu.sim.firmware_emu import FakeSerialPort, FirmwareEmu
-
-            self.firmware = FirmwareEmu()
-            self.serial_port = FakeSerialPort(self.firmware, clock=self.clock)
-            supply = self.ecu_cfg.hitch.pwm.supply_voltage
-
-            def opener() -> Any:   # the USB port re-appears when plugged back in
-                p = self.serial_port
-                if p.unplugged:
-                    raise serial.SerialException("no such device (emulated unplug)")
-                p.is_open = True
-                p.reset_input_buffer()
-                return p
-
-            self._port_opener = opener
-
-            def step_pwm(dt: float, ty: float, v: float) -> float:
-                self.firmware.tick(self.t)
-                volts = self.firmware.duty * supply / 255.0
-                return rig.step(dt, volts, ty, v)
-
-            return "pwm", step_pwm
+            return self._make_simavr() if self.firmware_kind == "simavr" else self._make_pwm()
         if self.external_hitch:
             return self._make_external_hitch(out)
-        if out == "j1939":
-            import random
+        return {"j1939": self._make_j1939, "canopen": self._make_canopen}[out]()
 
-            from ecu.isobus.runner import BusRunner
-            from ecu.sim.hitch_j1939 import HitchControllerEmu
+    def _rate_pct_per_s(self) -> float:
+        """The cylinder's full-valve speed in % of half stroke per s."""
+        return 100.0 * self.sim.implement.rate_deg_s / self.sim.implement.travel_deg
 
-            bus = self._open()
-            self._buses.append(bus)
-            runner = BusRunner(bus, clock=self.clock)
-            emu = HitchControllerEmu.on_bus(runner.send, rng=random.Random(self.sim.seed + 3),
-                                            rate_pct_per_s=100.0 * self.sim.implement.rate_deg_s
-                                            / travel)
-            runner.add(emu.node)
-            emu.node.start(0.0)
-            self.hitch_emu = emu
-            self._extra_runners.append(runner)
+    def _make_pwm(self) -> tuple[Any, Callable[[float, float, float], float]]:
+        """The firmware emulator behind an in-memory serial port on the simulated clock."""
+        import serial
 
-            def step_j1939(dt: float, ty: float, v: float) -> float:
-                return rig.step_angle(dt, emu.position_pct / 100.0 * travel, ty, v)
+        from ecu.sim.firmware_emu import FakeSerialPort, FirmwareEmu
 
-            return "auto", step_j1939
-        if out == "canopen":
-            from ecu.sim import valve_canopen
+        self.firmware = FirmwareEmu()
+        self.serial_port = FakeSerialPort(self.firmware, clock=self.clock)
+        supply = self.ecu_cfg.hitch.pwm.supply_voltage
+        rig = self.rig
 
-            bus = self._open()
-            self._buses.append(bus)
-            emu = valve_canopen.ValveEmu(bus, node_id=self.ecu_cfg.hitch.canopen_node_id,
-                                         rate_pct_per_s=100.0 * self.sim.implement.rate_deg_s
-                                         / travel)
-            self.hitch_bus = self._open()
-            self._buses.append(self.hitch_bus)
-            self.hitch_emu = emu
-            if hasattr(emu, "tick"):
-                self._extra_runners.append(_Ticker(emu, self.clock))
-            if hasattr(emu, "close"):
-                self._closers.append(emu.close)
-            self._canopen_spy = self._open()
-            self._buses.append(self._canopen_spy)
+        def opener() -> Any:   # the USB port re-appears when plugged back in
+            p = self.serial_port
+            if p.unplugged:
+                raise serial.SerialException("no such device (emulated unplug)")
+            p.is_open = True
+            p.reset_input_buffer()
+            return p
 
-            def step_canopen(dt: float, ty: float, v: float) -> float:
-                return rig.step_angle(dt, emu.actual_pct / 100.0 * travel, ty, v)
+        def step_pwm(dt: float, ty: float, v: float) -> float:
+            self.firmware.tick(self.t)
+            volts = self.firmware.duty * supply / 255.0
+            return rig.step(dt, volts, ty, v)
 
-            return "auto", step_canopen
-        raise ValueError(out)
+        return opener, step_pwm
+
+    def _make_j1939(self) -> tuple[Any, Callable[[float, float, float], float]]:
+        """The hitch controller emulator on its own bus object (it claims its own address)."""
+        import random
+
+        from ecu.isobus.runner import BusRunner
+        from ecu.sim.hitch_j1939 import HitchControllerEmu
+
+        bus = self._open()
+        self._buses.append(bus)
+        runner = BusRunner(bus, clock=self.clock)
+        emu = HitchControllerEmu.on_bus(runner.send, rng=random.Random(self.sim.seed + 3),
+                                        rate_pct_per_s=self._rate_pct_per_s())
+        runner.add(emu.node)
+        emu.node.start(0.0)
+        self.hitch_emu = emu
+        self._extra_runners.append(runner)
+        rig, travel = self.rig, self.sim.implement.travel_deg
+
+        def step_j1939(dt: float, ty: float, v: float) -> float:
+            return rig.step_angle(dt, emu.position_pct / 100.0 * travel, ty, v)
+
+        return None, step_j1939
+
+    def _make_canopen(self) -> tuple[Any, Callable[[float, float, float], float]]:
+        """The valve emulator on its own bus object; the ECU's valve output gets another one
+        (its network reads in a notifier thread), the barrier a spy bus."""
+        from ecu.sim import valve_canopen
+
+        bus = self._open()
+        self._buses.append(bus)
+        emu = valve_canopen.ValveEmu(bus, node_id=self.ecu_cfg.hitch.canopen_node_id,
+                                     rate_pct_per_s=self._rate_pct_per_s())
+        hitch_bus = self._open()
+        self._buses.append(hitch_bus)
+        self.hitch_emu = emu
+        self._extra_runners.append(_Ticker(emu, self.clock))
+        self._closers.append(emu.close)
+        self._canopen_spy = self._open()
+        self._buses.append(self._canopen_spy)
+        rig, travel = self.rig, self.sim.implement.travel_deg
+
+        def step_canopen(dt: float, ty: float, v: float) -> float:
+            return rig.step_angle(dt, emu.actual_pct / 100.0 * travel, ty, v)
+
+        return hitch_bus, step_canopen
 
     def _make_external_hitch(self, out: str) -> tuple[Any, Callable[[float, float, float], float]]:
         """No hitch emulator: the ECU commands the controller already on the bus.
@@ -431,10 +433,11 @@ class Simulation:
         """
         rig = self.rig
         travel = self.sim.implement.travel_deg
+        hitch_bus = None
         if out == "canopen":
             # the CANopen network reads in its own notifier thread: its own bus object
-            self.hitch_bus = self._open()
-            self._buses.append(self.hitch_bus)
+            hitch_bus = self._open()
+            self._buses.append(hitch_bus)
 
         def reported_pct() -> float | None:
             h = getattr(getattr(self, "ecu", None), "hitch", None)
@@ -449,9 +452,9 @@ class Simulation:
             angle = rig.cylinder.angle_deg if pct is None else pct / 100.0 * travel
             return rig.step_angle(dt, angle, ty, v)
 
-        return "auto", step_external
+        return hitch_bus, step_external
 
-    def _make_simavr(self) -> Callable[[float, float, float], float]:
+    def _make_simavr(self) -> tuple[Any, Callable[[float, float, float], float]]:
         """The PWM path through the real firmware ELF in simavr on the simulated clock.
 
         Each (re)connect of the host link opens a new co-simulation (a USB-powered board
@@ -481,7 +484,6 @@ class Simulation:
                 p = self.serial_port = SimavrFirmwarePort(clock=self.clock)
             return p
 
-        self._port_opener = opener
         rig = self.rig
 
         def step_simavr(dt: float, ty: float, v: float) -> float:
@@ -495,7 +497,7 @@ class Simulation:
                 volts = state["volts"]
             return rig.step(dt, volts, ty, v)
 
-        return step_simavr
+        return opener, step_simavr
 
     def _make_tractor(self):
         """The tractor emulator (TECU + GNSS) on its own bus object on the same channel."""
@@ -814,8 +816,3 @@ class _Ticker:
 
     def pump(self) -> None:
         self.obj.tick(self.clock())
-
-
-def simulate(sim: SimConfig | None = None, ecu: EcuConfig | None = None, **kw: Any) -> SimResult:
-    """Run one trial (see :class:`Simulation`)."""
-    return Simulation(sim, ecu, **kw).run()

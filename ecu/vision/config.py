@@ -5,6 +5,27 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from ecu.configlib import Section, bounded, choice, flag, section, text
+from ecu.errors import InputError
+
+BANDS = "bgrn"   # letters of PlantConfig.channels: blue, green, red, near-infrared
+
+
+def parse_channels(channels: str) -> str:
+    """``channels`` checked: three letters from ``b g r n`` naming each channel of the frame in
+    order (``"bgr"`` as OpenCV decodes, ``"rgb"``, ``"rnr"`` for a red/NIR/red camera), with
+    a green or a NIR band and something to compare it with."""
+    c = str(channels).lower()
+    if len(c) != 3 or any(ch not in BANDS for ch in c):
+        raise InputError(f"plants.channels: expected 3 letters from b, g, r, n (one per frame "
+                         f"channel, e.g. 'bgr', 'rgb', 'rnr'), got {channels!r}")
+    if "n" not in c and "g" not in c:
+        raise InputError(f"plants.channels: expected a green (g) or near-infrared (n) band, got "
+                         f"{channels!r}")
+    target = "n" if "n" in c else "g"
+    if all(ch == target for ch in c):
+        raise InputError(f"plants.channels: expected a reference band besides {target!r}, got "
+                         f"{channels!r}")
+    return c
 
 
 @dataclass(frozen=True)
@@ -41,8 +62,6 @@ class PlantConfig(Section):
                        ("val_lo_pct", "val_hi_pct")):
             if getattr(self, lo) > getattr(self, hi):
                 out.append(f"{lo}: must be <= {hi} ({getattr(self, hi)!r}), got {getattr(self, lo)!r}")
-        from ecu.errors import InputError
-        from ecu.vision.plants import parse_channels
         try:
             parse_channels(self.channels)
         except InputError as e:

@@ -41,7 +41,7 @@ import cv2
 import numpy as np
 
 from ecu.errors import InputError
-from ecu.vision.config import PlantConfig
+from ecu.vision.config import BANDS, PlantConfig, parse_channels  # noqa: F401 (re-exported)
 
 log = logging.getLogger(__name__)
 
@@ -65,7 +65,6 @@ def validate_frame(frame: object, name: str = "frame") -> np.ndarray:
     return frame
 
 
-BANDS = "bgrn"   # letters of PlantConfig.channels: blue, green, red, near-infrared
 
 #: Floor of the index threshold, as a fraction of the frame's mean brightness (mean of all its
 #: channels), per target band.  Green: soil spectra are smooth, so a soil pixel's green is within
@@ -81,24 +80,6 @@ INDEX_FLOOR = {"g": 0.10, "n": 0.35}
 #: passes by noise alone with probability 3e-5 (one-sided Gaussian), about 2 pixels of a
 #: 320 x 240 frame, far below ``rows.min_plant_px``.
 NOISE_K = 4.0
-
-
-def parse_channels(channels: str) -> str:
-    """``channels`` checked: three letters from ``b g r n`` naming each channel of the frame in
-    order (``"bgr"`` as OpenCV decodes, ``"rgb"``, ``"rnr"`` for a red/NIR/red camera), with
-    a green or a NIR band and something to compare it with."""
-    c = str(channels).lower()
-    if len(c) != 3 or any(ch not in BANDS for ch in c):
-        raise InputError(f"plants.channels: expected 3 letters from b, g, r, n (one per frame "
-                         f"channel, e.g. 'bgr', 'rgb', 'rnr'), got {channels!r}")
-    if "n" not in c and "g" not in c:
-        raise InputError(f"plants.channels: expected a green (g) or near-infrared (n) band, got "
-                         f"{channels!r}")
-    target = "n" if "n" in c else "g"
-    if all(ch == target for ch in c):
-        raise InputError(f"plants.channels: expected a reference band besides {target!r}, got "
-                         f"{channels!r}")
-    return c
 
 
 def index_bands(channels: str) -> tuple[str, tuple[int, ...], tuple[int, ...]]:

@@ -11,7 +11,6 @@ import dataclasses
 from pathlib import Path
 from typing import Any, Callable
 
-import pytest
 
 from ecu.config import EcuConfig
 from ecu.configlib import leaf_paths, track_reads
@@ -179,7 +178,7 @@ def scenarios(tmp: Path) -> list[tuple[str, Callable[[EcuConfig], None]]]:
 def test_every_key_differs_from_its_default():
     cfg, default = nondefault_config(), EcuConfig()
     same = []
-    for path, (owner, name) in leaf_paths(EcuConfig).items():
+    for path in leaf_paths(EcuConfig):
         a, b = cfg, default
         for part in path.split("."):
             a, b = getattr(a, part), getattr(b, part)

@@ -74,3 +74,10 @@ def test_bad_toml_and_missing_file_are_config_errors(tmp_path):
         load_config(bad)
     with pytest.raises(ConfigError, match="not found"):
         load_config(tmp_path / "none.toml")
+
+
+def test_config_rejects_inverted_address_range():
+    from ecu.isobus.config import IsobusConfig
+
+    with pytest.raises(ConfigError, match="address_min"):
+        IsobusConfig.from_dict({"address_min": 200, "address_max": 150})

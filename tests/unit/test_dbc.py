@@ -171,3 +171,16 @@ def test_strict_encoding_rejects_values_just_outside_the_valid_range(name, signa
     signals[signal] = value
     with pytest.raises(dbc.ProtocolError):
         DB.encode_data(name, signals)
+
+
+def test_pgn_of_is_cantools_pgn_from_frame_id():
+    from cantools.j1939 import pgn_from_frame_id
+    from hypothesis import given, strategies as st
+
+    from ecu.dbc import pgn_of
+
+    @given(st.integers(0, 0x1FFFFFFF))
+    def same(fid: int) -> None:
+        assert pgn_of(fid) == pgn_from_frame_id(fid)
+
+    same()

@@ -5,7 +5,8 @@ from __future__ import annotations
 import pytest
 
 from ecu.control.config import HitchConfig, SerialConfig
-from ecu.control.hitch import PwmSerialOutput, make_hitch_output, serial_neutral_duty
+from ecu.control.hitch import make_hitch_output
+from ecu.control.pwm_output import PwmSerialOutput, serial_neutral_duty
 from ecu.errors import ConfigError
 from ecu.health import State
 from ecu.sim.firmware_emu import FakeSerialPort
@@ -107,7 +108,7 @@ def test_factory_needs_transport(output, kw, match):
 
 
 def test_board_version_once_per_connection_and_status_every_second():
-    from ecu.control.hitch import STATUS_PERIOD_S
+    from ecu.control.pwm_output import STATUS_PERIOD_S
     from ecu.sim.firmware_emu import VERSION
 
     clock, port, out = rig()
@@ -133,3 +134,22 @@ def test_board_version_once_per_connection_and_status_every_second():
         out.tick(clock.t)
     assert out.link.up and out.link.counters.connects == 2
     assert port.written.count(b"$PNG") == 2
+
+
+def test_outputs_by_name_state_unit_and_address_need_and_base_imports_none():
+    import subprocess
+    import sys
+
+    from ecu.control.hitch import OUTPUTS, HitchOutput, output_class
+
+    got = {n: output_class(n) for n in OUTPUTS}
+    assert all(issubclass(c, HitchOutput) and c.kind == n for n, c in got.items())
+    assert {n: (c.unit, c.needs_address) for n, c in got.items()} == {
+        "pwm": ("V", False), "j1939": ("%", True), "canopen": ("%", True)}
+    with pytest.raises(ConfigError, match="expected one of pwm, j1939, canopen, got 'x'"):
+        output_class("x")
+    code = ("import sys, ecu.control.hitch; print(sorted(m for m in sys.modules if m in "
+            "('ecu.control.pwm_output', 'ecu.control.j1939_hitch', 'ecu.control.canopen_valve',"
+            " 'ecu.control.serial_link')))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"

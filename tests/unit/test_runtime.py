@@ -96,7 +96,11 @@ class FakeTracker:
 
 
 class FakeHitch:
-    """Records what the runtime asks for (neutral / command)."""
+    """Records what the runtime asks for (neutral / command); a digital output that needs
+    our claimed address (as the J1939 hitch)."""
+
+    unit = "%"
+    needs_address = True
 
     def __init__(self) -> None:
         self.neutral_reasons: list[str] = []
