@@ -19,6 +19,7 @@ import can
 import numpy as np
 
 from ecu.config import EcuConfig
+from ecu.build import build_ecu
 from ecu.runtime import EcuRuntime, ThreadedCamera
 
 log = logging.getLogger(__name__)
@@ -96,9 +97,8 @@ class WallClockEcu:
         self.cams = {k: ThreadedCamera(ReplayFrames(frames[k], fps), 1.0 / fps, f"{k}_camera")
                      for k, fps in (("left", row_fps), ("right", row_fps),
                                     ("ground", ground_fps))}
-        self.runtime = EcuRuntime(self.cfg, self.bus, left=self.cams["left"],
-                                  right=self.cams["right"], ground=self.cams["ground"],
-                                  hitch="pwm", hitch_port=lambda: self.port)
+        self.runtime = EcuRuntime(build_ecu(self.cfg, self.bus, cameras=self.cams,
+                                            hitch=lambda: self.port))
         self.runtime.ui = ui
         self.loops = 0
         self._stop = threading.Event()
