@@ -13,6 +13,7 @@ import logging
 import threading
 import time
 import uuid
+from collections import deque
 from typing import Any, Callable, Sequence
 
 import can
@@ -101,6 +102,7 @@ class WallClockEcu:
                                   hitch="pwm", hitch_port=lambda: self.port)
         self.runtime.ui = ui
         self.loops = 0
+        self.control_step_s: deque[float] = deque(maxlen=100_000)   # wall time of control steps
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._loop, name="ecu-wallclock", daemon=True)
 
@@ -109,8 +111,13 @@ class WallClockEcu:
         return self
 
     def _loop(self) -> None:
+        rt = self.runtime
         while not self._stop.is_set():
-            self.runtime.step(time.monotonic())
+            steps = rt.steps
+            t0 = time.perf_counter()
+            rt.step(time.monotonic())
+            if rt.steps != steps:
+                self.control_step_s.append(time.perf_counter() - t0)
             self.loops += 1
             time.sleep(LOOP_SLEEP_S)
 

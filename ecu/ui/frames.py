@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 import threading
 import time
 from dataclasses import dataclass
@@ -29,6 +30,19 @@ CAMERAS = ("left_camera", "right_camera", "ground_camera")
 WIDTH_STEP_PX = 40             # requested widths are rounded to this (bounds the variants)
 MAX_WIDTHS = 2                 # distinct widths encoded per camera at most
 WIDTH_IDLE_S = 5.0             # a width nobody asked for this long is dropped
+
+
+UI_NICE = 10                   # the UI threads run at this nice value (Linux: per thread)
+
+
+def background_priority(nice: int = UI_NICE) -> bool:
+    """Lower the calling thread's CPU priority (Linux threads have their own nice value), so a
+    busy UI thread yields the cores to the control loop; False where not supported."""
+    try:
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), nice)
+        return True
+    except (AttributeError, OSError):
+        return False
 
 
 def _display(frame: np.ndarray, channels: str) -> np.ndarray:
@@ -147,6 +161,7 @@ class FrameEncoder:
             return self._views.get((camera, width_px or self.width_px))
 
     def _loop(self) -> None:
+        background_priority()
         next_t = time.monotonic()
         while not self._stop.is_set():
             now = time.monotonic()

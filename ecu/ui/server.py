@@ -38,7 +38,7 @@ from ecu.errors import ConfigError
 from ecu.ui.auth import FailureLimiter, token_matches
 from ecu.ui.bridge import UiBridge, validate_change
 from ecu.ui.config import UiConfig, parse_bind
-from ecu.ui.frames import CAMERAS, FrameEncoder
+from ecu.ui.frames import CAMERAS, FrameEncoder, background_priority
 
 log = logging.getLogger(__name__)
 
@@ -127,6 +127,7 @@ class UiServer:
             self._thread.join(timeout_s)
 
     def _main(self) -> None:
+        background_priority()
         loop = asyncio.new_event_loop()
         self._loop = loop
         try:
