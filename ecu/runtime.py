@@ -29,6 +29,7 @@ the trial log.
 
 from __future__ import annotations
 
+import functools
 import logging
 import re
 import math
@@ -55,8 +56,11 @@ SATURATED_FRACTION = 0.85    # share of pixels at >= 250 -> "saturated frame"
 ROW_LOST_NEUTRAL_S = 0.5     # row lost this long -> hitch to neutral
 BUS_ERROR_HOLD_S = 1.0       # a bus error keeps the bus FAILED/DEGRADED this long
 CLAIM_RETRY_S = 5.0          # without an address for this long -> claim again
+HEALTH_PERIOD_S = 0.05       # the health table is due at least this often (ecu run)
+MIN_WAIT_S = 0.001           # a due time in the past waits this long (no busy loop)
 
 
+@functools.lru_cache(maxsize=512)
 def _reason_kind(reason: str) -> str:
     """A health reason without its numbers ("black frame (mean 7)" and "(mean 8)" are one
     event, not one per frame)."""
@@ -453,6 +457,33 @@ class EcuRuntime:
         if self.ui is not None:     # after the command left: publishing never delays it
             self._safe(lambda: self.ui.between_steps(self, now), "ui")
 
+    def next_due(self, now: float) -> float:
+        """When the next step has something to do (s, this runtime's clock): the control
+        slot, the ISOBUS node's timers (claim, heartbeat, speed broadcast), the next frame of
+        each camera (its period after the last one) and the health table
+        (``HEALTH_PERIOD_S``); at least ``MIN_WAIT_S`` after ``now``.  ``ecu run`` waits on
+        the bus until then (a received frame wakes it at once)."""
+        due = [now + HEALTH_PERIOD_S]
+        if self._next_control is not None:
+            due.append(self._next_control)
+        if self.node is not None:
+            d = self.node.next_due()
+            if d is not None:
+                due.append(d)
+        for key, mon in self.monitors.items():
+            period = self.sources[key].period_s
+            t = (mon.last_t if mon.last_t is not None else now) + period
+            due.append(t if t > now else now + period / 4)   # a late camera: look again soon
+        return max(min(due), now + MIN_WAIT_S)
+
+    def wait(self, now: float) -> None:
+        """Block until :meth:`next_due` (in the bus when there is one: a frame ends the wait)."""
+        timeout = self.next_due(now) - now
+        if self.runner is not None:
+            self.runner.wait(timeout)
+        else:
+            time.sleep(timeout)
+
     def _safe(self, fn: Callable[[], Any], what: str) -> Any:
         try:
             return fn()
@@ -747,9 +778,10 @@ class EcuRuntime:
             table["hitch"] = hh
         for k, h in table.items():
             old = self._health.get(k)
-            if old is None or old.state != h.state or (h.state != State.OK and
-                                                       _reason_kind(old.reason)
-                                                       != _reason_kind(h.reason)):
+            # the reason's kind is computed only when the reason text changed (and cached)
+            if old is None or old.state != h.state or (
+                    h.state != State.OK and old.reason != h.reason
+                    and _reason_kind(old.reason) != _reason_kind(h.reason)):
                 if old is not None or h.state != State.OK:
                     self.events.append(HealthEvent(now, k, h.state.name.lower(), h.reason))
                     # a component that has not been ok yet is starting up: not a warning

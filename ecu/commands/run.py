@@ -129,7 +129,7 @@ def run(args: argparse.Namespace) -> int:
             if args.duration is not None and now - t0 >= args.duration:
                 break
             ecu.step(now)
-            time.sleep(0.002)
+            ecu.wait(time.monotonic())      # until the next due time or a received frame
     finally:
         if server is not None:
             server.stop()

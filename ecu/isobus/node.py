@@ -392,6 +392,21 @@ class Node:
         for cb in list(self.on_state_change):
             cb(self, state, now)
 
+    def next_due(self) -> float | None:
+        """When :meth:`tick` next has something to do (claim timer, Cannot Claim answer,
+        heartbeat, an app's ``next_due()``); None = nothing scheduled."""
+        st = self.state
+        due = []
+        if st in (ClaimState.DELAY, ClaimState.CONTENTION, ClaimState.CLAIMING):
+            due.append(self._deadline)
+        if st is ClaimState.CANNOT_CLAIM:
+            due.append(self._cannot_claim_at)
+        if st is ClaimState.CLAIMED and self.heartbeat_enabled:
+            due.append(self._hb.next_s)
+        due += [app.next_due() for app in self._apps if hasattr(app, "next_due")]
+        due = [d for d in due if d is not None]
+        return min(due) if due else None
+
     def tick(self, now: float) -> None:
         """Advance timers: claim procedure, Cannot Claim, heartbeat, then the apps."""
         st = self.state

@@ -114,11 +114,22 @@ class BusRunner:
                 self._dispatch(frame, t)
         return n
 
-    def _read(self) -> None:
-        """Move every frame waiting on the bus (at most ``backlog`` per call) to the backlog."""
+    def wait(self, timeout_s: float) -> bool:
+        """Block until a frame arrives or ``timeout_s`` passed (the frames go to the backlog,
+        handled by the next :meth:`pump`): a loop sleeps in the bus until its next due time
+        instead of polling.  True when a frame arrived."""
+        before = self.rx
+        self._read(max(0.0, timeout_s))
+        return self.rx > before
+
+    def _read(self, first_timeout_s: float = 0.0) -> None:
+        """Move every frame waiting on the bus (at most ``backlog`` per call) to the backlog;
+        the first read may wait ``first_timeout_s`` for a frame."""
+        timeout = first_timeout_s
         for _ in range(self.backlog_max):
             try:
-                frame = self.bus.recv(timeout=0)
+                frame = self.bus.recv(timeout=timeout)
+                timeout = 0
             except (can.CanError, OSError, ValueError) as e:
                 self.rx_errors += 1
                 self.last_error = str(e)

@@ -180,6 +180,10 @@ class GroundSpeedSender:
         return build_machine_selected_speed(self.db, speed, self.distance.metres, direction,
                                             addr, fault)
 
+    def next_due(self) -> float | None:
+        """The next broadcast slot (s; None before the first one)."""
+        return self._sched.next_s
+
     def tick(self, now: float) -> None:
         if not self.node.claimed:
             self._sched.reset()

@@ -12,6 +12,7 @@ import random
 import threading
 from dataclasses import dataclass
 
+import can
 import numpy as np
 import pytest
 
@@ -626,3 +627,41 @@ def test_no_address_and_no_commands_while_the_bus_refuses_every_frame(bus_factor
         assert r.ecu.node.claimed and r.hitch.commands
     finally:
         r.close()
+
+
+def test_next_due_is_the_earliest_of_control_node_timers_cameras_and_health(rig):
+    from ecu.runtime import HEALTH_PERIOD_S, MIN_WAIT_S
+
+    ecu, now = rig.ecu, rig.t
+    due = ecu.next_due(now)
+    node_due = ecu.node.next_due()
+    assert node_due is not None and node_due > now - 1e-9      # heartbeat / speed slot
+    cams = [m.last_t + ecu.sources[k].period_s for k, m in ecu.monitors.items()]
+    expect = min([ecu._next_control, node_due, now + HEALTH_PERIOD_S] + cams)
+    assert due == pytest.approx(max(expect, now + MIN_WAIT_S))
+    assert now < due <= now + HEALTH_PERIOD_S
+
+
+def test_runner_wait_returns_when_a_frame_arrives_and_it_is_handled_next_pump(bus_factory):
+    from ecu.isobus.runner import BusRunner
+
+    a, b = bus_factory(), bus_factory()
+    seen = []
+
+    class H:
+        def on_frame(self, frame, now):
+            seen.append(frame.arbitration_id)
+
+        def tick(self, now):
+            pass
+
+    runner = BusRunner(a, clock=lambda: 0.0)
+    runner.add(H())
+    assert runner.wait(0.01) is False
+    b.send(can.Message(arbitration_id=0x18FEF100, data=b"\x01", is_extended_id=True))
+    assert runner.wait(5.0) is True          # returns at once with the frame, not after 5 s
+    assert seen == []
+    runner.pump()
+    assert seen == [0x18FEF100]
+    a.shutdown()
+    b.shutdown()
