@@ -69,15 +69,21 @@ class Decoded:
     timestamp: float
 
 
-def _unused_mask(msg: Message) -> bytes:
-    """Bytes with a 1 at every bit no signal covers (little-endian J1939 layout)."""
-    covered = bytearray(msg.length)
+def _check_layout(msg: Message) -> None:
+    """J1939 payloads are little endian."""
     for sig in msg.signals:
         if sig.byte_order != "little_endian":
             raise ProtocolError(f"{msg.name}.{sig.name}: J1939 signals must be little endian")
-        for bit in range(sig.start, sig.start + sig.length):
-            covered[bit // 8] |= 1 << (bit % 8)
-    return bytes(0xFF ^ b for b in covered)
+
+
+def _id_template(msg: Message) -> tuple[int, bool]:
+    """(frame id without priority, destination and source; PDU1) of a message: the id of
+    every frame of it is this template with those three fields or-ed in."""
+    fid = frame_id_unpack(msg.frame_id)
+    pdu1 = fid.pdu_format < 240
+    base = frame_id_pack(0, fid.reserved, fid.data_page, fid.pdu_format,
+                         0 if pdu1 else fid.pdu_specific, 0)
+    return base, pdu1
 
 
 class J1939Db:
@@ -87,13 +93,14 @@ class J1939Db:
         self.db = db
         self._by_pgn: dict[int, Message] = {}
         self._by_name: dict[str, Message] = {}
-        self._mask: dict[str, bytes] = {}
+        self._ids: dict[str, tuple[int, bool, int]] = {}   # template, PDU1, default priority
         for msg in db.messages:
             if not msg.is_extended_frame:
                 raise ProtocolError(f"{msg.name}: J1939 messages need 29-bit frame ids")
             self._by_pgn[pgn_of(msg.frame_id)] = msg
             self._by_name[msg.name] = msg
-            self._mask[msg.name] = _unused_mask(msg)
+            _check_layout(msg)
+            self._ids[msg.name] = (*_id_template(msg), frame_id_unpack(msg.frame_id).priority)
 
     @property
     def messages(self) -> list[Message]:
@@ -112,29 +119,35 @@ class J1939Db:
         return pgn_of(self.message(name).frame_id)
 
     def encode_data(self, name: str, signals: Mapping[str, Any]) -> bytes:
-        """Payload bytes of ``name`` (strict range checks; reserved bits set to 1)."""
+        """Payload bytes of ``name`` (strict range checks; reserved bits set to 1 by
+        cantools' padding)."""
         msg = self.message(name)
         try:
-            data = msg.encode(dict(signals), strict=True, scaling=True, padding=False)
+            return msg.encode(dict(signals), strict=True, scaling=True, padding=True)
         except (cantools.database.errors.EncodeError, KeyError, ValueError) as e:
             raise ProtocolError(f"{name}: cannot encode {dict(signals)}: {e}") from None
-        mask = self._mask[name]
-        return bytes(d | m for d, m in zip(data, mask))
 
     def encode(self, name: str, signals: Mapping[str, Any], source: int,
                priority: int | None = None, destination: int = GLOBAL_ADDRESS) -> can.Message:
         """A ``can.Message`` of ``name`` from ``source`` (to ``destination`` for PDU1)."""
-        msg = self.message(name)
-        fid = frame_id_unpack(msg.frame_id)
-        prio = fid.priority if priority is None else priority
-        ps = fid.pdu_specific
-        if fid.pdu_format < 240:
-            ps = destination
-        elif destination != GLOBAL_ADDRESS:
+        return can.Message(arbitration_id=self.frame_id(name, source, priority, destination),
+                           is_extended_id=True, data=self.encode_data(name, signals))
+
+    def frame_id(self, name: str, source: int, priority: int | None = None,
+                 destination: int = GLOBAL_ADDRESS) -> int:
+        """The 29-bit id of a ``name`` frame from ``source`` (to ``destination`` for PDU1),
+        from the message's precomputed id template."""
+        try:
+            base, pdu1, default_prio = self._ids[name]
+        except KeyError:
+            raise ProtocolError(f"message {name!r} is not in the DBC") from None
+        if not pdu1 and destination != GLOBAL_ADDRESS:
             raise ProtocolError(f"{name}: a PDU2 (broadcast) message has no destination")
-        frame_id = frame_id_pack(prio, fid.reserved, fid.data_page, fid.pdu_format, ps, source)
-        return can.Message(arbitration_id=frame_id, is_extended_id=True,
-                           data=self.encode_data(name, signals))
+        prio = default_prio if priority is None else priority
+        if not (0 <= prio <= 7 and 0 <= source <= 255 and 0 <= destination <= 255):
+            raise ProtocolError(f"{name}: priority 0..7, source and destination 0..255, got "
+                                f"{prio}, {source}, {destination}")
+        return base | (prio << 26) | ((destination << 8) if pdu1 else 0) | source
 
     def decode(self, frame: can.Message, strict_length: bool = True) -> Decoded | None:
         """Decode a received frame, or None when its PGN is not in this DBC.

@@ -74,12 +74,22 @@ def frame_checksum(data: bytes, source: int) -> int:
     return (sum(data[:7]) + source) & 0xFF
 
 
+def _checksum_byte(db: J1939Db, name: str, checksum_signal: str) -> int:
+    """Index of the checksum's byte (the DBC puts it in a whole byte of its own)."""
+    sig = db.message(name).get_signal_by_name(checksum_signal)
+    if sig.start % 8 or sig.length != 8:
+        raise ProtocolError(f"{name}.{checksum_signal}: expected a whole byte, got start bit "
+                            f"{sig.start}, {sig.length} bits")
+    return sig.start // 8
+
+
 def _build(db: J1939Db, name: str, signals: dict[str, Any], checksum_signal: str, source: int,
            destination: int = GLOBAL_ADDRESS) -> can.Message:
-    signals = {**signals, checksum_signal: 0}
-    first = db.encode_data(name, signals)
-    signals[checksum_signal] = frame_checksum(first, source)
-    return db.encode(name, signals, source=source, destination=destination)
+    """Encode once (checksum 0), then patch the checksum byte in: one cantools encode."""
+    data = bytearray(db.encode_data(name, {**signals, checksum_signal: 0}))
+    data[_checksum_byte(db, name, checksum_signal)] = frame_checksum(bytes(data), source)
+    return can.Message(arbitration_id=db.frame_id(name, source, destination=destination),
+                       is_extended_id=True, data=data)
 
 
 def build_hitch_command(db: J1939Db, setpoint_pct: float, mode: HitchMode, counter: int,
@@ -195,13 +205,20 @@ class J1939HitchOutput(HitchOutput):
         self.bad_status = 0
         self.stale_status = 0
         self.unsent = 0
+        self._controller_cache: tuple[Any, int | None] = (None, None)
         node.subscribe(self.db.pgn(STATUS), self.on_frame)
 
     def _from_claims(self) -> int | None:
-        for sa, name in sorted(getattr(self.node, "address_table", {}).items()):
-            if name.function == self.cfg.controller_name_function:
-                return sa
-        return None
+        """The lowest address claimed by a NAME of ``hitch.controller_name_function``; looked
+        up again only when the node's address table changed (its ``version``)."""
+        table = getattr(self.node, "address_table", {})
+        version = (id(table), getattr(table, "version", None))
+        if version[1] is not None and self._controller_cache[0] == version:
+            return self._controller_cache[1]
+        sa = next((a for a, name in sorted(table.items())
+                   if name.function == self.cfg.controller_name_function), None)
+        self._controller_cache = (version, sa)
+        return sa
 
     @property
     def controller_address(self) -> int | None:

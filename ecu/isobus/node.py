@@ -161,11 +161,13 @@ class TokenBucket:
 
 class AddressTable(MutableMapping[int, Name]):
     """Address -> NAME of every claim heard, with a NAME value -> address index, so that a
-    claim (which moves a NAME) updates it in O(1) instead of a walk over every entry."""
+    claim (which moves a NAME) updates it in O(1) instead of a walk over every entry.
+    :attr:`version` counts the changes (a reader may cache what it looked up until it moves)."""
 
     def __init__(self) -> None:
         self._by_addr: dict[int, Name] = {}
         self._by_value: dict[int, int] = {}
+        self.version = 0
 
     def __getitem__(self, addr: int) -> Name:
         return self._by_addr[addr]
@@ -175,10 +177,12 @@ class AddressTable(MutableMapping[int, Name]):
         self.discard_name(name.value)
         self._by_addr[addr] = name
         self._by_value[name.value] = addr
+        self.version += 1
 
     def __delitem__(self, addr: int) -> None:
         name = self._by_addr.pop(addr)
         self._by_value.pop(name.value, None)
+        self.version += 1
 
     def __iter__(self) -> Iterator[int]:
         return iter(self._by_addr)
@@ -194,10 +198,12 @@ class AddressTable(MutableMapping[int, Name]):
         addr = self._by_value.pop(value, None)
         if addr is not None:
             self._by_addr.pop(addr, None)
+            self.version += 1
 
     def clear(self) -> None:
         self._by_addr.clear()
         self._by_value.clear()
+        self.version += 1
 
 
 Responder = Callable[[float], "can.Message | None"]

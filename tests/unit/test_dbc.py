@@ -184,3 +184,24 @@ def test_pgn_of_is_cantools_pgn_from_frame_id():
         assert pgn_of(fid) == pgn_from_frame_id(fid)
 
     same()
+
+
+def test_frame_id_template_is_cantools_frame_id_pack():
+    from cantools.j1939 import frame_id_pack, frame_id_unpack
+    from hypothesis import given, strategies as st
+
+    from ecu.dbc import load
+
+    dbs = [load("isobus"), load("hitch")]
+    msgs = [(db, m) for db in dbs for m in db.messages]
+
+    @given(st.sampled_from(msgs), st.integers(0, 7), st.integers(0, 255), st.integers(0, 255))
+    def same(dm, prio, src, dst) -> None:
+        db, m = dm
+        f = frame_id_unpack(m.frame_id)
+        pdu1 = f.pdu_format < 240
+        want = frame_id_pack(prio, f.reserved, f.data_page, f.pdu_format,
+                             dst if pdu1 else f.pdu_specific, src)
+        assert db.frame_id(m.name, src, prio, dst if pdu1 else 255) == want
+
+    same()

@@ -91,3 +91,30 @@ def test_command_round_trip(raw, mode, counter, sa):
     f = build_hitch_command(DB, raw / 100, mode, counter, sa, 0x90)
     back = parse_hitch_command(DB, f)
     assert round(back.setpoint_pct * 100) == raw and back.mode is mode and back.counter == counter
+
+
+def test_controller_address_is_looked_up_again_only_when_the_address_table_changes():
+    from ecu.control.config import HitchConfig
+    from ecu.control.j1939_hitch import J1939HitchOutput
+    from ecu.isobus.name import Name
+    from ecu.isobus.node import AddressTable
+
+    class Node:
+        address, claimed = 128, True
+
+        def __init__(self):
+            self.address_table = AddressTable()
+
+        def subscribe(self, pgn, fn):
+            pass
+
+    node = Node()
+    out = J1939HitchOutput(HitchConfig(output="j1939"), node)
+    assert out.controller_address is None
+    node.address_table[40] = Name(identity_number=1, manufacturer_code=7, function=130, industry_group=2)
+    assert out.controller_address == 40
+    del node.address_table[40]
+    node.address_table[41] = Name(identity_number=1, manufacturer_code=7, function=130, industry_group=2)
+    assert out.controller_address == 41
+    node.address_table.clear()
+    assert out.controller_address is None
