@@ -48,7 +48,7 @@ TUNABLE_PREFIXES = (
     "hitch.pid.kp", "hitch.pid.ki", "hitch.pid.kd", "hitch.pid.n_integral",
     "hitch.pid.m_derivative", "hitch.pid.output_limit", "hitch.pid.integral_limit",
     "hitch.pid.schedule",
-    "hitch.percent_per_unit", "hitch.j1939_percent_per_unit", "hitch.canopen_percent_per_unit",
+    "hitch.j1939_percent_per_unit", "hitch.canopen_percent_per_unit",
     "hitch.pwm.volts_per_unit", "hitch.pwm.centre_voltage", "hitch.pwm.min_voltage",
     "hitch.pwm.max_voltage",
     "plants.method", "plants.hue_min_deg", "plants.hue_max_deg", "plants.sat_lo_pct",
@@ -335,12 +335,14 @@ class UiBridge:
         row: dict[str, Any] = {"valid": bool(getattr(est, "valid", False)),
                                "offset_cm": _num(getattr(est, "offset_cm", None)),
                                "confidence": _num(getattr(est, "confidence", None)),
-                               "fusion": getattr(getattr(est, "case", None), "value", "none")}
+                               "fusion": getattr(getattr(est, "case", None), "value", "none"),
+                               "reason": str(getattr(est, "reason", "") or "")}
         for side in ("left", "right"):
             e = getattr(est, side, None)
             row[side] = None if e is None else {
                 "valid": bool(e.valid), "offset_cm": _num(e.offset_cm),
-                "confidence": _num(e.confidence), "plant_px": int(e.plant_px)}
+                "confidence": _num(e.confidence), "plant_px": int(e.plant_px),
+                "reason": str(getattr(e, "reason", "") or "")}
         sp = rt._speed
         speed = {"optical_mps": rt.optical_speed(),
                  "heading_deg": _num(getattr(sp, "heading_deg", None)),

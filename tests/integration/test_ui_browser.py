@@ -42,6 +42,7 @@ class Cdp:
     def __init__(self, ws: aiohttp.ClientWebSocketResponse) -> None:
         self.ws = ws
         self.n = 0
+        self.errors: list[str] = []       # uncaught exceptions in the page
 
     async def call(self, method: str, **params) -> dict:
         self.n += 1
@@ -52,6 +53,8 @@ class Cdp:
             if m.type != aiohttp.WSMsgType.TEXT:
                 raise RuntimeError(f"CDP connection closed: {m}")
             js = json.loads(m.data)
+            if js.get("method") == "Runtime.exceptionThrown":
+                self.errors.append(json.dumps(js["params"]["exceptionDetails"])[:500])
             if js.get("id") == mid:
                 if "error" in js:
                     raise RuntimeError(f"{method}: {js['error']}")
@@ -134,6 +137,7 @@ async def _drive(devtools: str, url: str, token: str, out: Path) -> dict:
         async with s.ws_connect(pages[0]["webSocketDebuggerUrl"], max_msg_size=0) as ws:
             cdp = Cdp(ws)
             await cdp.call("Page.enable")
+            await cdp.call("Runtime.enable")
             await cdp.call("Emulation.setDeviceMetricsOverride", width=PHONE[0],
                            height=PHONE[1], deviceScaleFactor=1, mobile=True)
             await cdp.call("Page.navigate", url=url)
@@ -169,8 +173,9 @@ async def _drive(devtools: str, url: str, token: str, out: Path) -> dict:
                                       "the change to be applied")
             shown = await cdp.until(f"ecuUi.state.pid.kp === {NEW_KP} && ecuUi.state.pid.kp", 10,
                                     "the new gain in use")
+            sched_rows = await cdp.js("document.querySelectorAll('#schedule tbody tr').length")
             return {"rows": rows_shown, "mode": mode, "refused": refused, "applied": applied,
-                    "shown": shown}
+                    "shown": shown, "schedule_rows": sched_rows, "errors": cdp.errors}
 
 
 def test_operator_tunes_kp_in_a_real_browser(tmp_path):
@@ -187,7 +192,9 @@ def test_operator_tunes_kp_in_a_real_browser(tmp_path):
         if browser is not None:
             browser.terminate()
             browser.wait(10)
+    assert res["errors"] == []                   # no uncaught exception in the page
     assert res["rows"] >= 48
+    assert res["schedule_rows"] == 0             # the loaded config has no gain schedule
     assert res["mode"] in ("GUIDING", "NEUTRAL")
     assert res["refused"].startswith("apply refused (401)")
     assert res["applied"] == f"apply: hitch.pid.kp 1.0 -> {NEW_KP}"

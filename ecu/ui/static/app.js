@@ -85,8 +85,10 @@ function buildForm() {
 }
 
 function fillForm(cfg, force) {
+  fillSchedule(cfg["hitch.pid.schedule"], force);
   for (const inp of document.querySelectorAll("#fields [data-path]")) {
     if (!(inp.dataset.path in cfg)) { inp.parentElement.style.display = "none"; continue; }
+    if (!inp.dataset.path) continue;
     if (force || !inp.classList.contains("changed")) {
       inp.value = cfg[inp.dataset.path];
       inp.classList.remove("changed");
@@ -94,8 +96,36 @@ function fillForm(cfg, force) {
   }
 }
 
+// the gain schedule: a table of rows {speed_mps, kp, ki, kd}
+const SCHED = ["speed_mps", "kp", "ki", "kd"];
+let schedDirty = false;
+function schedRow(r) {
+  const tr = $("schedule").tBodies[0].insertRow();
+  for (const k of SCHED) {
+    const inp = document.createElement("input");
+    inp.type = "number"; inp.step = "any"; inp.inputMode = "decimal"; inp.value = r[k]; inp.dataset.key = k;
+    inp.addEventListener("input", () => { schedDirty = true; inp.classList.add("changed"); });
+    tr.insertCell().appendChild(inp);
+  }
+  const del = document.createElement("button");
+  del.type = "button"; del.textContent = "✕";
+  del.addEventListener("click", () => { tr.remove(); schedDirty = true; });
+  tr.insertCell().appendChild(del);
+}
+function fillSchedule(rows, force) {
+  if (schedDirty && !force) return;
+  $("schedule").tBodies[0].innerHTML = "";
+  for (const r of rows || []) schedRow(r);
+  schedDirty = false;
+}
+function schedule() {
+  return [...$("schedule").tBodies[0].rows].map(tr => Object.fromEntries(
+    [...tr.querySelectorAll("input")].map(i => [i.dataset.key, Number(i.value)])));
+}
+
 function formPatch() {
   const patch = {};
+  if (schedDirty) patch.hitch = {pid: {schedule: schedule()}};
   for (const inp of document.querySelectorAll("#fields .changed")) {
     const parts = inp.dataset.path.split(".");
     let node = patch;
@@ -124,11 +154,11 @@ function render(s) {
   $("command").textContent = fmt(s.hitch.command, 2);
   $("command-unit").textContent = `hitch command, ${s.hitch.unit}`;
   $("optical").textContent = s.speed.optical_mps === null ? "n/a" : fmt(s.speed.optical_mps * 3.6);
-  $("latency").textContent = fmt(s.latency.last_ms);
+  $("latency").textContent = `${fmt(s.latency.p50_ms)} / ${fmt(s.latency.p99_ms)}`;
   for (const side of ["left", "right"]) {
     const e = s.row[side];
-    $("cap-" + side).textContent = e ? `${fmt(e.offset_cm)} cm, conf ${fmt(e.confidence, 2)}` +
-      (e.valid ? "" : " (no row)") : "(no estimate)";
+    $("cap-" + side).textContent = e ? (e.valid ? `${fmt(e.offset_cm)} cm, conf ${fmt(e.confidence, 2)}`
+      : `no row: ${e.reason || "no line"}`) : "(no frame)";
   }
   $("cap-ground").textContent = s.speed.optical_mps === null ? "speed not available" :
     `${fmt(s.speed.optical_mps, 2)} m/s, heading ${fmt(s.speed.heading_deg, 0)}°, ${s.speed.inliers} vectors`;
@@ -228,12 +258,21 @@ $("tune-form").addEventListener("submit", ev => {
   ev.preventDefault();
   const patch = formPatch();
   if (!Object.keys(patch).length) { say("nothing changed in the form", false); return; }
-  change("/api/config", patch, "apply").then(r => { if (r.ok) for (const i of document.querySelectorAll("#fields .changed")) i.classList.remove("changed"); });
+  change("/api/config", patch, "apply").then(r => {
+    if (!r.ok) return;
+    for (const i of document.querySelectorAll("#tune-form .changed")) i.classList.remove("changed");
+    schedDirty = false;
+  });
 });
 $("undo").addEventListener("click", () => change("/api/config/undo", {}, "undo").then(r => { if (r.ok && ui.state) fillForm(ui.state.loaded, true); }));
 $("save").addEventListener("click", () => change("/api/config/save", {}, "save"));
 $("hold").addEventListener("click", () => change("/api/guidance", {action: "hold"}, "neutral"));
 $("engage").addEventListener("click", () => change("/api/guidance", {action: "engage"}, "engage"));
+$("sched-add").addEventListener("click", () => {
+  const rows = schedule(), last = rows[rows.length - 1];
+  schedRow(last ? {...last, speed_mps: last.speed_mps + 1} : {speed_mps: 0, kp: 1, ki: 4, kd: 0.5});
+  schedDirty = true;
+});
 $("scroll").addEventListener("input", drawPlots);
 addEventListener("resize", drawPlots);
 connect();
