@@ -47,39 +47,25 @@ def stream_clients(url: str, n: int, seconds: float) -> None:
 
     import aiohttp
 
-    async def one(session: aiohttp.ClientSession, ready: asyncio.Event, up: list[int],
-                  out: dict[str, int]) -> None:
-        async with session.ws_connect(url + "ws", max_msg_size=0) as ws:
-            up.append(1)
-            if len(up) == n:
-                ready.set()
-            end = time.monotonic() + seconds
-            while time.monotonic() < end:
-                try:
-                    m = await ws.receive(timeout=max(0.05, end - time.monotonic()))
-                except asyncio.TimeoutError:
-                    break
-                if m.type == aiohttp.WSMsgType.TEXT:
-                    out["states"] += 1
-                elif m.type == aiohttp.WSMsgType.BINARY:
-                    out["views"] += 1
-                    out["view_bytes"] += len(m.data)
-                else:
-                    break
+    from ecu.ui.client import watch
 
     async def main() -> None:
         ready = asyncio.Event()
         up: list[int] = []
-        outs = [{"states": 0, "views": 0, "view_bytes": 0} for _ in range(n)]
+
+        def connected() -> None:
+            up.append(1)
+            if len(up) == n:
+                ready.set()
+
         async with aiohttp.ClientSession() as s:
-            tasks = [asyncio.ensure_future(one(s, ready, up, o)) for o in outs]
+            tasks = [asyncio.ensure_future(watch(s, url, seconds, connected=connected))
+                     for _ in range(n)]
             await asyncio.wait_for(ready.wait(), 30.0)
             print("ready", flush=True)
-            t0 = time.monotonic()
-            await asyncio.gather(*tasks)
-            for o in outs:
-                o["seconds"] = time.monotonic() - t0
-        print(json.dumps(outs), flush=True)
+            outs = await asyncio.gather(*tasks)
+        print(json.dumps([{k: o[k] for k in ("states", "views", "view_bytes", "seconds")}
+                          for o in outs]), flush=True)
 
     asyncio.run(main())
 

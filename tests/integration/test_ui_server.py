@@ -16,6 +16,7 @@ import pytest
 from ecu.config import EcuConfig
 from ecu.sim.wallclock import WallClockEcu, rendered_frames
 from ecu.ui.bridge import UiBridge
+from ecu.ui.client import watch
 from ecu.ui.config import UiConfig
 from ecu.ui.server import UiServer
 
@@ -137,35 +138,16 @@ def test_frame_endpoint(live):
 
 
 async def _ws_collect(url, seconds, origin=None, width=None):
-    got = {"states": 0, "views": set(), "history": 0}
-    h = {"Origin": origin} if origin else {}
     async with aiohttp.ClientSession() as s:
-        async with s.ws_connect(url + "ws", headers=h) as ws:
-            if width:
-                await ws.send_str(json.dumps({"width": width}))
-            end = time.monotonic() + seconds
-            while time.monotonic() < end:
-                try:
-                    m = await ws.receive(timeout=max(0.05, end - time.monotonic()))
-                except asyncio.TimeoutError:
-                    break
-                if m.type == aiohttp.WSMsgType.TEXT:
-                    js = json.loads(m.data)
-                    assert js["type"] == "state"
-                    got["states"] += 1
-                    got["history"] += len(js["history"])
-                elif m.type == aiohttp.WSMsgType.BINARY:
-                    assert m.data[1:3] == b"\xff\xd8"            # a JPEG
-                    got["views"].add(m.data[0])
-                else:
-                    break
-    return got
+        return await watch(s, url, seconds, width=width,
+                           headers={"Origin": origin} if origin else None)
 
 
 def test_websocket_pushes_state_history_and_views(live):
     got = run(_ws_collect(live["url"], 3.0))
     assert got["states"] >= 3 and got["history"] >= 10
-    assert got["views"] == {0, 1, 2}
+    assert got["cameras"] == {0, 1, 2} and got["all_jpeg"]
+    assert got["last_state"]["seq"] >= 1
 
 
 def test_cross_origin_websocket_is_rejected(live):
@@ -190,7 +172,7 @@ def test_a_client_that_never_reads_blocks_nothing(live):
         steps0 = live["ecu"].runtime.steps
         got = run(_ws_collect(live["url"], 3.0))
         steps = live["ecu"].runtime.steps - steps0
-        assert got["states"] >= 3 and len(got["views"]) == 3
+        assert got["states"] >= 3 and len(got["cameras"]) == 3
         assert steps >= 16            # nominal 48 in 3 s at 16 Hz; far more than a stall allows
     finally:
         sock.close()
