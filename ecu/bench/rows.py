@@ -16,6 +16,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> dict:
+    import cv2
+
     from ecu.bench import time_ms
     from ecu.sim.rowscene import RowField
     from ecu.vision import plants as P
@@ -28,19 +30,27 @@ def run(args: argparse.Namespace) -> dict:
     left, _ = fl.frame(3.0, 0.5, 1.5, "normal")
     right, _ = fr.frame(3.0, 0.5, 1.5, "normal")
     n = args.repeat
+    tc = PlantConfig(method="thesis")
     hsv = P.to_hsv(left)
-    lower, upper = P.hsv_bounds(hsv, pc)
+    lower, upper = P.hsv_bounds(hsv, tc)
     raw = P.threshold(hsv, lower, upper)
-    mask = P.open_mask(raw, pc.opening_kernel_px)
+    idx = P.index_u8(left, pc.channels)
+    thr = P.index_threshold(idx, left, pc.channels)
+    mask = P.plant_mask(left, pc)
     sums = R.lateral_sums(mask, rc.travel_axis)
     el = R.estimate_camera(mask, rc.left, rc)
     er = R.estimate_camera(P.plant_mask(right, pc), rc.right, rc)
     det = R.RowDetector(pc, rc)
     stages = {
-        "hsv": time_ms(lambda: P.to_hsv(left), n),
-        "percentiles": time_ms(lambda: P.hsv_bounds(hsv, pc), n),
-        "inrange": time_ms(lambda: P.threshold(hsv, lower, upper), n),
-        "opening": time_ms(lambda: P.open_mask(raw, pc.opening_kernel_px), n),
+        "index": time_ms(lambda: P.index_u8(left, pc.channels), n),
+        "index_threshold": time_ms(lambda: P.index_threshold(idx, left, pc.channels), n),
+        "index_binarise": time_ms(lambda: cv2.threshold(idx, thr, 255, cv2.THRESH_BINARY), n),
+        "index_mask": time_ms(lambda: P.plant_mask(left, pc), n),
+        "thesis_hsv": time_ms(lambda: P.to_hsv(left), n),
+        "thesis_percentiles": time_ms(lambda: P.hsv_bounds(hsv, tc), n),
+        "thesis_inrange": time_ms(lambda: P.threshold(hsv, lower, upper), n),
+        "thesis_opening": time_ms(lambda: P.open_mask(raw, tc.opening_kernel_px), n),
+        "thesis_mask": time_ms(lambda: P.plant_mask(left, tc), n),
         "colsum_offset": time_ms(lambda: R.estimate_camera(mask, rc.left, rc), n),
         "colsum_only": time_ms(lambda: R.lateral_sums(mask, rc.travel_axis), n),
         "fusion": time_ms(lambda: R.fuse(el, er, rc), n),
@@ -92,6 +102,35 @@ def run(args: argparse.Namespace) -> dict:
                           "two_camera_fused_p95_ms": round(corn_mode_fused["p95_ms"], 4),
                           "within_budget": (corn_mode_single["median_ms"] <= 0.4
                                             and corn_mode_fused["median_ms"] <= 1.0)}},
+        "real_photos": real_photos(min(n, 50)),
         "repeat": n,
     }
+    return out
+
+
+def real_photos(repeat: int) -> dict:
+    """Vegetation IoU on ``../shared/realdata/carrot-weed`` at 320 x 240 for the configured
+    default, the thesis method and the ExG + Otsu baseline, and ms per photo frame."""
+    from ecu.bench import time_ms
+    from ecu.sim import realset
+    from ecu.vision.config import PlantConfig
+    from ecu.vision.plants import plant_mask
+
+    try:
+        photos = realset.load_carrot_weed()
+    except FileNotFoundError as e:
+        return {"available": False, "why": str(e)}
+    pc, tc = PlantConfig(), PlantConfig(method="thesis")
+    nir = PlantConfig(channels="rnr")
+    out = {"available": True, "set": "carrot-weed", "frame": [320, 240],
+           "default": {"method": pc.method, **realset.segmentation_scores(
+               photos, lambda f: plant_mask(f, pc))},
+           "exg_otsu_baseline": realset.segmentation_scores(photos, realset.exg_otsu_baseline),
+           "thesis": realset.segmentation_scores(photos, lambda f: plant_mask(f, tc))}
+    v = [realset.iou(plant_mask(realset.nir_false_colour(p), nir), p.plant) for p in photos]
+    out["nir_false_colour_rnr"] = {"iou_mean": round(sum(v) / len(v), 4),
+                                   "iou_min": round(min(v), 4)}
+    frame = photos[0].frame
+    out["default"]["mask_ms"] = round(time_ms(lambda: plant_mask(frame, pc), repeat)
+                                      ["median_ms"], 4)
     return out

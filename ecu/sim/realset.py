@@ -21,6 +21,7 @@ import cv2
 import numpy as np
 
 __all__ = ["RealPhoto", "realdata_dir", "load_carrot_weed", "nir_false_colour", "split", "iou",
+           "exg_otsu_baseline", "segmentation_scores",
            "NIR_LEAF_PER_GREEN", "NIR_SOIL_PER_RED"]
 
 #: NIR reflectance model of :func:`nir_false_colour`.  A green leaf reflects about 3x more
@@ -109,3 +110,20 @@ def iou(pred: np.ndarray, truth: np.ndarray) -> float:
     p, t = pred > 0, truth > 0
     union = int(np.count_nonzero(p | t))
     return 1.0 if union == 0 else int(np.count_nonzero(p & t)) / union
+
+
+def exg_otsu_baseline(frame: np.ndarray) -> np.ndarray:
+    """The classic two-line baseline: ExG = 2G - R - B of a BGR frame, Otsu's threshold on its
+    min-max scaled histogram; bool mask."""
+    f = frame.astype(np.float32)
+    e = 2 * f[..., 1] - f[..., 2] - f[..., 0]
+    u = cv2.normalize(e, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
+    t, _ = cv2.threshold(u, 0, 255, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
+    return u > t
+
+
+def segmentation_scores(photos: list[RealPhoto], segment) -> dict:
+    """Vegetation IoU of ``segment(frame) -> mask`` on ``photos``: mean, min, per photo."""
+    v = np.array([iou(segment(p.frame), p.plant) for p in photos])
+    return {"iou_mean": round(float(v.mean()), 4), "iou_min": round(float(v.min()), 4),
+            "photos": len(photos)}

@@ -30,18 +30,9 @@ def _ious(frames_truth, cfg=None):
     return np.array([realset.iou(plant_mask(f, cfg), t) for f, t in frames_truth])
 
 
-def _exg_otsu(frame):
-    """The baseline: ExG = 2G - R - B on the BGR frame, Otsu on its min-max scaled histogram."""
-    f = frame.astype(np.float32)
-    e = 2 * f[..., 1] - f[..., 2] - f[..., 0]
-    u = cv2.normalize(e, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
-    t, _ = cv2.threshold(u, 0, 255, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
-    return u > t
-
-
 def test_default_segmentation_on_real_photos(photos):
     v = _ious([(p.frame, p.plant) for p in photos])
-    base = np.array([realset.iou(_exg_otsu(p.frame), p.plant) for p in photos])
+    base = np.array([realset.iou(realset.exg_otsu_baseline(p.frame), p.plant) for p in photos])
     assert len(v) == 39
     assert v.mean() >= 0.87 and v.min() >= 0.83
     assert v.mean() >= base.mean() - 0.005     # the floor costs nothing where plants are
@@ -77,3 +68,13 @@ def test_nir_false_colour_frames_are_segmented_with_rnr(photos):
     t = _ious([(realset.nir_false_colour(p), p.plant) for p in photos[:5]],
               PlantConfig(method="thesis"))
     assert t.mean() < 0.3
+
+
+def test_bench_rows_reports_real_photo_iou_beside_the_baseline(photos):
+    from ecu.bench.rows import real_photos
+
+    r = real_photos(2)
+    assert r["available"] and r["default"]["photos"] == 39
+    assert r["default"]["iou_mean"] >= r["exg_otsu_baseline"]["iou_mean"] - 0.005
+    assert r["thesis"]["iou_mean"] < r["default"]["iou_mean"] - 0.3
+    assert r["default"]["mask_ms"] > 0
