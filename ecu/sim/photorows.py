@@ -11,7 +11,10 @@ crop plants along a known row line and weeds anywhere:
 - crop plants every ``spacing_px`` (+-40 %, some left out as gaps), their centres scattered
   ``+-scatter_px`` about the line (seed drill wander), each turned by a random multiple of
   90 deg and mirrored at random;
-- ``weeds`` weed plants at random places (the carrot photos have 25-70 weeds per frame);
+- ``weeds`` weed plants (the carrot photos have 25-70 weeds per frame), patchy as weeds are
+  in a field: ``clusters`` patch centres at random places, each weed ``N(0, cluster_px)``
+  about one of them (``clusters = 0``: uniformly anywhere); ``in_row`` of them are set near the
+  row line (intra-row weeds, which no lateral rule can tell from the crop);
 - the truth is the row line and the composed vegetation mask (cover > 0.5).
 
 Photos used for choosing anything and photos only measured are kept apart by building one
@@ -109,15 +112,23 @@ class PhotoRowScenes:
         cover[ya:yb, xa:xb] = np.maximum(cover[ya:yb, xa:xb], a)
 
     def scene(self, rng: np.random.Generator, row_px: float, weeds: int = 30,
-              spacing_px: float = 70.0, scatter_px: float = 4.0, gap_rate: float = 0.15
+              spacing_px: float = 70.0, scatter_px: float = 4.0, gap_rate: float = 0.15,
+              clusters: int = 3, cluster_px: float = 30.0, in_row: float = 0.1
               ) -> PhotoRowScene:
         """One frame with the row at lateral x ``row_px``; see the module doc for the rest."""
         H, W = self.shape[:2]
         img = self.soils[int(rng.integers(len(self.soils)))].astype(np.float32)
         cover = np.zeros((H, W), np.float32)
+        centres = rng.uniform((0, 0), (W, H), (max(1, clusters), 2))
         for _ in range(int(weeds)):
             s = self._turned(self.weeds[int(rng.integers(len(self.weeds)))], rng)
-            self._paste(img, cover, s, rng.uniform(0, W), rng.uniform(0, H))
+            if rng.random() < in_row:
+                x, y = row_px + rng.normal(0, 2 * scatter_px), rng.uniform(0, H)
+            elif clusters > 0:
+                x, y = centres[int(rng.integers(len(centres)))] + rng.normal(0, cluster_px, 2)
+            else:
+                x, y = rng.uniform(0, W), rng.uniform(0, H)
+            self._paste(img, cover, s, x, y)
         crop_cover = np.zeros_like(cover)
         y = rng.uniform(0, spacing_px)
         while y < H + spacing_px / 2:

@@ -23,10 +23,16 @@ Stages (ndarray in, numbers out):
    :func:`stem_peak`), before step 3; strength, confidence and occupancy stay those of the
    occupancy estimate.  ``crop`` 'generic' and 'soy' skip it.
 
-Confidence (0..1) of one camera is ``coverage * contrast``: ``coverage`` is the fraction of the
-travel length covered by plants at the centroid column, divided by ``full_coverage`` and capped
-at 1; ``contrast`` is ``1 - median(sums) / sum_at_centroid`` (how much the row stands out of the
-background of weeds and noise).  Fused confidence: MEAN ``1 - (1 - c_l)(1 - c_r)`` times
+Confidence (0..1) of one camera is ``coverage * contrast * distinctness``: ``coverage`` is the
+fraction of the travel length covered by plants at the centroid column, divided by
+``full_coverage`` and capped at 1; ``contrast`` is ``1 - median(sums) / sum_at_centroid`` (how
+much the row stands out of the background of weeds and noise); ``distinctness`` is ``1 -
+second / first``, ``first`` the (smoothed) occupancy profile at the row line and ``second`` its
+highest value more than ``line_band_px`` away from it (how much better the chosen line recurs
+along the travel than the best other candidate: a weed strip, a neighbouring row).  Gross misses
+are the frames where a weed strip and the row compete, so ``distinctness`` is what makes a low
+confidence mean a likely miss (rank correlation with |error| and the gross-miss split are in
+``tests/integration/test_realdata_rows.py``).  Fused confidence: MEAN ``1 - (1 - c_l)(1 - c_r)`` times
 ``1 - 0.5 d / agree`` (``d`` = disagreement in px); LEFT/RIGHT: the winner's confidence times
 0.5 (the cameras disagree); *_ONLY: that camera's confidence; NONE: 0.
 """
@@ -49,7 +55,7 @@ from ecu.vision.plants import plant_mask, validate_frame
 log = logging.getLogger(__name__)
 
 __all__ = ["FusionCase", "RowEstimate", "FusedRow", "NO_PLANT", "NO_LINE", "lateral_sums", "percentile_linear",
-           "row_centroid", "stem_votes", "stem_peak", "stem_line", "offset_cm", "camera_confidence", "estimate_camera", "fuse",
+           "row_centroid", "distinctness", "stem_votes", "stem_peak", "stem_line", "offset_cm", "camera_confidence", "estimate_camera", "fuse",
            "RowDetector"]
 
 
@@ -448,9 +454,25 @@ def offset_cm(centroid_px: float, lateral_size_px: int, cam: RowCameraConfig) ->
     return (centroid_px - lateral_size_px / 2.0) * cam.cm_per_px + cam.mount_offset_cm
 
 
+def distinctness(profile: np.ndarray, centroid_px: float, band_px: float) -> float:
+    """``1 - second / first`` (0..1): ``first`` the largest ``profile`` value within 2 px of
+    ``centroid_px``, ``second`` the largest more than ``band_px`` away (0 if none)."""
+    n = profile.size
+    i = min(n - 1, max(0, int(round(centroid_px))))
+    first = float(profile[max(0, i - 2):i + 3].max())
+    if first <= 0:
+        return 0.0
+    lo, hi = int(math.floor(centroid_px - band_px)), int(math.ceil(centroid_px + band_px)) + 1
+    second = max(float(profile[:max(0, lo)].max(initial=0.0)),
+                 float(profile[max(0, hi):].max(initial=0.0)))
+    return max(0.0, 1.0 - second / first)
+
+
 def camera_confidence(sums: np.ndarray, centroid_px: float, travel_len_px: int,
-                      cfg: RowConfig | None = None) -> tuple[int, float]:
-    """(column sum at the centroid, confidence 0..1 = coverage * contrast; see module doc)."""
+                      cfg: RowConfig | None = None, profile: np.ndarray | None = None
+                      ) -> tuple[int, float]:
+    """(column sum at the centroid, confidence 0..1 = coverage * contrast * distinctness; see
+    module doc).  ``profile``: the smoothed occupancy profile (the smoothed sums if None)."""
     cfg = cfg or RowConfig()
     i = min(sums.size - 1, max(0, int(round(centroid_px))))
     peak = int(sums[i])
@@ -458,7 +480,8 @@ def camera_confidence(sums: np.ndarray, centroid_px: float, travel_len_px: int,
         return peak, 0.0
     coverage = min(1.0, peak / (travel_len_px * cfg.full_coverage))
     contrast = max(0.0, 1.0 - median(sums) / peak)
-    return peak, float(coverage * contrast)
+    prof = _box(sums, cfg.smooth_px) if profile is None else profile
+    return peak, float(coverage * contrast * distinctness(prof, centroid_px, cfg.line_band_px))
 
 
 def estimate_camera(mask: np.ndarray, cam: RowCameraConfig, cfg: RowConfig | None = None,
@@ -490,7 +513,9 @@ def estimate_camera(mask: np.ndarray, cam: RowCameraConfig, cfg: RowConfig | Non
         counts = segment_counts(mask, cfg.segments, cfg.travel_axis)
         occ = int(occupancy_profile(counts, cfg.occ_dilate_px)[min(sums.size - 1, max(0, int(round(c))))])
     travel_len = mask.shape[1] if cfg.travel_axis == "x" else mask.shape[0]
-    peak, conf = camera_confidence(sums, c, travel_len, cfg)
+    profile = (None if counts is None
+               else _box(occupancy_profile(counts, cfg.occ_dilate_px), cfg.smooth_px))
+    peak, conf = camera_confidence(sums, c, travel_len, cfg, profile)
     if cfg.crop == "corn":
         # the row was located (strength, confidence) by the occupancy estimate; the stem
         # vote only moves the line onto the stems within +-STEM_BAND_PX
