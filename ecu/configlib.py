@@ -161,6 +161,9 @@ def _build(cls: type[T], data: dict[str, Any], prefix: str, problems: list[str])
         if key in renamed:
             problems.append(f"{_join(prefix, key)}: renamed to {_join(prefix, renamed[key])} "
                             f"(write {renamed[key]} = {data[key]!r}), got {key} = {data[key]!r}")
+        elif key in getattr(cls, "REMOVED", {}):
+            problems.append(f"{_join(prefix, key)}: removed ({cls.REMOVED[key]}), "
+                            f"got {key} = {data[key]!r}")
         elif key not in fields:
             problems.append(f"{_join(prefix, key)}: unknown key (allowed: {', '.join(fields)})")
     kwargs = {}

@@ -70,6 +70,9 @@ class RowCameraConfig(Section):
 class RowConfig(Section):
     """Row offset from the column-sum histogram, and the two-camera fusion rule."""
 
+    REMOVED = {"peak_band_px": "the 'peak' centroid was removed: it was never better than "
+                               "'band' or 'occupancy' on rendered or real-photo rows"}
+
     travel_axis: str = choice("x", ("x", "y"), "image axis along the direction of travel")
     crop: str = choice("generic", ("generic", "soy", "corn"),
                        "the crop in the field (the farmer knows it): generic and soy use the "
@@ -78,37 +81,48 @@ class RowConfig(Section):
                        "around the estimate, which locates the stem line of tall corn whose "
                        "canopy mass is not centred on the stems (fused p95 |err| on rendered "
                        "scenes, seed 2: 1.24 -> 0.67 cm, at about the same cost per camera)")
-    peak_percentile: float = bounded(95.0, 0.0, 100.0, "%")
-    agree_px: float = bounded(30.0, 0.0, 4096.0, "px",
-                              "offsets closer than this are averaged; else the stronger camera wins")
-    min_plant_px: int = bounded(60, 1, 1_000_000, "px", "fewer mask pixels than this = no row "
-                                "(60 px = 2.4 cm^2 at 0.2 cm/px: about one corn leaf at 0-5 cm)")
-    centroid: str = choice("occupancy", ("thesis", "peak", "band", "occupancy"),
-                           "thesis: centroid of all indices >= the percentile; peak: only those "
-                           "within peak_band_px of the strongest smoothed column; band: "
-                           "contiguous band above band_frac of the peak; occupancy: peak of the "
-                           "segment-occupancy profile, then the median of per-segment centroids")
-    peak_band_px: int = bounded(40, 1, 4096, "px", "band width around the peak ('peak' method)")
-    band_frac: float = bounded(0.25, 0.0, 1.0, "", "band method: keep the contiguous band where "
-                               "the smoothed sums are >= this fraction of their peak")
-    smooth_px: int = bounded(9, 1, 255, "px", "box smoothing of the sums to find the peak")
-    segments: int = bounded(16, 1, 256, "", "occupancy: travel-axis segments of the window")
-    occ_dilate_px: int = bounded(9, 1, 255, "px", "occupancy: a segment counts for a lateral "
-                                 "index when it has plant pixels within +-occ_dilate_px/2")
-    line_band_px: int = bounded(40, 1, 4096, "px", "occupancy: band around the occupancy peak "
-                                "in which the per-segment centroids are taken")
-    line_min_px: int = bounded(3, 1, 100000, "px", "occupancy: a segment needs this many plant "
-                               "pixels in the band to give a centroid")
-    line_estimator: str = choice("band", ("median", "wmedian", "mean", "band"), "occupancy: "
-                                 "median / count-weighted median of per-segment centroids, mean "
-                                 "of the band, or the band method around the occupancy peak")
+    peak_percentile: float = bounded(95.0, 0.0, 100.0, "%", "thesis centroid: the lateral "
+                                     "indices whose plant count is at or above this "
+                                     "percentile of the counts make the row (thesis 95)")
+    agree_px: float = bounded(30.0, 0.0, 4096.0, "px", "two cameras agree when their offsets "
+                              "differ by at most this (30 px = 6 cm at 0.2 cm/px, half a "
+                              "seedling's spread): averaged; else the stronger camera wins")
+    min_plant_px: int = bounded(60, 1, 1_000_000, "px", "fewer mask pixels than this = no plant "
+                                "in view, no row (60 px = 2.4 cm^2 at 0.2 cm/px: about one corn "
+                                "leaf at 0-5 cm)")
+    centroid: str = choice("occupancy", ("thesis", "band", "occupancy"),
+                           "thesis: count-weighted centroid of the indices at or above the "
+                           "peak_percentile; band: the contiguous band around the strongest "
+                           "smoothed index, above band_frac of it; occupancy (default, best on "
+                           "rendered and real-photo rows): the line the plants recur on along "
+                           "the travel (segment occupancy), then line_estimator around it")
+    band_frac: float = bounded(0.25, 0.0, 1.0, "", "band: the row's band ends where the "
+                               "smoothed plant count falls below this fraction of its peak "
+                               "(leaves thin out away from the stems)")
+    smooth_px: int = bounded(9, 1, 255, "px", "box smoothing of the lateral profiles (9 px = "
+                             "1.8 cm at 0.2 cm/px: a stem and its jitter about the line)")
+    segments: int = bounded(16, 1, 256, "", "occupancy: the travel length is cut into this many "
+                            "pieces (16 of 320 px = 4 cm each at 0.2 cm/px); a row recurs in "
+                            "most, a weed only in the few it spans")
+    occ_dilate_px: int = bounded(9, 1, 255, "px", "occupancy: a piece counts for a lateral "
+                                 "index when it has plant pixels within +-occ_dilate_px/2 (the "
+                                 "plants' scatter about the seed line)")
+    line_band_px: int = bounded(40, 1, 4096, "px", "occupancy: width of the row's band about "
+                                "the occupancy peak (40 px = 8 cm at 0.2 cm/px: a seedling "
+                                "row's leaves); also how far the next candidate line must be "
+                                "for the confidence's distinctness")
+    line_min_px: int = bounded(3, 1, 100000, "px", "occupancy, median: a piece needs this many "
+                               "plant pixels in the band to give a centroid")
+    line_estimator: str = choice("band", ("median", "band"), "occupancy: band (default): the "
+                                 "count-weighted centroid of the band about the occupancy "
+                                 "peak; median: the median of the pieces' centroids in it")
     joint_peak: bool = flag(True, "occupancy: locate the row on the sum of both cameras' "
                             "occupancy profiles (the row recurs in both, weeds do not)")
     fusion_strength: str = choice("occupancy", ("column_sum", "occupancy"),
                                   "disagreeing cameras: the winner has the larger column_sum "
                                   "(thesis: plant pixels in the column at the centroid) or the "
-                                  "larger occupancy (segments with plants at the centroid)")
+                                  "larger occupancy (pieces with plants at the centroid)")
     full_coverage: float = bounded(0.5, 0.01, 1.0, "", "plant fraction of the travel length at "
-                                   "the row that counts as confidence 1")
+                                   "the row that counts as full coverage in the confidence")
     left: RowCameraConfig = section(RowCameraConfig)
     right: RowCameraConfig = section(RowCameraConfig)

@@ -5,11 +5,11 @@ Stages (ndarray in, numbers out):
 1. :func:`lateral_sums` -- count the plant pixels along the direction of travel: one ``int32``
    value per lateral pixel index (``travel_axis='x'``: travel along image x, lateral = image y,
    so the sum runs over axis 1 and a 320 x 240 frame gives 240 sums).
-2. :func:`row_centroid` -- keep the lateral indices whose sum is at or above the
-   ``peak_percentile`` (95th) percentile of the sums; the row position is the sum-weighted
-   centroid of those indices (method ``'thesis'``).  Method ``'peak'`` (the default) first
-   restricts the kept indices to the band of ``peak_band_px`` around the strongest smoothed
-   column, which rejects weed clusters and leaf tips far from the row; see :class:`RowConfig`.
+2. :func:`row_centroid` -- method ``'thesis'``: keep the lateral indices whose sum is at or above
+   the ``peak_percentile`` (95th) percentile of the sums; the row position is the sum-weighted
+   centroid of those indices.  Method ``'band'``: the contiguous band around the strongest
+   smoothed index.  Method ``'occupancy'`` (the default): :func:`occupancy_line` on the
+   per-segment counts; see :class:`RowConfig`.
 3. :func:`offset_cm` -- centroid minus half the lateral size, times ``cm_per_px``, plus the
    camera's ``mount_offset_cm``.  Sign: ``offset_cm > 0`` means the row lies at a larger pixel
    index along the lateral axis than the image centre.
@@ -192,12 +192,9 @@ def _box(sums: np.ndarray, width: int) -> np.ndarray:
 
 
 def row_centroid(sums: np.ndarray, cfg: RowConfig | None = None) -> float | None:
-    """Sum-weighted centroid (lateral pixel index) of the indices with sum >= the percentile.
-
-    Returns None when every sum is zero.  ``cfg.centroid`` 'thesis' uses all kept indices;
-    'peak' only the kept indices within ``cfg.peak_band_px / 2`` of the strongest column of the
-    sums smoothed over ``cfg.smooth_px``.
-    """
+    """Row position (lateral pixel index) from the lateral sums alone, or None when every sum
+    is zero.  ``cfg.centroid`` 'band': :func:`_band_centroid`; otherwise (the thesis) the
+    sum-weighted centroid of the indices with sum >= the ``peak_percentile`` percentile."""
     cfg = cfg or RowConfig()
     total = int(sums.sum())
     if total <= 0:
@@ -205,15 +202,7 @@ def row_centroid(sums: np.ndarray, cfg: RowConfig | None = None) -> float | None
     if cfg.centroid == "band":
         return _band_centroid(sums, cfg)
     thr = percentile_linear(sums, cfg.peak_percentile)
-    keep = sums >= thr
-    if cfg.centroid == "peak":
-        peak = int(np.argmax(_box(sums, cfg.smooth_px)))
-        half = cfg.peak_band_px // 2
-        band = np.zeros_like(keep)
-        band[max(0, peak - half):peak + half + 1] = True
-        if np.any(keep & band & (sums > 0)):
-            keep &= band
-    w = np.where(keep, sums, 0).astype(np.float64)
+    w = np.where(sums >= thr, sums, 0).astype(np.float64)
     ws = w.sum()
     if ws <= 0:
         return None
@@ -314,14 +303,7 @@ def occupancy_line(counts: np.ndarray, cfg: RowConfig | None = None,
         if not np.any(ok):
             break
         cents = (idx[lo:hi] @ c[:, ok]) / n[ok]
-        if cfg.line_estimator == "median":
-            centre = float(np.median(cents))
-        elif cfg.line_estimator == "wmedian":
-            o = np.argsort(cents)
-            cw = np.cumsum(n[ok][o])
-            centre = float(cents[o][np.searchsorted(cw, cw[-1] / 2.0)])
-        else:  # mean of the band
-            centre = float(idx[lo:hi] @ c.sum(axis=1) / max(c.sum(), 1.0))
+        centre = float(np.median(cents))
     i = min(lat - 1, max(0, int(round(centre))))
     return centre, int(occ[i])
 
@@ -669,7 +651,7 @@ def _scaled_rows(cfg: RowConfig, s: int) -> RowConfig:
     return dataclasses.replace(
         cfg, crop="generic", agree_px=cfg.agree_px / s,
         min_plant_px=max(1, int(round(cfg.min_plant_px / (s * s)))),
-        peak_band_px=max(1, cfg.peak_band_px // s), smooth_px=_odd_div(cfg.smooth_px, s),
+        smooth_px=_odd_div(cfg.smooth_px, s),
         occ_dilate_px=_odd_div(cfg.occ_dilate_px, s), line_band_px=max(1, cfg.line_band_px // s),
         line_min_px=max(1, int(round(cfg.line_min_px / (s * s)))),
         left=_scaled_cam(cfg.left, s), right=_scaled_cam(cfg.right, s))

@@ -58,14 +58,24 @@ def test_thesis_centroid_keeps_only_top_indices():
     assert R.row_centroid(sums, cfg) == pytest.approx(105.5)
 
 
-def test_peak_and_band_reject_far_weed_cluster():
+def test_band_rejects_far_weed_cluster():
     sums = np.zeros(240, np.int64)
     sums[60:80] = 100                 # row
     sums[200:204] = 120               # a dense weed clump, narrow
     thesis = R.row_centroid(sums, RowConfig(centroid="thesis"))
     assert thesis > 90                # pulled towards the weeds
-    for m in ("peak", "band"):
-        assert R.row_centroid(sums, RowConfig(centroid=m)) == pytest.approx(69.5, abs=0.6)
+    assert R.row_centroid(sums, RowConfig(centroid="band")) == pytest.approx(69.5, abs=0.6)
+
+
+def test_removed_knobs_are_named_when_a_config_still_has_them():
+    from ecu.config import EcuConfig
+    from ecu.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=r"rows.peak_band_px: removed \(the 'peak' centroid"):
+        EcuConfig.from_dict({"rows": {"peak_band_px": 40}})
+    with pytest.raises(ConfigError, match="rows.centroid: expected one of thesis, band, "
+                                          "occupancy, got 'peak'"):
+        EcuConfig.from_dict({"rows": {"centroid": "peak"}})
 
 
 def test_no_plants_is_no_row():
@@ -74,7 +84,7 @@ def test_no_plants_is_no_row():
     assert not est.valid and est.offset_cm is None and est.confidence == 0.0
 
 
-@pytest.mark.parametrize("method", ["thesis", "peak", "band"])
+@pytest.mark.parametrize("method", ["thesis", "band"])
 def test_offset_sign_and_units(method):
     cfg = RowConfig(centroid=method)
     cam = RowCameraConfig(cm_per_px=0.25, mount_offset_cm=1.5)
