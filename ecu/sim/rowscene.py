@@ -101,6 +101,34 @@ class SceneParams:
     travel_axis: str = "x"
 
 
+#: Colour statistics of real field photos (carrot-weed, the tune half, at 320 x 240), which the
+#: renderer draws from so that rendered scenes look like the field to a colour threshold:
+#: plant pixels hue p5 / p50 / p95 68 / 88 / 116 deg, saturation 27 / 47 / 73 %, value
+#: 36 / 55 / 76 %; soil hue 6..26 deg (median 22), saturation 11 / 30 / 49 %, value
+#: 16 / 41 / 68 %, grey-level standard deviation 35 (clods, residue and their shadows).
+#: (mean, standard deviation) of each, per plant or per field; hue in deg, the rest 0..1.
+PLANT_HUE_DEG = (88.0, 14.0)
+PLANT_SAT = (0.48, 0.14)
+SOIL_HUE_DEG = (20.0, 5.0)
+SOIL_SAT = (0.30, 0.05)
+SOIL_VAL = (0.45, 0.05)
+SOIL_TEXTURE = 0.6       # relative luminance amplitude of the soil texture (real grey sd ~35)
+
+
+def _hsv_bgr(hue_deg: float, sat: float, val: float) -> np.ndarray:
+    """BGR (float64, 0..255) of one HSV colour (hue in deg, saturation and value 0..1)."""
+    px = np.array([[[hue_deg % 360.0, sat, val]]], np.float32)   # float HSV: 0..360, 0..1
+    return 255.0 * cv2.cvtColor(px, cv2.COLOR_HSV2BGR).reshape(3).astype(np.float64)
+
+
+def _plant_colour(rng: np.random.Generator, value: float) -> np.ndarray:
+    """A plant's base leaf colour (BGR 0..255): hue and saturation drawn from the real-photo
+    statistics (PLANT_HUE_DEG, PLANT_SAT), value ``value`` (0..1) times 0.85..1.15."""
+    h = float(np.clip(rng.normal(*PLANT_HUE_DEG), 55.0, 150.0))
+    sat = float(np.clip(rng.normal(*PLANT_SAT), 0.12, 0.9))
+    return _hsv_bgr(h, sat, float(np.clip(value * rng.uniform(0.85, 1.15), 0.05, 1.0)))
+
+
 def _noise_field(rng: np.random.Generator, h: int, w: int, scales_px: tuple[float, ...],
                  weights: tuple[float, ...]) -> np.ndarray:
     """Multi-octave smooth noise (float32, about zero mean) of shape (h, w): for each scale, a
@@ -168,8 +196,9 @@ class RowField:
         # soil: brown base with multi-scale texture (periodic along x)
         tex = _noise_field(rng, H, P, (60.0, 15.0, 4.0, 1.5), (0.45, 0.35, 0.25, 0.2))
         moist = _noise_field(rng, H, P, (250.0,), (1.0,))
-        base = np.array([88.0, 117.0, 148.0], np.float32) * rng.uniform(0.85, 1.1)
-        lum = 1.0 + 0.22 * tex + 0.12 * moist
+        base = _hsv_bgr(rng.normal(*SOIL_HUE_DEG), float(np.clip(rng.normal(*SOIL_SAT), 0.1, 0.6)),
+                        float(np.clip(rng.normal(*SOIL_VAL), 0.25, 0.7))).astype(np.float32)
+        lum = np.maximum(0.2, 1.0 + SOIL_TEXTURE * tex + 0.12 * moist)
         soil = base[None, None, :] * lum[..., None]
         soil[..., 0] *= 1.0 + 0.05 * moist  # wetter soil slightly cooler
         soil = np.clip(soil, 0, 255)
@@ -296,7 +325,7 @@ class RowField:
         st = STAGES.index(self.stage)
         vigour = rng.uniform(0.7, 1.3)
         if self.crop == "soy":
-            base = np.array([45.0, 125.0, 80.0]) * rng.uniform(0.85, 1.15, 3)
+            base = _plant_colour(rng, 0.49)
             if st == 0:
                 # cotyledons and the unifoliate pair: (angle offset rad, length cm, width cm)
                 leaves = [(0.0, 1.5, 1.0), (math.pi, 1.5, 1.0), (math.pi / 2, 2.2, 1.5),
@@ -317,7 +346,7 @@ class RowField:
                 self._leaf(plants, alpha, x + math.cos(ang) * off, y + math.sin(ang) * off,
                            Lc * vigour / px, Wc * vigour / px, ang, c, "oval")
         else:
-            base = np.array([55.0, 150.0, 105.0]) * rng.uniform(0.85, 1.15, 3)
+            base = _plant_colour(rng, 0.59)
             n = (2, 4, 6, 8)[st]
             length = (4.5, 8.0, 13.0, 22.0)[st]
             width = (1.0, 1.6, 2.4, 3.4)[st]
@@ -336,7 +365,7 @@ class RowField:
         px = self.cm_per_px
         if rng.random() < 0.6:  # broadleaf rosette
             size = rng.uniform(0.5, 2.0)
-            base = np.array([rng.uniform(30, 70), rng.uniform(110, 170), rng.uniform(60, 130)])
+            base = _plant_colour(rng, rng.uniform(0.43, 0.67))
             n = int(rng.integers(2, 7))
             a0 = rng.uniform(0, 2 * math.pi)
             for k in range(n):
@@ -345,7 +374,7 @@ class RowField:
                            base * rng.uniform(0.85, 1.15), "oval")
         else:  # grass weed
             n = int(rng.integers(1, 5))
-            base = np.array([rng.uniform(40, 80), rng.uniform(120, 170), rng.uniform(90, 140)])
+            base = _plant_colour(rng, rng.uniform(0.47, 0.67))
             for _ in range(n):
                 self._bend = rng.normal(0, 0.2)
                 self._leaf(plants, alpha, x, y, rng.uniform(1.5, 6.0) / px, rng.uniform(0.2, 0.5) / px,

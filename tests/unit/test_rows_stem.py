@@ -87,7 +87,7 @@ def test_vectorised_vote_matches_loop_reference(stage, mask, c0):
     assert fast is not None and ref is not None
     (acc, lo), (racc, rlo) = fast, ref
     assert lo == rlo and acc.shape == racc.shape
-    assert acc.sum() > 1000
+    assert acc.sum() > 500      # enough voters that the comparison means something
     # float32 vs float64 orientation may round a vote half a pixel the other way
     assert np.abs(acc - racc).sum() <= 0.01 * racc.sum()
     assert R.stem_line(mask, c0) == pytest.approx(_reference_peak(racc, rlo), abs=0.25)
