@@ -222,13 +222,19 @@ def test_joint_peak_uses_other_camera_and_mount_offsets():
     rows = RowConfig()
     rows = dataclasses.replace(rows, right=dataclasses.replace(rows.right, mount_offset_cm=2.0))
     det = R.RowDetector(PlantConfig(), rows)
+    worst_alone = []
     for along in (0.1, 0.6, 1.1):
         left, truth = fl.frame(4.0, along, 1.0)
         right, truth_r = fr.frame(6.0, along, 1.0)    # mounted 2 cm further: sees the row 2 cm lower
         assert truth_r == pytest.approx(truth - 2.0, abs=1e-6)
         f = det.estimate(left, right)
-        assert f.valid and abs(f.offset_cm - truth) < 1.5
+        # corn 0-5 cm in high weeds, with real-photo colours: 4 seedlings per frame
+        assert f.valid and abs(f.offset_cm - truth) < 2.0
         assert abs(f.right_offset_cm - truth) < 2.0 and abs(f.left_offset_cm - truth) < 2.0
+        alone = R.RowDetector(PlantConfig(), dataclasses.replace(rows, joint_peak=False))
+        worst_alone.append(max(abs(v - truth) for v in (alone.estimate(left, right).left_offset_cm,
+                                                        alone.estimate(left, right).right_offset_cm)))
+    assert max(worst_alone) > 5.0      # on its own one camera locks onto weeds at least once
 
 
 def _band_centroid_loops(sums, cfg, peak=None):
