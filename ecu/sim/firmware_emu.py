@@ -26,9 +26,8 @@ import tty
 from pathlib import Path
 from typing import Callable
 
-import serial
-
 from ecu.control import linecodec
+from ecu.sim.serial_port import EmulatedSerialPort
 
 log = logging.getLogger(__name__)
 
@@ -176,7 +175,7 @@ class FirmwareEmu:
         return self._reply(f"STA,{self.duty},{self.timeouts},{self.bad_lines}")
 
 
-class FakeSerialPort:
+class FakeSerialPort(EmulatedSerialPort):
     """A pyserial-like port wired to a :class:`FirmwareEmu` (replies appear at once).
 
     ``clock()`` gives the time in seconds.  ``unplug()`` makes every call raise
@@ -186,22 +185,10 @@ class FakeSerialPort:
 
     def __init__(self, emu: FirmwareEmu | None = None,
                  clock: Callable[[], float] = time.monotonic) -> None:
+        super().__init__()
         self.emu = emu or FirmwareEmu()
         self.clock = clock
-        self.is_open = True
-        self.unplugged = False
         self.drop_replies = False
-        self.written = bytearray()
-        self._rx = bytearray()
-
-    def _check(self) -> None:
-        if self.unplugged:
-            raise serial.SerialException("device disconnected (emulated unplug)")
-        if not self.is_open:
-            raise serial.PortNotOpenError()
-
-    def unplug(self) -> None:
-        self.unplugged = True
 
     def write(self, data: bytes) -> int:
         self._check()
@@ -219,12 +206,7 @@ class FakeSerialPort:
 
     def read(self, size: int = 1) -> bytes:
         self._check()
-        out = bytes(self._rx[:size])
-        del self._rx[:size]
-        return out
-
-    def reset_input_buffer(self) -> None:
-        self._rx.clear()
+        return self._take(size)
 
     def close(self) -> None:
         self.is_open = False

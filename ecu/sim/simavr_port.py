@@ -33,6 +33,7 @@ from typing import Callable
 import serial
 
 from ecu.errors import LinkError
+from ecu.sim.serial_port import EmulatedSerialPort
 
 log = logging.getLogger(__name__)
 
@@ -128,7 +129,7 @@ def build(build_dir: Path | None = None, timeout_s: float = 120.0) -> tuple[Path
     return cosim, elf
 
 
-class SimavrFirmwarePort:
+class SimavrFirmwarePort(EmulatedSerialPort):
     """A pyserial-like port whose device is the real firmware ELF running in simavr.
 
     ``elf`` / ``cosim``: paths (default ``firmware/build/``; built with :func:`build` when
@@ -150,15 +151,12 @@ class SimavrFirmwarePort:
         for what, p in (("elf", self.elf), ("cosim", self.cosim)):
             if not p.exists():
                 raise LinkError(f"{what}: no such file {p}")
+        super().__init__(is_open=False)
         self.clock = clock
-        self.is_open = False
-        self.unplugged = False
-        self.written = bytearray()
         self.resets = 0
         self.watchdog_resets = 0
         self.pin = PinState(0.0, 0.0, 0.0, 0, False)
         self.sim_time_us = 0
-        self._rx = bytearray()
         if not 0.0 <= boot_s <= 10.0:
             raise LinkError(f"boot_s: expected 0..10 s, got {boot_s}")
         self._epoch = clock() - boot_s
@@ -234,15 +232,6 @@ class SimavrFirmwarePort:
         self._request("R")
 
     # -- pyserial surface ---------------------------------------------------------------------
-    def _check(self) -> None:
-        if self.unplugged:
-            raise serial.SerialException("device disconnected (emulated unplug)")
-        if not self.is_open:
-            raise serial.PortNotOpenError()
-
-    def unplug(self) -> None:
-        self.unplugged = True
-
     def write(self, data: bytes) -> int:
         self.written += data
         self.advance(bytes(data))
@@ -255,13 +244,11 @@ class SimavrFirmwarePort:
 
     def read(self, size: int = 1) -> bytes:
         self.advance()
-        out = bytes(self._rx[:size])
-        del self._rx[:size]
-        return out
+        return self._take(size)
 
     def reset_input_buffer(self) -> None:
         self._check()
-        self._rx.clear()
+        super().reset_input_buffer()
 
     def flush(self) -> None:
         """Nothing to wait for: written bytes are queued in the co-simulation."""
