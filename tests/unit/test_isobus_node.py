@@ -337,19 +337,8 @@ def test_heartbeat_error_and_shutdown_values():
     assert len(h.out) == n0 + 1
 
 
-def test_send_failure_is_counted_not_raised():
-    def broken(frame):
-        raise can.CanError("bus off")
-
-    node = Node(OURS, 128, broken, random.Random(1))
-    node.start(0.0)
-    for i in range(200):
-        node.tick(i * 0.005)
-    assert node.stats.send_failed >= 2
-
-
-# ---------------------------------------------------------------- issue 12: claim on the bus
-def test_claim_does_not_advance_while_the_bus_refuses_every_frame():
+def test_send_failure_is_counted_not_raised_and_the_claim_does_not_advance():
+    """Issue 12: with every send failing the node reached CLAIMED with 0 frames on the bus."""
     def broken(frame):
         raise can.CanError("bus off")
 
@@ -357,10 +346,14 @@ def test_claim_does_not_advance_while_the_bus_refuses_every_frame():
     node.start(0.0)
     for i in range(400):
         node.tick(i * 0.005)
+    assert node.stats.send_failed >= 2
     assert not node.claimed and node.address is None
     assert node.state in (ClaimState.DELAY, ClaimState.CONTENTION)
     assert node.stats.claim_send_failed >= 3
     assert node.stats.sent == 0
+
+
+# ---------------------------------------------------------------- issue 12: claim on the bus
 
 
 def test_claim_refused_once_is_retried_and_a_refused_claim_restarts_after_the_delay():
