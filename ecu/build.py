@@ -42,6 +42,7 @@ class EcuParts:
     speed_sender: Any = None
     wheel: Any = None
     gnss: Any = None
+    isobus: Any = None       # :class:`ecu.parts.IsobusPart` of the five above
     cameras: dict[str, Any] = field(default_factory=dict)
 
 
@@ -123,9 +124,12 @@ def build_ecu(cfg: EcuConfig, bus: can.BusABC | None = None, *,
     if parts.tracker is None and "ground" in cams:
         parts.tracker = make_ground_tracker(cfg.ground)
     if bus is not None:
-        for k, v in build_isobus(cfg, bus, clock, bus_clock=bus_clock, listeners=listeners,
-                                 rng=rng).items():
+        from ecu.parts import IsobusPart
+
+        isobus = build_isobus(cfg, bus, clock, bus_clock=bus_clock, listeners=listeners, rng=rng)
+        for k, v in isobus.items():
             setattr(parts, k, v)
+        parts.isobus = IsobusPart(bus, **isobus)
     if output is True:
         from ecu.control.hitch import make_hitch_output
 

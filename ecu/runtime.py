@@ -45,6 +45,7 @@ import numpy as np
 from ecu.config import EcuConfig
 from ecu.errors import SourceError
 from ecu.health import Health, State, worst
+from ecu.parts import BUS_ERROR_HOLD_S, CLAIM_RETRY_S  # noqa: F401 (re-exported for callers)
 
 log = logging.getLogger(__name__)
 
@@ -54,8 +55,6 @@ FROZEN_AFTER_FRAMES = 3      # identical consecutive frames -> camera degraded (
 BLACK_MEAN = 12.0            # mean grey level below -> "black frame"
 SATURATED_FRACTION = 0.85    # share of pixels at >= 250 -> "saturated frame"
 ROW_LOST_NEUTRAL_S = 0.5     # row lost this long -> hitch to neutral
-BUS_ERROR_HOLD_S = 1.0       # a bus error keeps the bus FAILED/DEGRADED this long
-CLAIM_RETRY_S = 5.0          # without an address for this long -> claim again
 HEALTH_PERIOD_S = 0.05       # the health table is due at least this often (ecu run)
 MIN_WAIT_S = 0.001           # a due time in the past waits this long (no busy loop)
 
@@ -349,6 +348,7 @@ class EcuRuntime:
         self.period_s = 1.0 / cfg.hitch.pid.rate_hz
         self.hitch = parts.hitch
         self.tracker = parts.tracker
+        self.isobus = parts.isobus
         self.runner = parts.runner
         self.node = parts.node
         self.speed_sender = parts.speed_sender
@@ -361,7 +361,6 @@ class EcuRuntime:
         """Counters, health bookkeeping and the state of the control step."""
         self.events: list[HealthEvent] = []
         self.errors = 0
-        self.claim_retries = 0
         self.steps = 0
         self.latency = _Stat()
         self.speed_latency = _Stat()
@@ -379,15 +378,6 @@ class EcuRuntime:
         self.speed_stale_s = self.cfg.isobus.speed_stale_ms / 1000.0
         self._hitch_neutral = True
         self._hitch_neutral_reason = "start"
-        self._claim_lost_since: float | None = None
-        self._bus_error_at: float | None = None
-        self._bus_error = ""
-        self._seen_tx_errors = 0
-        self._seen_rx_errors = 0
-        self._seen_send_failed = 0
-        self._seen_rx_counts = (0, 0, 0)   # error frames, remote frames, dropped (runner)
-        self._bus_warn_at: float | None = None
-        self._bus_warn = ""
         self.started = False
         self.stopped = False
         # the operator UI (ecu.ui.bridge.UiBridge): publishes snapshots and applies queued
@@ -405,8 +395,8 @@ class EcuRuntime:
         self.started = True
         for m in self.monitors.values():
             m.started = now
-        if self.node is not None:
-            self.node.start(now)
+        if self.isobus is not None:
+            self.isobus.start(now)
         if self.hitch is not None:
             self._safe(lambda: self.hitch.neutral(now, "start"), "hitch neutral")
         self._next_control = now
@@ -419,10 +409,8 @@ class EcuRuntime:
         if self.hitch is not None:
             self._safe(lambda: self.hitch.neutral(now, "shutdown"), "hitch neutral")
             self._safe(lambda: self.hitch.tick(now), "hitch tick")
-        if self.node is not None:
-            self._safe(lambda: self.node.shutdown(now), "node shutdown")
-        if self.runner is not None:
-            self._safe(self.runner.pump, "bus pump")
+        if self.isobus is not None:
+            self._safe(lambda: self.isobus.shutdown(now), "isobus shutdown")
         log.info("ECU shut down at %.3f s", now)
 
     def close(self) -> None:
@@ -443,8 +431,8 @@ class EcuRuntime:
             self.start(now)
         if self.stopped:
             return
-        if self.runner is not None:
-            self._safe(self.runner.pump, "bus pump")
+        if self.isobus is not None:
+            self._safe(lambda: self.isobus.step(now), "bus pump")
         self._safe(lambda: self._pull_frames(now), "frames")
         if self._next_control is not None and now + 1e-9 >= self._next_control:
             self._safe(lambda: self._control(now), "control")
@@ -695,65 +683,6 @@ class EcuRuntime:
         log.warning("guidance %s by %s", what, who)
 
     # ------------------------------------------------------------------ health
-    def _bus_health(self, now: float) -> Health:
-        if self.runner is None:
-            return Health.good()
-        r = self.runner
-        failed = self.node.stats.send_failed if self.node is not None else 0
-        if r.tx_errors > self._seen_tx_errors or r.rx_errors > self._seen_rx_errors or \
-                failed > self._seen_send_failed:
-            self._bus_error_at = now
-            self._bus_error = r.last_error or "send failed"
-        self._seen_tx_errors, self._seen_rx_errors = r.tx_errors, r.rx_errors
-        self._seen_send_failed = failed
-        state = getattr(self.bus, "state", None)
-        if state is can.BusState.ERROR:
-            self._bus_error_at = now
-            self._bus_error = "bus-off"
-        if self._bus_error_at is not None and now - self._bus_error_at < BUS_ERROR_HOLD_S:
-            return Health.failed(f"bus error: {self._bus_error}")
-        counts = (r.rx_error_frames, r.rx_remote_frames, r.rx_dropped)
-        if counts != self._seen_rx_counts:
-            new = [b - a for a, b in zip(self._seen_rx_counts, counts)]
-            self._seen_rx_counts = counts
-            self._bus_warn_at = now
-            self._bus_warn = ", ".join(f"{n} {what}" for n, what in zip(
-                new, ("error frames", "remote frames", "frames dropped (bus overload)")) if n)
-        if self._bus_warn_at is not None and now - self._bus_warn_at < BUS_ERROR_HOLD_S:
-            return Health.degraded(f"bus: {self._bus_warn}")
-        return Health.good()
-
-    def _network_health(self, now: float) -> Health:
-        if self.node is None:
-            return Health.good()
-        from ecu.isobus.node import ClaimState
-
-        st = self.node.state
-        if st is ClaimState.CLAIMED:
-            self._claim_lost_since = None
-            return Health.good()
-        if self._claim_lost_since is None:
-            self._claim_lost_since = now
-        if st is ClaimState.CANNOT_CLAIM:
-            if now - self._claim_lost_since >= CLAIM_RETRY_S:
-                # forget who held which address (a holder may have left the bus without a
-                # word) and claim again: the Request for Address Claimed makes every node
-                # that is still there answer, which refills the table
-                log.warning("no address for %.1f s: clearing the address table and claiming "
-                            "again", now - self._claim_lost_since)
-                self._claim_lost_since = now
-                self.node.address_table.clear()
-                self.node.start(now)
-                self.claim_retries += 1
-            return Health.failed("address claim lost (cannot claim)")
-        if st is ClaimState.STOPPED:
-            return Health.failed("stopped")
-        refused = self.node.stats.claim_send_failed
-        if refused:
-            return Health.degraded(f"claiming address ({st.value}; {refused} claim frames "
-                                   "refused by the bus)")
-        return Health.degraded(f"claiming address ({st.value})")
-
     def health(self, now: float | None = None) -> dict[str, Health]:
         """The health table (component -> Health) as of the last step."""
         return dict(self._health)
@@ -767,9 +696,8 @@ class EcuRuntime:
         if self.sources["ground_camera"] is not None:
             gh = self._ground_health
             table["ground_speed"] = worst(gh, table["ground_camera"])
-        if self.runner is not None:
-            table["bus"] = self._bus_health(now)
-            table["network"] = self._network_health(now)
+        if self.isobus is not None:
+            table.update(self.isobus.health(now))
         if self.hitch is not None:
             hh = _health_of(self.hitch, now)
             if self._hitch_neutral and self._hitch_neutral_reason not in ("", "start") \
@@ -799,17 +727,14 @@ class EcuRuntime:
         out: dict[str, Any] = {"steps": self.steps, "errors": self.errors,
                                "latency_capture_to_command": self.latency.summary(),
                                "latency_capture_to_speed_update": self.speed_latency.summary()}
-        if self.runner is not None:
-            out["bus"] = {"rx": self.runner.rx, "tx": self.runner.tx,
-                          "tx_errors": self.runner.tx_errors, "rx_errors": self.runner.rx_errors,
-                          "rx_error_frames": self.runner.rx_error_frames,
-                          "rx_remote_frames": self.runner.rx_remote_frames,
-                          "rx_dropped": self.runner.rx_dropped}
-            if self.node is not None:
-                out["address"] = self.node.address
-                out["claim_send_failed"] = self.node.stats.claim_send_failed
-                out["ground_speed_sent"] = self.speed_sender.sent
+        if self.isobus is not None:
+            out.update(self.isobus.stats())
         return out
+
+    @property
+    def claim_retries(self) -> int:
+        """How often the address claim was started again after CLAIM_RETRY_S without one."""
+        return self.isobus.claim_retries if self.isobus is not None else 0
 
 
 class ErrorInjectingBus:

@@ -665,3 +665,14 @@ def test_runner_wait_returns_when_a_frame_arrives_and_it_is_handled_next_pump(bu
     assert seen == [0x18FEF100]
     a.shutdown()
     b.shutdown()
+
+
+def test_isobus_part_steps_and_reports_bus_and_network_health(rig):
+    part = rig.ecu.isobus
+    assert part is not None and part.node is rig.ecu.node and part.runner is rig.ecu.runner
+    h = part.health(rig.t)
+    assert set(h) == {"bus", "network"} and all(x.state is State.OK for x in h.values())
+    rig.bus.fail_sends = True
+    rig.run(0.3)
+    assert part.health(rig.t)["bus"].state is State.FAILED
+    assert rig.ecu.stats()["bus"]["tx_errors"] > 0

@@ -1,0 +1,125 @@
+"""The parts of the ECU that have their own ``step(now)`` and ``health``.
+
+:class:`IsobusPart` -- our control function on the ISOBUS: the bus runner (pump), the node
+(address claim, requests, heartbeat), the ground-based speed sender and the wheel / GNSS speed
+receivers; its health is two rows of the health table, ``bus`` and ``network``.
+"""
+
+from __future__ import annotations
+
+import logging
+from typing import Any
+
+import can
+
+from ecu.health import Health
+from ecu.isobus.node import ClaimState
+
+log = logging.getLogger(__name__)
+
+BUS_ERROR_HOLD_S = 1.0       # a bus error keeps the bus FAILED/DEGRADED this long
+CLAIM_RETRY_S = 5.0          # without an address for this long -> claim again
+
+
+class IsobusPart:
+    """The ISOBUS part (see the module docstring); built by :func:`ecu.build.build_isobus`.
+
+    ``step(now)`` pumps the bus (received frames to the node and the receivers, then the
+    node's timers and the speed sender); ``health(now)`` -> ``{"bus": ..., "network": ...}``:
+    bus errors (held ``BUS_ERROR_HOLD_S``), error / remote / dropped frames, and the address
+    claim; without an address for ``CLAIM_RETRY_S`` it forgets the address table and claims
+    again (counted in :attr:`claim_retries`).
+    """
+
+    def __init__(self, bus: can.BusABC, runner: Any, node: Any, speed_sender: Any,
+                 wheel: Any, gnss: Any) -> None:
+        self.bus, self.runner, self.node = bus, runner, node
+        self.speed_sender, self.wheel, self.gnss = speed_sender, wheel, gnss
+        self.claim_retries = 0
+        self._claim_lost_since: float | None = None
+        self._bus_error_at: float | None = None
+        self._bus_error = ""
+        self._seen_tx_errors = 0
+        self._seen_rx_errors = 0
+        self._seen_send_failed = 0
+        self._seen_rx_counts = (0, 0, 0)   # error frames, remote frames, dropped (runner)
+        self._bus_warn_at: float | None = None
+        self._bus_warn = ""
+
+    def start(self, now: float) -> None:
+        """Begin the address claim."""
+        self.node.start(now)
+
+    def step(self, now: float) -> None:
+        """Pump the bus (``now`` is the runner's clock)."""
+        self.runner.pump()
+
+    def health(self, now: float) -> dict[str, Health]:
+        return {"bus": self._bus_health(now), "network": self._network_health(now)}
+
+    def shutdown(self, now: float) -> None:
+        """Heartbeat shutdown value, stop transmitting, send what is queued."""
+        self.node.shutdown(now)
+        self.runner.pump()
+
+    def stats(self) -> dict[str, Any]:
+        r = self.runner
+        return {"bus": {"rx": r.rx, "tx": r.tx, "tx_errors": r.tx_errors,
+                        "rx_errors": r.rx_errors, "rx_error_frames": r.rx_error_frames,
+                        "rx_remote_frames": r.rx_remote_frames, "rx_dropped": r.rx_dropped},
+                "address": self.node.address,
+                "claim_send_failed": self.node.stats.claim_send_failed,
+                "ground_speed_sent": self.speed_sender.sent}
+
+    def _bus_health(self, now: float) -> Health:
+        r = self.runner
+        failed = self.node.stats.send_failed
+        if r.tx_errors > self._seen_tx_errors or r.rx_errors > self._seen_rx_errors or \
+                failed > self._seen_send_failed:
+            self._bus_error_at = now
+            self._bus_error = r.last_error or "send failed"
+        self._seen_tx_errors, self._seen_rx_errors = r.tx_errors, r.rx_errors
+        self._seen_send_failed = failed
+        state = getattr(self.bus, "state", None)
+        if state is can.BusState.ERROR:
+            self._bus_error_at = now
+            self._bus_error = "bus-off"
+        if self._bus_error_at is not None and now - self._bus_error_at < BUS_ERROR_HOLD_S:
+            return Health.failed(f"bus error: {self._bus_error}")
+        counts = (r.rx_error_frames, r.rx_remote_frames, r.rx_dropped)
+        if counts != self._seen_rx_counts:
+            new = [b - a for a, b in zip(self._seen_rx_counts, counts)]
+            self._seen_rx_counts = counts
+            self._bus_warn_at = now
+            self._bus_warn = ", ".join(f"{n} {what}" for n, what in zip(
+                new, ("error frames", "remote frames", "frames dropped (bus overload)")) if n)
+        if self._bus_warn_at is not None and now - self._bus_warn_at < BUS_ERROR_HOLD_S:
+            return Health.degraded(f"bus: {self._bus_warn}")
+        return Health.good()
+
+    def _network_health(self, now: float) -> Health:
+        st = self.node.state
+        if st is ClaimState.CLAIMED:
+            self._claim_lost_since = None
+            return Health.good()
+        if self._claim_lost_since is None:
+            self._claim_lost_since = now
+        if st is ClaimState.CANNOT_CLAIM:
+            if now - self._claim_lost_since >= CLAIM_RETRY_S:
+                # forget who held which address (a holder may have left the bus without a
+                # word) and claim again: the Request for Address Claimed makes every node
+                # that is still there answer, which refills the table
+                log.warning("no address for %.1f s: clearing the address table and claiming "
+                            "again", now - self._claim_lost_since)
+                self._claim_lost_since = now
+                self.node.address_table.clear()
+                self.node.start(now)
+                self.claim_retries += 1
+            return Health.failed("address claim lost (cannot claim)")
+        if st is ClaimState.STOPPED:
+            return Health.failed("stopped")
+        refused = self.node.stats.claim_send_failed
+        if refused:
+            return Health.degraded(f"claiming address ({st.value}; {refused} claim frames "
+                                   "refused by the bus)")
+        return Health.degraded(f"claiming address ({st.value})")
