@@ -3,12 +3,16 @@
 :class:`IsobusPart` -- our control function on the ISOBUS: the bus runner (pump), the node
 (address claim, requests, heartbeat), the ground-based speed sender and the wheel / GNSS speed
 receivers; its health is two rows of the health table, ``bus`` and ``network``.
+
+:class:`GroundSpeedPart` -- optical ground speed: each ground camera frame through the tracker
+into the speed sender; its health is the ``ground_speed`` row.
 """
 
 from __future__ import annotations
 
 import logging
-from typing import Any
+import math
+from typing import Any, Callable
 
 import can
 
@@ -123,3 +127,55 @@ class IsobusPart:
             return Health.degraded(f"claiming address ({st.value}; {refused} claim frames "
                                    "refused by the bus)")
         return Health.degraded(f"claiming address ({st.value})")
+
+
+class GroundSpeedPart:
+    """Optical ground speed (see the module docstring).
+
+    :meth:`on_frame` takes each ground camera frame (``ok`` = the camera checks passed):
+    tracker -> ``speed_sender`` (None without a bus); a bad frame makes the speed not available
+    at once, a tracker fault an error; one invalid estimate is not a fault (the sender holds the
+    last speed until ``stale_s``), longer is "optical speed not valid".
+    """
+
+    def __init__(self, tracker: Any, speed_sender: Any, stale_s: float,
+                 clock: Callable[[], float], on_latency: Callable[[float], None]) -> None:
+        self.tracker, self.speed_sender, self.stale_s = tracker, speed_sender, stale_s
+        self.clock, self._on_latency = clock, on_latency
+        self.sample: Any = None                 # the tracker's last SpeedSample (None: bad frame)
+        self.health = Health.good()
+        self._valid_at: float | None = None
+
+    def on_frame(self, image: Any, t_s: float, ok: bool, frame_health: Health) -> None:
+        """One ground frame captured at ``t_s`` (s)."""
+        if not ok:
+            if self.speed_sender is not None:
+                self.speed_sender.update(math.nan, valid=False, fault=False, now=t_s)
+            self.health = frame_health
+            self.sample = None
+            return
+        s = self.sample = self.tracker.update(image, t_s)
+        valid = bool(getattr(s, "valid", False)) and s.speed_mps is not None \
+            and math.isfinite(s.speed_mps)
+        fault = bool(getattr(s, "fault", False))
+        if fault:
+            self.health = Health.degraded(f"tracker fault: {s.fault}"
+                                          if isinstance(s.fault, str) else "tracker fault")
+        elif not valid:
+            if self._valid_at is None or t_s - self._valid_at > self.stale_s:
+                self.health = Health.degraded("optical speed not valid")
+        else:
+            self._valid_at = t_s
+            self.health = Health.good()
+        if self.speed_sender is not None:
+            self.speed_sender.update(s.speed_mps if valid else math.nan, valid=valid,
+                                     fault=fault, now=t_s)
+            self._on_latency(max(0.0, self.clock() - t_s))
+
+    def speed_mps(self) -> float | None:
+        """The latest valid optical speed (m/s) or None."""
+        s = self.sample
+        if s is None or not getattr(s, "valid", False) or s.speed_mps is None \
+                or not math.isfinite(s.speed_mps):
+            return None
+        return float(s.speed_mps)

@@ -32,7 +32,6 @@ from __future__ import annotations
 import functools
 import logging
 import re
-import math
 import threading
 import time
 from collections import deque
@@ -46,6 +45,7 @@ from ecu.config import EcuConfig
 from ecu.errors import SourceError
 from ecu.health import Health, State, worst
 from ecu.parts import BUS_ERROR_HOLD_S, CLAIM_RETRY_S  # noqa: F401 (re-exported for callers)
+from ecu.parts import GroundSpeedPart
 
 log = logging.getLogger(__name__)
 
@@ -372,10 +372,9 @@ class EcuRuntime:
         self._last_control: float | None = None
         self._row_lost_since: float | None = None
         self._row_health = Health.good()
-        self._ground_health = Health.good()
-        self._speed: Any = None
-        self._speed_valid_at: float | None = None
         self.speed_stale_s = self.cfg.isobus.speed_stale_ms / 1000.0
+        self.ground = GroundSpeedPart(self.tracker, self.speed_sender, self.speed_stale_s,
+                                      self.clock, self.speed_latency.add)
         self._hitch_neutral = True
         self._hitch_neutral_reason = "start"
         self.started = False
@@ -510,41 +509,17 @@ class EcuRuntime:
                 self._ground(fr, ok, now)
 
     def _ground(self, fr: CapturedFrame, ok: bool, now: float) -> None:
-        if not ok:
-            if self.speed_sender is not None:
-                self.speed_sender.update(math.nan, valid=False, fault=False, now=fr.t_s)
-            self._ground_health = self.monitors["ground_camera"].frame_health
-            self._speed = None
-            return
-        s = self.tracker.update(fr.image, fr.t_s)
-        self._speed = s
-        valid = bool(getattr(s, "valid", False)) and s.speed_mps is not None \
-            and math.isfinite(s.speed_mps)
-        fault = bool(getattr(s, "fault", False))
-        if fault:
-            self._ground_health = Health.degraded(f"tracker fault: {s.fault}"
-                                                  if isinstance(s.fault, str) else "tracker fault")
-        elif not valid:
-            # one invalid frame is not a fault (the sender holds the last speed until stale)
-            if self._speed_valid_at is None or \
-                    fr.t_s - self._speed_valid_at > self.speed_stale_s:
-                self._ground_health = Health.degraded("optical speed not valid")
-        else:
-            self._speed_valid_at = fr.t_s
-            self._ground_health = Health.good()
-        if self.speed_sender is not None:
-            self.speed_sender.update(s.speed_mps if valid else math.nan, valid=valid,
-                                     fault=fault, now=fr.t_s)
-            self.speed_latency.add(max(0.0, self.clock() - fr.t_s))
+        self.ground.on_frame(fr.image, fr.t_s, ok, self.monitors["ground_camera"].frame_health)
+
+    @property
+    def _speed(self) -> Any:
+        """The tracker's last speed sample (None after a bad frame)."""
+        return self.ground.sample
 
     # ------------------------------------------------------------------ control
     def optical_speed(self) -> float | None:
         """Latest valid optical speed (m/s) or None."""
-        s = self._speed
-        if s is None or not getattr(s, "valid", False) or s.speed_mps is None \
-                or not math.isfinite(s.speed_mps):
-            return None
-        return float(s.speed_mps)
+        return self.ground.speed_mps()
 
     def _reading(self, rx: Any, now: float) -> float | None:
         if rx is None:
@@ -694,8 +669,7 @@ class EcuRuntime:
         if self.sources["left_camera"] is not None or self.sources["right_camera"] is not None:
             table["row"] = self._row_health
         if self.sources["ground_camera"] is not None:
-            gh = self._ground_health
-            table["ground_speed"] = worst(gh, table["ground_camera"])
+            table["ground_speed"] = worst(self.ground.health, table["ground_camera"])
         if self.isobus is not None:
             table.update(self.isobus.health(now))
         if self.hitch is not None:

@@ -676,3 +676,32 @@ def test_isobus_part_steps_and_reports_bus_and_network_health(rig):
     rig.run(0.3)
     assert part.health(rig.t)["bus"].state is State.FAILED
     assert rig.ecu.stats()["bus"]["tx_errors"] > 0
+
+
+def test_ground_speed_part_holds_one_invalid_estimate_then_degrades_after_stale_s():
+    from ecu.health import Health
+    from ecu.parts import GroundSpeedPart
+
+    samples = iter([_Sample(1.5), _Sample(float("nan"), valid=False),
+                    _Sample(float("nan"), valid=False)])
+
+    class Tracker:
+        def update(self, image, t_s):
+            return next(samples)
+
+    sent, lat = [], []
+
+    class Sender:
+        def update(self, speed, valid, fault, now):
+            sent.append((round(speed, 3) if valid else None, now))
+
+    part = GroundSpeedPart(Tracker(), Sender(), 0.3, lambda: 1.0, lat.append)
+    part.on_frame(None, 0.0, True, Health.good())
+    assert part.speed_mps() == 1.5 and part.health.state is State.OK
+    part.on_frame(None, 0.2, True, Health.good())          # one invalid estimate: held
+    assert part.health.state is State.OK and part.speed_mps() is None
+    part.on_frame(None, 0.4, True, Health.good())          # invalid for > stale_s
+    assert part.health.state is State.DEGRADED and "not valid" in part.health.reason
+    part.on_frame(None, 0.5, False, Health.degraded("black frame (mean 3)"))
+    assert part.sample is None and "black" in part.health.reason
+    assert sent == [(1.5, 0.0), (None, 0.2), (None, 0.4), (None, 0.5)] and len(lat) == 3
