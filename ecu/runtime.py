@@ -1,11 +1,14 @@
 """The ECU application: cameras in, hitch command and ground-based speed out, with health.
 
-:class:`EcuRuntime` wires the parts and owns no transport and no clock: the CAN bus (a
-``can.BusABC``), the frame sources and the hitch output are passed in, and time is the ``now``
-argument of :meth:`EcuRuntime.step` (``time.monotonic`` in ``ecu run``, the simulated clock in
-``ecu simulate``).  One ``step(now)``:
+:class:`EcuRuntime` is the schedule of the parts :func:`ecu.build.build_ecu` built from the
+config; it owns no transport and no clock: the CAN bus (a ``can.BusABC``), the frame sources
+and the hitch output's transport are passed to the build, and time is the ``now`` argument of
+:meth:`EcuRuntime.step` (``time.monotonic`` in ``ecu run``, the simulated clock in ``ecu
+simulate``).  The parts with their own ``step`` / health live in :mod:`ecu.parts` (ISOBUS,
+ground speed); ``ecu run`` sleeps in the bus until :meth:`EcuRuntime.next_due` (control slot,
+node timers, camera periods, health).  One ``step(now)``:
 
-1. pumps the bus (:class:`ecu.isobus.runner.BusRunner`): received frames go to the ISOBUS node
+1. steps the ISOBUS part (:class:`ecu.parts.IsobusPart`): received frames go to the node
    (address claim, requests, heartbeat) and the wheel / GNSS speed receivers; the node ticks the
    ground-based speed sender (every ``isobus.speed_period_ms``, "not available" while the
    optical speed is not valid, never older than ``isobus.speed_stale_ms``);
