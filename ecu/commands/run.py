@@ -92,6 +92,7 @@ def run(args: argparse.Namespace) -> int:
     import can
 
     from ecu.build import build_ecu
+    from ecu.control.hitch import output_class
     from ecu.runtime import EcuRuntime
 
     b = cfg.isobus.bus
@@ -109,7 +110,11 @@ def run(args: argparse.Namespace) -> int:
             ("ground", cfg.ground.source, cfg.ground.fps, None)):
         srcs[key] = open_camera(spec, fps, f"{key}_camera", size=size) if spec else None
     rows = []
-    parts = build_ecu(cfg, bus, cameras=srcs, listeners=listeners)   # the configured hitch
+    hitch_bus = None
+    if output_class(cfg.hitch.output).own_bus:
+        # its own bus object on the channel: one reader per socket, or the two split the frames
+        hitch_bus = can.Bus(interface=b.interface, channel=b.channel, bitrate=b.bitrate)
+    parts = build_ecu(cfg, bus, cameras=srcs, hitch=hitch_bus, listeners=listeners)
     ecu = EcuRuntime(parts,
                      on_step=rows.append if args.trial_csv else None)
     server = None
@@ -136,6 +141,8 @@ def run(args: argparse.Namespace) -> int:
         ecu.shutdown(time.monotonic())
         ecu.close()
         bus.shutdown()
+        if hitch_bus is not None:
+            hitch_bus.shutdown()
         if args.trial_csv:
             from ecu.analysis import write_trial
 

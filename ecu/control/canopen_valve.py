@@ -80,6 +80,7 @@ class CanopenValveOutput(HitchOutput):
     # the CANopen network has node ids, not claimed addresses, but the valve shares the ISOBUS
     # segment: it is commanded only once our address claim is complete, like the J1939 hitch
     needs_address = True
+    own_bus = True        # the canopen.Network reads in its notifier thread
 
     @classmethod
     def build(cls, cfg: HitchConfig, *, bus: Any = None, transport: Any = None,

@@ -63,6 +63,9 @@ class HitchOutput(abc.ABC):
     unit = "%"
     #: True when the output commands over ISOBUS and needs our claimed address first
     needs_address = False
+    #: True when the output reads its bus in a thread of its own (a notifier): it needs a bus
+    #: object of its own on the channel, or it and the ISOBUS runner would split the frames
+    own_bus = False
 
     def __init__(self, cfg: HitchConfig) -> None:
         self.cfg = cfg

@@ -153,3 +153,9 @@ def test_outputs_by_name_state_unit_and_address_need_and_base_imports_none():
             " 'ecu.control.serial_link')))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
+
+
+def test_only_the_canopen_output_needs_a_bus_object_of_its_own():
+    from ecu.control.hitch import OUTPUTS, output_class
+
+    assert {n for n in OUTPUTS if output_class(n).own_bus} == {"canopen"}
