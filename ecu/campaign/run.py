@@ -58,6 +58,10 @@ def run_safe(config: dict, timeout_s: float | None = None,
         warnings every run logs at start-up, such as "no address claimed", out of the way:
         they are in each run's health events), restored afterwards.
     """
+    import cv2
+
+    # one run is one CPU-bound thread; a campaign's parallelism is across runs (processes)
+    cv2.setNumThreads(1)
     logger = logging.getLogger("ecu")
     before = logger.level
     if log_level is not None:
