@@ -288,6 +288,7 @@ class DaskExecutor:
     @classmethod
     def local(cls, workers: int, retries: int = 0) -> "DaskExecutor":
         """A LocalCluster of ``workers`` single-threaded processes on 127.0.0.1."""
+        import dask
         from distributed import Client, LocalCluster
 
         _quiet_dask()
@@ -296,9 +297,12 @@ class DaskExecutor:
         main = threading.current_thread() is threading.main_thread()
         old = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
         try:
-            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                   host="127.0.0.1", dashboard_address=":0",
-                                   silence_logs=_dask_level())
+            # a worker holds only the task it runs (no queue of its own): a worker that dies
+            # implicates that run alone, and a run is never stuck behind a long one
+            with dask.config.set({"distributed.scheduler.worker-saturation": 1.0}):
+                cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                       host="127.0.0.1", dashboard_address=":0",
+                                       silence_logs=_dask_level())
         finally:
             if main:
                 signal.signal(signal.SIGINT, old)

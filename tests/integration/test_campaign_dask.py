@@ -176,3 +176,35 @@ def test_sigint_then_resume_runs_only_what_is_left(tmp_path):
     assert (rep["total"], rep["skipped"], rep["ran"], rep["ok"]) == (24, first, 24 - first,
                                                                      24 - first)
     assert _done(out) == 24
+
+
+def _dies_at_10_kmh(config: dict, timeout_s: float | None = None) -> dict:
+    """run_safe, except that a 10 km/h run kills its worker process (a segfault, an OOM kill)."""
+    from ecu.campaign.run import run_safe
+
+    if config["ecu"]["sim"]["driver"]["speed_kmh"] == 10.0:
+        os._exit(3)
+    return run_safe(config, timeout_s)
+
+
+def test_a_run_that_kills_its_worker_is_recorded_and_the_rest_go_on(spec_and_serial, tmp_path):
+    import cloudpickle
+    import dask
+
+    from ecu.campaign import load_spec, run_campaign
+
+    spec, serial = spec_and_serial
+    cloudpickle.register_pickle_by_value(sys.modules[__name__])   # the workers lack tests/
+    try:
+        with dask.config.set({"distributed.scheduler.allowed-failures": 0}):
+            rep = run_campaign(load_spec(spec), tmp_path, workers=2, progress=False,
+                               fn=_dies_at_10_kmh)
+    finally:
+        cloudpickle.unregister_pickle_by_value(sys.modules[__name__])
+    assert (rep.ran, rep.ok, rep.failed) == (8, 4, 4)
+    killed = [f for f in rep.failures if "KilledWorker" in f["error"]]
+    assert len(killed) == 2 and {f["labels"]["speed_kmh"] for f in killed} == {10}
+    got, want = _table(tmp_path), _table(serial)
+    for rid, row in got.items():
+        if row["status"] == "ok":
+            assert row == want[rid]
