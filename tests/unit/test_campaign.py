@@ -238,3 +238,21 @@ def test_campaign_cli_set_and_exit_code(tmp_path, capsys):
     assert {r["seed"] for r in rows} == {"4"} and {r["duration_s"] for r in rows} == {"2.0"}
     assert main(["campaign", "--out", str(tmp_path / "o")]) == 2     # neither spec nor --matrix
     assert "expected a SPEC.toml or --matrix" in capsys.readouterr().err
+
+
+def test_parquet_table_matches_the_csv(tmp_path):
+    pq = pytest.importorskip("pyarrow.parquet", reason="pyarrow not installed: no Parquet")
+    spec = _spec({"cell": [{"label": "soy", "crop": "soy", "height_cm": 8}]},
+                 runs=[{"interface": "virtual"}, {"interface": "bogus"}])
+    rep = run_campaign(spec, tmp_path, workers=1, progress=False)
+    assert rep.tables == [str(tmp_path / "results.csv"), str(tmp_path / "results.parquet")]
+    table = pq.read_table(tmp_path / "results.parquet").to_pylist()
+    rows = _rows(tmp_path / "results.csv")
+    assert [r["run_id"] for r in table] == [r["run_id"] for r in rows]
+    for got, want in zip(table, rows, strict=True):
+        assert got["status"] == want["status"] and got["cell"] == want["cell"] == "soy"
+        if want["status"] == "ok":
+            assert got["lateral_p95_cm"] == pytest.approx(float(want["lateral_p95_cm"]))
+            assert got["seed"] == int(want["seed"]) == 1
+        else:
+            assert got["lateral_p95_cm"] is None and "bogus" in got["error"]
