@@ -6,7 +6,8 @@ Reads ``DIR/results.csv`` and ``DIR/campaign.json`` (written by :mod:`ecu.campai
   and sample standard deviation over the seeds; with a speed axis also one table of the lateral
   95th percentile by condition x speed.
 * **Plots**: 95th percentile vs set speed per crop (error bars: one standard deviation over the
-  seeds) when the speed varies; a heat map of the mean 95th percentile over two PID gains per
+  seeds) when the speed varies (in a gain sweep: per hitch, its best and the default gain set);
+  a heat map of the mean 95th percentile over two PID gains per
   hitch when the gains vary.
 * **Best gains** (when the gains vary): per hitch, the gain set (kp, ki, kd) with the lowest
   criterion, :data:`CRITERIA`: by default the mean of the per-run lateral 95th percentile over
@@ -171,7 +172,7 @@ def analyze_campaign(out: str | Path, plot_dir: str | Path | None = None,
         a.ranking = rank_gains(rows, criterion)
         a.best = {h: r[0] for h, r in a.ranking.items() if r and r[0]["eligible"]}
     if plot_dir is not None:
-        a.plots = [str(p) for p in plot_campaign(rows, by, Path(plot_dir), criterion)]
+        a.plots = [str(p) for p in plot_campaign(rows, by, Path(plot_dir), criterion, a.best)]
     return a
 
 
@@ -237,8 +238,9 @@ def _sortable(v: Any) -> tuple:
 
 
 def plot_campaign(rows: Sequence[dict], by: Sequence[str], out: Path,
-                  criterion: str = "p95") -> list[Path]:
-    """PNG plots (see the module docstring); returns their paths."""
+                  criterion: str = "p95", best: dict[str, dict] | None = None) -> list[Path]:
+    """PNG plots (see the module docstring); returns their paths.  ``best``: the best gain
+    set per hitch (a gain sweep's speed plot shows it next to the default gains)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -249,14 +251,31 @@ def plot_campaign(rows: Sequence[dict], by: Sequence[str], out: Path,
     ok = [r for r in rows if r.get("status") == "ok"]
     if "speed_kmh" in varying(ok, ["speed_kmh"]):
         fig, ax = plt.subplots(figsize=(7, 4.5))
-        series = [c for c in by if c not in ("speed_kmh", *GAINS) and not c.endswith(GAINS)]
-        series = series or ["crop", "crop_stage"]
-        for g_key, rs in sorted(_split(ok, series).items(), key=lambda kv: str(kv[0])):
+        curves: list[tuple[str, list[dict], str, int]] = []   # label, rows, style, colour
+        if varying(ok, GAINS):
+            # a gain sweep: per hitch its best gain set (solid) and the default gains (dashed)
+            from ecu.control.config import PidConfig
+
+            pid = PidConfig()
+            default = {"kp": pid.kp, "ki": pid.ki, "kd": pid.kd}
+            for k, (hitch, b) in enumerate(sorted((best or {}).items())):
+                for gains, style, what in ((b, "-", "best"), (default, "--", "default")):
+                    sel = [r for r in ok if r["hitch"] == hitch and
+                           all(r[g] == gains[g] for g in GAINS)]
+                    if sel:
+                        curves.append((f"{hitch} {what} ({_gains(gains)})", sel, style, k))
+        else:
+            series = [c for c in by if c not in ("speed_kmh", *GAINS) and not c.endswith(GAINS)]
+            series = series or ["crop", "crop_stage"]
+            for k, (g_key, rs) in enumerate(sorted(_split(ok, series).items(),
+                                                   key=lambda kv: str(kv[0]))):
+                curves.append((" ".join(_g(x) for x in g_key), rs, "-", k))
+        for label, rs, style, colour in curves:
             gs = sorted(group_by(rs, ["speed_kmh"]), key=lambda g: g.key["speed_kmh"])
             ax.errorbar([g.key["speed_kmh"] for g in gs],
                         [g.mean["lateral_p95_cm"] for g in gs],
                         yerr=[g.std["lateral_p95_cm"] for g in gs], marker="o", capsize=3,
-                        label=" ".join(_g(x) for x in g_key))
+                        linestyle=style, color=f"C{colour % 10}", label=label)
         ax.set_xlabel("set speed (km/h)")
         ax.set_ylabel("95th percentile |lateral error| (cm)")
         ax.set_title("lateral p95 vs speed (mean +- std over seeds)")
