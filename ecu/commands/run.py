@@ -8,6 +8,7 @@ import sys
 import time
 
 from ecu.cli import add_config_option, config_from_args
+from ecu.commands._ui import add_ui_options, start_ui, ui_wanted
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -17,6 +18,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="validate the config and open the hardware it names, then exit")
     p.add_argument("--duration", type=float, default=None, help="stop after this many s")
     p.add_argument("--trial-csv", metavar="FILE", help="trial log (one line per control step)")
+    add_ui_options(p)
     p.set_defaults(func=run)
 
 
@@ -25,13 +27,15 @@ def _is_device(spec: str) -> bool:
     return spec.strip().lstrip("-").isdigit() or spec.startswith("/dev/")
 
 
-def open_camera(spec: str, fps: float, name: str, clock=time.monotonic):
+def open_camera(spec: str, fps: float, name: str, clock=time.monotonic,
+                size: tuple[int, int] | None = None):
     """A threaded camera (:class:`ecu.runtime.ThreadedCamera`) on
-    :func:`ecu.vision.camera.open_source`; files and image sequences are paced at ``fps``."""
+    :func:`ecu.vision.camera.open_source` (a device asked for ``size`` px); files and image
+    sequences are paced at ``fps``."""
     from ecu.runtime import ThreadedCamera
     from ecu.vision.camera import open_source
 
-    src = open_source(spec, clock)
+    src = open_source(spec, clock, size)
     return ThreadedCamera(src, 1.0 / fps, name, pace_s=0.0 if _is_device(spec) else 1.0 / fps)
 
 
@@ -97,14 +101,19 @@ def run(args: argparse.Namespace) -> int:
 
         listeners.append(open_log(b.log_file))
     srcs = {}
-    for key, spec, fps in (("left", cfg.rows.left.source, 25.0),
-                           ("right", cfg.rows.right.source, 25.0),
-                           ("ground", cfg.ground.source, cfg.ground.fps)):
-        srcs[key] = open_camera(spec, fps, f"{key}_camera") if spec else None
+    left, right = cfg.rows.left, cfg.rows.right
+    for key, spec, fps, size in (
+            ("left", left.source, 25.0, (left.width_px, left.height_px)),
+            ("right", right.source, 25.0, (right.width_px, right.height_px)),
+            ("ground", cfg.ground.source, cfg.ground.fps, None)):
+        srcs[key] = open_camera(spec, fps, f"{key}_camera", size=size) if spec else None
     rows = []
     ecu = EcuRuntime(cfg, bus, left=srcs["left"], right=srcs["right"], ground=srcs["ground"],
                      hitch="auto", listeners=listeners,
                      on_step=rows.append if args.trial_csv else None)
+    server = None
+    if ui_wanted(args, cfg):
+        ecu.ui, server = start_ui(args, cfg)
     stop = {"flag": False}
 
     def _sig(signum, frame):
@@ -121,6 +130,8 @@ def run(args: argparse.Namespace) -> int:
             ecu.step(now)
             time.sleep(0.002)
     finally:
+        if server is not None:
+            server.stop()
         ecu.shutdown(time.monotonic())
         ecu.close()
         bus.shutdown()
@@ -132,6 +143,7 @@ def run(args: argparse.Namespace) -> int:
                                           "command_unit": r.command_unit,
                                           "optical_speed_mps": r.optical_speed_mps,
                                           "gnss_speed_mps": r.gnss_speed_mps,
-                                          "hitch": cfg.hitch.output} for r in rows))
+                                          "hitch": cfg.hitch.output, "kp": r.kp,
+                                          "change": r.change} for r in rows))
     print(f"stopped: {ecu.steps} control steps, {ecu.errors} errors", file=sys.stderr)
     return 0

@@ -6,8 +6,8 @@ The thesis writes the controller per sample k, run at ``rate_hz`` (16 Hz)::
 
 with Kp = 1.0, Ki = 4.0, Kd = 0.5, N = 16, M = 8.  ``e`` is the row offset (cm, positive when the
 row lies to the right of the implement centre); ``u`` is in controller units (the PWM map turns
-one unit into ``hitch.pwm.volts_per_unit`` volts, the digital outputs into
-``hitch.percent_per_unit`` %).
+one unit into ``hitch.pwm.volts_per_unit`` volts, the J1939 and CANopen outputs into
+``hitch.j1939_percent_per_unit`` / ``hitch.canopen_percent_per_unit`` %).
 
 How dt enters
 -------------
@@ -110,6 +110,18 @@ class Pid:
     def output(self) -> float:
         """The last output u (0 before the first update and after a reset)."""
         return self.last.u if self.last else 0.0
+
+    def retuned(self, cfg: PidConfig) -> "Pid":
+        """A PID with new settings (gains, limits, schedule, N, M) that keeps this one's
+        windows, last output and freeze, so a live retune does not kick the output (a smaller
+        N or M keeps the newest samples)."""
+        new = Pid(cfg)
+        new._ints.extend(self._ints)
+        new._diffs.extend(self._diffs)
+        new._prev_error = self._prev_error
+        new._frozen = self._frozen
+        new.last = self.last
+        return new
 
     def reset(self) -> None:
         """Forget all history; the next update starts from scratch."""

@@ -34,7 +34,8 @@ import numpy as np
 
 from ecu.config import EcuConfig
 from ecu.errors import SourceError
-from ecu.runtime import CapturedFrame, EcuRuntime, ErrorInjectingBus, StepRecord
+from ecu.runtime import (CapturedFrame, EcuRuntime, ErrorInjectingBus, StepRecord,
+                         make_ground_tracker)
 from ecu.sim.config import SimConfig
 from ecu.sim.dynamics import HitchRig
 from ecu.sim.field import Field, TractorPath, crop_stage
@@ -254,6 +255,7 @@ class Simulation:
         self.records: list[dict] = []
         self.health_log: list[dict] = []
         self._rogue = None
+        self.ui: Any = None     # an ecu.ui.bridge.UiBridge the runtime publishes to (--ui)
 
     # ------------------------------------------------------------------ setup
     def _open(self) -> can.BusABC:
@@ -284,7 +286,7 @@ class Simulation:
                                         fc.row_spacing_cm, cpp_r)
             size = (s.ground_width_px, s.ground_height_px)
             self.ground_scene = _ground_scene(fc.surface, s.seed, cfg.ground.mm_per_px, size)
-            tracker = make_sim_tracker(cfg)
+            tracker = make_ground_tracker(cfg.ground)
         else:
             from ecu.sim.sensors import TruthGroundTracker, TruthRowDetector
 
@@ -313,6 +315,7 @@ class Simulation:
                               bus_clock=time.monotonic if self.realtime else None,
                               listeners=listeners, on_step=self._on_step,
                               rng=random.Random(s.seed))
+        self.ecu.ui = self.ui
         self._barrier = None
         if getattr(self, "_canopen_spy", None) is not None:
             ecu_net = getattr(getattr(self.ecu.hitch, "network", None), "notifier", None)
@@ -530,7 +533,8 @@ class Simulation:
             "optical_speed_mps": rec.optical_speed_mps, "gnss_speed_mps": rec.gnss_speed_mps,
             "crop": fc.crop, "crop_stage": crop_stage(fc.crop_height_cm),
             "set_speed_kmh": self.sim.driver.speed_kmh, "hitch": self.ecu_cfg.hitch.output,
-            "latency_ms": None if rec.latency_s is None else rec.latency_s * 1000.0})
+            "latency_ms": None if rec.latency_s is None else rec.latency_s * 1000.0,
+            "kp": rec.kp, "change": rec.change})
 
     def _fault(self, kind: str, target: str | None = None) -> bool:
         return any(f.kind == kind and f.active(self.t) and (target is None or f.target == target)
@@ -736,14 +740,6 @@ class Simulation:
             health_events=[{"t_s": round(ev.t_s, 3), "component": ev.component,
                             "state": ev.state, "reason": ev.reason} for ev in self.ecu.events],
             runtime=self.ecu.stats(), trial=rows)
-
-
-def make_sim_tracker(cfg: EcuConfig) -> Any:
-    """The configured ground tracker, :func:`ecu.vision.tracking.make_tracker` (errors raise:
-    the simulator never falls back to another tracker)."""
-    from ecu.vision.tracking import make_tracker
-
-    return make_tracker(cfg.ground.method, cfg.ground)
 
 
 class _Counter(can.Listener):
