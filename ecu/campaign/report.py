@@ -245,6 +245,7 @@ def plot_campaign(rows: Sequence[dict], by: Sequence[str], out: Path,
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.colors import LogNorm, Normalize
 
     out.mkdir(parents=True, exist_ok=True)
     paths: list[Path] = []
@@ -306,8 +307,9 @@ def plot_campaign(rows: Sequence[dict], by: Sequence[str], out: Path,
             vmin = np.nanmin([np.nanmin(z) for z in allz])
             vmax = np.nanmax([np.nanmax(z) for z in allz])
             for ax, pv, z in zip(axes[0], panels, allz, strict=True):
-                im = ax.imshow(z, origin="lower", cmap="viridis_r", vmin=vmin, vmax=vmax,
-                               aspect="auto")
+                # log colours: an unstable corner (tens of cm) would wash out the good region
+                norm = LogNorm(vmin, vmax) if vmin > 0 else Normalize(vmin, vmax)
+                im = ax.imshow(z, origin="lower", cmap="viridis_r", norm=norm, aspect="auto")
                 ax.set_xticks(range(len(xs)), [_g(x) for x in xs])
                 ax.set_yticks(range(len(ys)), [_g(y) for y in ys])
                 ax.set_xlabel(gx)
@@ -315,7 +317,7 @@ def plot_campaign(rows: Sequence[dict], by: Sequence[str], out: Path,
                 for (i, j), v in np.ndenumerate(z):
                     if math.isfinite(v):
                         ax.text(j, i, f"{v:.1f}", ha="center", va="center", fontsize=7,
-                                color="white" if v > (vmin + vmax) / 2 else "black")
+                                color="white" if norm(v) > 0.5 else "black")
                 ax.set_title(f"{hitch}" + (f", {third} {_g(pv)}" if third else ""))
             fig.colorbar(im, ax=axes[0].tolist(), label=f"mean {metric}")
             paths.append(out / f"gain_heatmap_{hitch}.png")
