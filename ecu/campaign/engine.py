@@ -46,6 +46,7 @@ METRIC_COLUMNS = ("lateral_rmse_cm", "lateral_p95_cm", "lateral_max_cm", "row_va
 TABLE_COLUMNS = ("run_id", "status", *SETTING_COLUMNS, *METRIC_COLUMNS)
 POLL_S = 0.5                 # progress / hard-timeout check period of the Dask executor
 HARD_TIMEOUT_FACTOR = 2.0    # a task still running past this x timeout_s (+30 s) is given up
+BATCH_MAX = 4                # runs sharing a rendered scene per Dask task, at most
 
 
 def default_workers() -> int:
@@ -271,9 +272,12 @@ class SerialExecutor:
 class DaskExecutor:
     """Runs as tasks on a Dask cluster (:class:`distributed.Client`).
 
-    Each run is one task keyed ``ecu-run-<run id>``; a task that raises, whose worker dies
-    more often than the scheduler allows (``KilledWorker``) or that runs past
-    ``HARD_TIMEOUT_FACTOR`` x the timeout is recorded as failed; the others go on.
+    Runs that render the same scenes go together in one task of up to ``BATCH_MAX`` runs
+    (:func:`batches`), others one task each, keyed ``ecu-run-<first run id>[+N]``.  A run that
+    raises, a task that runs past ``HARD_TIMEOUT_FACTOR`` x the timeout (per run), or a run
+    whose worker dies more often than the scheduler allows (``KilledWorker``) is recorded as
+    failed; a batch that lost its worker is tried again run by run, so only the run that
+    kills its worker fails.  The others go on.
     """
 
     def __init__(self, client: Any, cluster: Any = None, retries: int = 0) -> None:
@@ -327,28 +331,43 @@ class DaskExecutor:
                 on_tick: Callable[[int], None]) -> Iterator[tuple[str, dict]]:
         from distributed import wait
 
-        futs = {self.client.submit(fn, cfg, timeout_s, key=f"ecu-run-{rid}", pure=False,
-                                   retries=self.retries): rid for rid, cfg in jobs}
+        def submit(batch: list[Job]) -> Any:
+            key = f"ecu-run-{batch[0][0]}" + (f"+{len(batch) - 1}" if len(batch) > 1 else "")
+            return self.client.submit(run_batch, fn, [cfg for _, cfg in batch], timeout_s,
+                                      key=key, pure=False, retries=self.retries)
+
+        futs = {submit(b): b for b in batches(jobs, self.threads)}
         pending = set(futs)
         started: dict[str, float] = {}
-        hard = None if timeout_s is None else timeout_s * HARD_TIMEOUT_FACTOR + 30.0
         try:
             while pending:
                 try:
                     done, pending = wait(pending, timeout=POLL_S, return_when="FIRST_COMPLETED")
                 except TimeoutError:
                     done = set()
-                running = self._running(started)
-                on_tick(running)
+                on_tick(self._running(started))
                 for fut in done:
-                    yield futs[fut], self._outcome(fut)
-                if hard is not None:
+                    batch = futs.pop(fut)
+                    outs = self._outcome(fut, len(batch))
+                    if outs is None:
+                        # the batch's worker died: each run again alone, so that only the run
+                        # that kills its worker is recorded as failed
+                        for job in batch:
+                            f = submit([job])
+                            futs[f] = [job]
+                            pending.add(f)
+                        continue
+                    for (rid, _), out in zip(batch, outs, strict=True):
+                        yield rid, out
+                if timeout_s is not None:
                     now = time.monotonic()
-                    for fut in [f for f in pending if now - started.get(f.key, now) > hard]:
+                    for fut in [f for f in pending if now - started.get(f.key, now) >
+                                (timeout_s * HARD_TIMEOUT_FACTOR + 30.0) * len(futs[f])]:
                         pending.discard(fut)
                         fut.cancel()
-                        yield futs[fut], failure("timeout", f"RunTimeout: no result {hard:g} s "
-                                                 f"after the task started (worker hung?)")
+                        for rid, _ in futs.pop(fut):
+                            yield rid, failure("timeout", "RunTimeout: no result long after "
+                                               "the task started (worker hung?)")
         finally:
             for fut in pending:
                 fut.cancel()
@@ -365,11 +384,15 @@ class DaskExecutor:
         return min(len(ours), self.threads)   # the rest wait in workers' queues
 
     @staticmethod
-    def _outcome(fut: Any) -> dict:
+    def _outcome(fut: Any, n: int) -> list[dict] | None:
+        """The batch's results; None when a batch of several runs lost its worker."""
         try:
             out = fut.result()
         except Exception as e:  # noqa: BLE001 - a lost worker, a cancelled task
-            out = failure("failed", f"{type(e).__name__}: {e}")
+            if n > 1 and type(e).__name__ == "KilledWorker":
+                out = None
+            else:
+                out = [failure("failed", f"{type(e).__name__}: {e}")] * n
         fut.release()
         return out
 
@@ -377,6 +400,39 @@ class DaskExecutor:
         self.client.close()
         if self.cluster is not None:
             self.cluster.close()
+
+
+def run_batch(fn: RunFn, configs: Sequence[dict], timeout_s: float | None) -> list[dict]:
+    """``fn`` on each config in turn (one Dask task for runs that share a scene)."""
+    return [fn(c, timeout_s) for c in configs]
+
+
+def scene_key(config: dict) -> str | None:
+    """What the rendered scenes of a run depend on (the simulator builds them once per
+    process and field/seed, a few seconds); None with truth-based sensors (no scenes)."""
+    if config.get("run", {}).get("vision") != "render":
+        return None
+    e = config["ecu"]
+    sim = e["sim"]
+    return json.dumps([sim["field"], sim["seed"], sim["ground_width_px"],
+                       sim["ground_height_px"], e.get("rows"), e.get("ground")],
+                      sort_keys=True, default=str)
+
+
+def batches(jobs: Sequence[Job], threads: int) -> list[list[Job]]:
+    """Runs grouped by :func:`scene_key` (in order of first appearance) so that a worker renders
+    a scene once for all its runs, split so that there are at least 2 batches per worker
+    thread when the runs allow it, each at most ``BATCH_MAX`` runs.  Runs without scenes are
+    one batch each."""
+    groups: dict[Any, list[Job]] = {}
+    for k, job in enumerate(jobs):
+        key = scene_key(job[1])
+        groups.setdefault(k if key is None else key, []).append(job)
+    size = max(1, min(BATCH_MAX, len(jobs) // max(1, 2 * threads)))
+    out = []
+    for g in groups.values():
+        out.extend(g[i:i + size] for i in range(0, len(g), size))
+    return out
 
 
 def _dask_level() -> int:
@@ -449,6 +505,9 @@ def run_campaign(spec: CampaignSpec, out: str | Path, *, workers: int | None = N
     store = Store(out)
     store.write_manifest(spec, runs)
     todo = [r for r in runs if not store.done(r.run_id)]
+    # runs that render the same scenes one after another (each process builds them once)
+    order = {k: i for i, k in enumerate(dict.fromkeys(scene_key(r.config) for r in todo))}
+    todo.sort(key=lambda r: order[scene_key(r.config)])
     by_id = {r.run_id: r for r in todo}
     rep = CampaignReport(str(out), "", len(runs), len(runs) - len(todo))
     timeout_s = spec.timeout_s if timeout_s is None else timeout_s

@@ -187,13 +187,21 @@ def _dies_at_10_kmh(config: dict, timeout_s: float | None = None) -> dict:
     return run_safe(config, timeout_s)
 
 
-def test_a_run_that_kills_its_worker_is_recorded_and_the_rest_go_on(spec_and_serial, tmp_path):
+def test_a_run_that_kills_its_worker_is_recorded_and_the_rest_go_on(spec_and_serial, tmp_path,
+                                                                     monkeypatch):
+    """Batched as if the runs of a seed shared one scene (2 runs a task: the 10 km/h run with
+    the bogus-interface one), so the batch that loses its worker is split and its other run
+    gets its own result."""
     import cloudpickle
     import dask
 
+    import ecu.campaign.engine as engine
     from ecu.campaign import load_spec, run_campaign
 
     spec, serial = spec_and_serial
+    monkeypatch.setattr(engine, "scene_key", lambda config: config["ecu"]["sim"]["seed"])
+    assert [len(b) for b in engine.batches([(r.run_id, r.config) for r in
+                                            load_spec(spec).runs()], 2)] == [2, 2, 2, 2]
     cloudpickle.register_pickle_by_value(sys.modules[__name__])   # the workers lack tests/
     try:
         with dask.config.set({"distributed.scheduler.allowed-failures": 0}):
@@ -204,6 +212,7 @@ def test_a_run_that_kills_its_worker_is_recorded_and_the_rest_go_on(spec_and_ser
     assert (rep.ran, rep.ok, rep.failed) == (8, 4, 4)
     killed = [f for f in rep.failures if "KilledWorker" in f["error"]]
     assert len(killed) == 2 and {f["labels"]["speed_kmh"] for f in killed} == {10}
+    assert sum("Unknown interface" in f["error"] for f in rep.failures) == 2
     got, want = _table(tmp_path), _table(serial)
     for rid, row in got.items():
         if row["status"] == "ok":

@@ -139,6 +139,22 @@ def test_timeout_is_recorded_and_the_campaign_goes_on(tmp_path):
     assert all("exceeded timeout_s" in r["error"] for r in rows)
 
 
+def test_batches_group_runs_of_one_scene():
+    from ecu.campaign.engine import BATCH_MAX, batches, scene_key
+
+    spec = _spec({"speed_kmh": [6, 8, 10, 12, 14, 16], "crop": ["soy", "corn"]},
+                 fixed={"vision": "render"}, seeds=(1, 2))
+    runs = spec.runs()
+    jobs = [(r.run_id, r.config) for r in runs]
+    got = batches(jobs, threads=2)
+    assert sorted(j for b in got for j, _ in b) == sorted(r.run_id for r in runs)
+    assert all(len({scene_key(c) for _, c in b}) == 1 for b in got)   # one scene a batch
+    assert max(len(b) for b in got) == BATCH_MAX == 4 and len(got) == 8  # 4 scenes x 6 runs
+    assert len(batches(jobs[:8], threads=2)) == 4                        # >= 2 per worker
+    truth = [(r.run_id, r.config) for r in _spec({"speed_kmh": [6, 8]}).runs()]
+    assert scene_key(truth[0][1]) is None and [len(b) for b in batches(truth, 2)] == [1, 1]
+
+
 def test_progress_bar_counts_and_eta():
     buf = io.StringIO()
     bar = ProgressBar(10, skipped=2, stream=buf, width=10, period_s=0.0)
