@@ -15,11 +15,14 @@ import logging
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterable, Sequence
+from typing import TYPE_CHECKING, Iterable, Sequence
 
 import numpy as np
 
 from ecu.errors import InputError
+
+if TYPE_CHECKING:
+    from ecu.outputs import StreamingCsv
 
 log = logging.getLogger(__name__)
 
@@ -114,6 +117,14 @@ def write_trial(path: str | Path, rows: Iterable[dict]) -> int:
             w.writerow({k: _fmt(r.get(k)) for k in TRIAL_COLUMNS})
             n += 1
     return n
+
+
+def trial_writer(path: str | Path) -> "StreamingCsv":
+    """A trial CSV written row by row as the trial runs (line-complete, flushed at least every
+    second, bounded memory; see :class:`ecu.outputs.StreamingCsv`)."""
+    from ecu.outputs import StreamingCsv
+
+    return StreamingCsv(path, TRIAL_COLUMNS, _fmt)
 
 
 def _fmt(v: object) -> str:

@@ -372,6 +372,9 @@ class EcuRuntime:
         self._seen_rx_counts = (0, 0, 0)   # error frames, remote frames, dropped (runner)
         self._bus_warn_at: float | None = None
         self._bus_warn = ""
+        #: files the ECU writes (bus log, trial CSV): objects with ``error`` (None or the first
+        #: write failure); a failure is the health component "logging", never a bus error
+        self.log_sinks: list[Any] = [lst for lst in listeners if hasattr(lst, "error")]
         self.started = False
         self.stopped = False
 
@@ -704,6 +707,10 @@ class EcuRuntime:
         if self.runner is not None:
             table["bus"] = self._bus_health(now)
             table["network"] = self._network_health(now)
+        if self.log_sinks:
+            errs = [s.error for s in self.log_sinks if getattr(s, "error", None)]
+            table["logging"] = Health.failed(f"write failed: {errs[0]}") if errs \
+                else Health.good()
         if self.hitch is not None:
             hh = _health_of(self.hitch, now)
             if self._hitch_neutral and self._hitch_neutral_reason not in ("", "start") \
@@ -730,6 +737,8 @@ class EcuRuntime:
     def stats(self) -> dict[str, Any]:
         """Counters for summaries (JSON-able)."""
         out: dict[str, Any] = {"steps": self.steps, "errors": self.errors,
+                               "write_errors": [s.error for s in self.log_sinks
+                                                if getattr(s, "error", None)],
                                "latency_capture_to_command": self.latency.summary(),
                                "latency_capture_to_speed_update": self.speed_latency.summary()}
         if self.runner is not None:

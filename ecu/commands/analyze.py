@@ -18,10 +18,18 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from ecu.analysis import analyze, format_report, load_trial, plot
+    from ecu.errors import InputError
+    from ecu.outputs import check_output_dir
 
+    if args.plot:
+        check_output_dir(args.plot, "--plot")
     trials = [load_trial(p) for p in args.trials]
     rep = analyze(trials)
-    paths = plot(trials, rep, args.plot) if args.plot else []
+    try:
+        paths = plot(trials, rep, args.plot) if args.plot else []
+    except OSError as e:
+        raise InputError(f"--plot: cannot write plots to {args.plot!r}: "
+                         f"{e.strerror or e}") from None
     if args.json:
         d = dataclasses.asdict(rep)
         d["plots"] = [str(p) for p in paths]

@@ -21,6 +21,9 @@ def run(args: argparse.Namespace) -> int:
 
     from ecu.vision.calibration import calibrate, parse_squares
 
+    from ecu.outputs import check_output_file
+
+    check_output_file(args.out, "--out")
     squares = parse_squares(args.squares)
     imgs = []
     for path in args.images:

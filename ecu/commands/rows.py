@@ -68,7 +68,15 @@ def run(args: argparse.Namespace) -> int:
         return demo(args)
     if not args.left or not args.right or not args.csv:
         raise InputError("ecu rows: expected LEFT RIGHT --csv OUT (or --demo)")
+    if args.max_frames < 0:
+        raise InputError(f"--max-frames: expected >= 0 (0 = all), got {args.max_frames}")
+    import contextlib
+
+    from ecu.outputs import atomic_output, check_output_file
     from ecu.vision.camera import open_source
+
+    if args.csv != "-":
+        check_output_file(args.csv, "--csv")
     from ecu.vision.rows import RowDetector
 
     plants, rows = _configs(args)
@@ -79,26 +87,30 @@ def run(args: argparse.Namespace) -> int:
     except Exception:
         left.close()
         raise
-    out = sys.stdout if args.csv == "-" else open(args.csv, "w", newline="", encoding="utf-8")
     n = 0
+    # a temporary file renamed on success: a failing run leaves an existing CSV as it was
+    sink = atomic_output(args.csv, newline="", encoding="utf-8") if args.csv != "-" \
+        else contextlib.nullcontext(sys.stdout)
     try:
-        w = csv.writer(out)
-        w.writerow(["frame", "offset_cm", "left_offset_cm", "right_offset_cm", "fused",
-                    "confidence", "valid"])
-        while not args.max_frames or n < args.max_frames:
-            lf, _ = left.read()
-            rf, _ = right.read()
-            if lf is None or rf is None:
-                break
-            r = det.estimate(lf, rf)
-            w.writerow([n, _fmt(r.offset_cm), _fmt(r.left_offset_cm), _fmt(r.right_offset_cm),
-                        r.case.value, f"{r.confidence:.3f}", int(r.valid)])
-            n += 1
+        with sink as out:
+            w = csv.writer(out)
+            w.writerow(["frame", "offset_cm", "left_offset_cm", "right_offset_cm", "fused",
+                        "confidence", "valid"])
+            while not args.max_frames or n < args.max_frames:
+                lf, _ = left.read()
+                rf, _ = right.read()
+                if lf is None or rf is None:
+                    break
+                r = det.estimate(lf, rf)
+                w.writerow([n, _fmt(r.offset_cm), _fmt(r.left_offset_cm),
+                            _fmt(r.right_offset_cm), r.case.value, f"{r.confidence:.3f}",
+                            int(r.valid)])
+                n += 1
+            if n == 0:
+                raise InputError(f"{args.left}, {args.right}: no frame pair could be read")
     finally:
         left.close()
         right.close()
-        if out is not sys.stdout:
-            out.close()
     log.info("rows: %d frame pairs", n)
     if args.csv != "-":
         print(f"ecu rows: {n} frame pairs -> {args.csv}", file=sys.stderr)
@@ -113,6 +125,8 @@ def demo(args: argparse.Namespace) -> int:
     from ecu.vision.rows import RowDetector
 
     cv2.setNumThreads(1)
+    if args.frames < 1:
+        raise InputError(f"--frames: expected >= 1, got {args.frames}")
     plants, rows = _configs(args)
     det = RowDetector(plants, rows)
     errs: dict[str, list[float]] = defaultdict(list)

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import signal
 import sys
 import time
 
@@ -87,9 +86,15 @@ def run(args: argparse.Namespace) -> int:
         return 0 if not bad else 1
     import can
 
+    from ecu.analysis import trial_writer
+    from ecu.outputs import check_output_file
     from ecu.runtime import EcuRuntime
+    from ecu.signals import StopOnSignal
 
     b = cfg.isobus.bus
+    for opt, path in (("--trial-csv", args.trial_csv), ("isobus.bus.log_file", b.log_file)):
+        if path:
+            check_output_file(path, opt)
     bus = can.Bus(interface=b.interface, channel=b.channel, bitrate=b.bitrate)
     listeners = []
     if b.log_file:
@@ -101,37 +106,37 @@ def run(args: argparse.Namespace) -> int:
                            ("right", cfg.rows.right.source, 25.0),
                            ("ground", cfg.ground.source, cfg.ground.fps)):
         srcs[key] = open_camera(spec, fps, f"{key}_camera") if spec else None
-    rows = []
+    trial = trial_writer(args.trial_csv) if args.trial_csv else None
+
+    def _row(r) -> None:   # streamed: line-complete, flushed every second, nothing kept
+        trial.write({"t_s": r.t_s, "est_offset_cm": r.est_offset_cm,
+                     "est_valid": int(r.est_valid), "command": r.command,
+                     "command_unit": r.command_unit, "optical_speed_mps": r.optical_speed_mps,
+                     "gnss_speed_mps": r.gnss_speed_mps, "hitch": cfg.hitch.output})
+
     ecu = EcuRuntime(cfg, bus, left=srcs["left"], right=srcs["right"], ground=srcs["ground"],
                      hitch="auto", listeners=listeners,
-                     on_step=rows.append if args.trial_csv else None)
-    stop = {"flag": False}
-
-    def _sig(signum, frame):
-        stop["flag"] = True
-
-    signal.signal(signal.SIGINT, _sig)
-    signal.signal(signal.SIGTERM, _sig)
+                     on_step=_row if trial is not None else None)
+    if trial is not None:
+        ecu.log_sinks.append(trial)
     t0 = time.monotonic()
-    try:
-        while not stop["flag"]:
-            now = time.monotonic()
-            if args.duration is not None and now - t0 >= args.duration:
-                break
-            ecu.step(now)
-            time.sleep(0.002)
-    finally:
-        ecu.shutdown(time.monotonic())
-        ecu.close()
-        bus.shutdown()
-        if args.trial_csv:
-            from ecu.analysis import write_trial
-
-            write_trial(args.trial_csv, ({"t_s": r.t_s, "est_offset_cm": r.est_offset_cm,
-                                          "est_valid": int(r.est_valid), "command": r.command,
-                                          "command_unit": r.command_unit,
-                                          "optical_speed_mps": r.optical_speed_mps,
-                                          "gnss_speed_mps": r.gnss_speed_mps,
-                                          "hitch": cfg.hitch.output} for r in rows))
-    print(f"stopped: {ecu.steps} control steps, {ecu.errors} errors", file=sys.stderr)
-    return 0
+    with StopOnSignal() as stop:
+        try:
+            while not stop():
+                now = time.monotonic()
+                if args.duration is not None and now - t0 >= args.duration:
+                    break
+                ecu.step(now)
+                time.sleep(0.002)
+        finally:
+            ecu.shutdown(time.monotonic())
+            ecu.close()
+            bus.shutdown()
+            if trial is not None:
+                trial.close()
+    print(f"stopped{' by ' + stop.name if stop.signum else ''}: {ecu.steps} control steps, "
+          f"{ecu.errors} errors", file=sys.stderr)
+    errors = ecu.stats()["write_errors"]
+    for e in errors:
+        print(f"ecu run: error: write failed: {e}", file=sys.stderr)
+    return 1 if errors else stop.exit_code

@@ -27,7 +27,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("-i", "--interface", default="virtual", help="python-can interface")
     p.add_argument("-c", "--channel", default=None, help="python-can channel (private default)")
     p.add_argument("--bus-log", metavar="FILE", help="can-utils .log of the ECU's bus traffic")
-    p.add_argument("--trial-csv", metavar="FILE", help="per control step trial log")
+    p.add_argument("--trial-csv", metavar="FILE",
+                   help="per control step trial log (written as the trial runs, flushed "
+                        "every second)")
+    p.add_argument("--fault", action="append", default=[], metavar="KIND:START:END[:TARGET]",
+                   type=_fault_arg,
+                   help="inject a fault from START to END (simulated s); repeatable. KIND: "
+                        "camera_dead, camera_frozen, black_frame, saturated_frame, row_lost, "
+                        "bus_off, send_fail, serial_unplug, claim_lost; TARGET (cameras): "
+                        "left, right, ground, both (default left)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--matrix", action="store_true",
                    help="thesis trial matrix (6-12 km/h x soy <10, 10-15, >15 cm, corn >15 cm)")
@@ -48,6 +56,31 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="render: scene renderers + the real vision (default); truth: truth-based "
                         "sensor models, no image processing (bus-level runs on slow machines)")
     p.set_defaults(func=run)
+
+
+def _fault_arg(text: str):
+    """``KIND:START:END[:TARGET]`` -> :class:`ecu.sim.simulator.Fault` (argparse type)."""
+    from ecu.sim.simulator import FAULT_KINDS, Fault
+
+    parts = text.split(":")
+    if len(parts) not in (3, 4):
+        raise argparse.ArgumentTypeError(f"expected KIND:START:END[:TARGET], got {text!r}")
+    kind = parts[0]
+    if kind not in FAULT_KINDS:
+        raise argparse.ArgumentTypeError(f"KIND: expected one of {', '.join(FAULT_KINDS)}, "
+                                         f"got {kind!r}")
+    try:
+        start, end = float(parts[1]), float(parts[2])
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"START, END: expected seconds, got {text!r}") from None
+    if not 0 <= start < end:
+        raise argparse.ArgumentTypeError(f"START, END: expected 0 <= START < END s, got "
+                                         f"{start:g}, {end:g}")
+    target = parts[3] if len(parts) == 4 else "left"
+    if target not in ("left", "right", "ground", "both"):
+        raise argparse.ArgumentTypeError(f"TARGET: expected left, right, ground or both, got "
+                                         f"{target!r}")
+    return Fault(kind, start, end, target)
 
 
 def _configs(args: argparse.Namespace):
@@ -119,27 +152,51 @@ def run(args: argparse.Namespace) -> int:
                          f"{cfg.hitch.output!r} (the PWM path has no bus device to command)")
     if args.matrix:
         return _matrix(args, cfg, sim)
-    r = Simulation(sim, cfg, interface=args.interface, channel=args.channel,
-                   bus_log=args.bus_log, external_tractor=args.external_tractor,
-                   realtime=args.realtime, firmware=args.firmware, vision=args.vision,
-                   external_hitch=args.external_hitch).run()
-    if args.trial_csv:
-        from ecu.analysis import write_trial
+    from ecu.analysis import trial_writer
+    from ecu.outputs import check_output_file
+    from ecu.signals import StopOnSignal
 
-        write_trial(args.trial_csv, r.trial)
+    for opt, path in (("--trial-csv", args.trial_csv), ("--bus-log", args.bus_log)):
+        if path:
+            check_output_file(path, opt)
+    sink = trial_writer(args.trial_csv) if args.trial_csv else None
+    sim_obj = Simulation(sim, cfg, interface=args.interface, channel=args.channel,
+                         bus_log=args.bus_log, external_tractor=args.external_tractor,
+                         realtime=args.realtime, firmware=args.firmware, vision=args.vision,
+                         external_hitch=args.external_hitch, faults=tuple(args.fault),
+                         trial_sink=sink, keep_trial=False)
+    with StopOnSignal() as stop:
+        try:
+            r = sim_obj.run(should_stop=stop)
+        finally:
+            if sink is not None:
+                sink.close()
     if args.json:
-        print(json.dumps(r.as_dict(), indent=2))
+        d = r.as_dict()
+        if stop.signum is not None:
+            d["stopped_by"] = stop.name
+        print(json.dumps(d, indent=2))
     else:
         print(summary_text(r))
-    return 0
+        if stop.signum is not None:
+            print(f"  stopped by {stop.name} at {r.duration_s:.3f} s")
+    errors = list(r.runtime.get("write_errors", []))
+    if sink is not None and sink.error:
+        errors.append(f"{sink.error} ({sink.lost} trial rows not written)")
+    for e in errors:
+        print(f"ecu simulate: error: write failed: {e}", file=sys.stderr)
+    if errors:
+        return 1
+    return stop.exit_code
 
 
 def _matrix(args, cfg, sim) -> int:
     from ecu.analysis import analyze, format_report, load_trial, plot, write_trial
     from ecu.sim.simulator import Simulation
 
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    from ecu.outputs import check_output_dir
+
+    out = check_output_dir(args.out, "--out")
     cells = [(c, h, v) for c, h in MATRIX_CROPS for v in MATRIX_SPEEDS_KMH]
     paths, results = [], []
     for k, (crop, h, v) in enumerate(cells):

@@ -12,6 +12,9 @@ from ecu.errors import SourceError
 log = logging.getLogger(__name__)
 
 COLUMNS = ("frame", "t_s", "speed_mps", "raw_speed_mps", "heading_deg", "inliers", "valid")
+#: this many unreadable frames in a row is the end of the input (fewer, then a good frame:
+#: they were bad frames, counted and skipped)
+END_AFTER_BAD = 5
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -44,6 +47,9 @@ def run(args: argparse.Namespace) -> int:
     from ecu.vision.calibration import CameraCalibration
     from ecu.vision.tracking import make_tracker
 
+    from ecu.outputs import atomic_output, check_output_file
+
+    check_output_file(args.csv, "--csv")
     g = config_from_args(args).ground
     cal = None
     cal_path = args.calibration or g.calibration or None
@@ -68,25 +74,41 @@ def run(args: argparse.Namespace) -> int:
     cap = cv2.VideoCapture(src)
     if not cap.isOpened():
         raise SourceError(f"{args.video}: cannot open video")
-    n = 0
-    with open(args.csv, "w", newline="", encoding="utf-8") as fh:
-        w = csv.writer(fh)
-        w.writerow(COLUMNS)
-        while True:
-            ok, frame = cap.read()
-            if not ok:
-                break
-            t = n / g.fps
-            s = tracker.update(frame, t)
-            w.writerow([n, f"{t:.6f}", _f(s.speed_mps), _f(s.raw_speed_mps), _f(s.heading_deg),
-                        s.inliers, int(s.valid)])
-            n += 1
-    cap.release()
-    if n == 0:
-        raise SourceError(f"{args.video}: no frames could be read")
+    n = 0          # frames read
+    index = 0      # frame index in the input (bad frames keep their slot in time)
+    bad: list[int] = []
+    pending_bad: list[int] = []
+    try:
+        # a temporary file renamed on success: a failing run leaves an existing CSV as it was
+        with atomic_output(args.csv, newline="", encoding="utf-8") as fh:
+            w = csv.writer(fh)
+            w.writerow(COLUMNS)
+            while len(pending_bad) < END_AFTER_BAD:
+                ok, frame = cap.read()
+                if not ok or frame is None:
+                    pending_bad.append(index)
+                    index += 1
+                    continue
+                if pending_bad:   # a good frame after unreadable ones: those were bad frames
+                    bad.extend(pending_bad)
+                    log.warning("%s: %d unreadable frame(s) skipped at index %s", args.video,
+                                len(pending_bad), ", ".join(map(str, pending_bad)))
+                    pending_bad = []
+                t = index / g.fps
+                s = tracker.update(frame, t)
+                w.writerow([index, f"{t:.6f}", _f(s.speed_mps), _f(s.raw_speed_mps),
+                            _f(s.heading_deg), s.inliers, int(s.valid)])
+                n += 1
+                index += 1
+            if n == 0:
+                raise SourceError(f"{args.video}: no frames could be read")
+    finally:
+        cap.release()
     st = tracker.stats
-    print(f"{n} frames, {st.valid} valid, {st.no_estimate} without estimate, {st.faults} faults "
-          f"-> {args.csv}")
+    skipped = f", {len(bad)} unreadable frame(s) skipped (index {', '.join(map(str, bad))})" \
+        if bad else ""
+    print(f"{n} frames, {st.valid} valid, {st.no_estimate} without estimate, {st.faults} faults"
+          f"{skipped} -> {args.csv}")
     return 0
 
 

@@ -62,6 +62,7 @@ class BusRunner:
         #: error frames and remote frames received (they carry no data for the handlers)
         self.rx_error_frames = 0
         self.rx_remote_frames = 0
+        self.listener_errors = 0
         self.rx = 0
         self.tx = 0
         self.tx_errors = 0
@@ -87,8 +88,7 @@ class BusRunner:
             self.last_error = str(e)
             raise BusError(f"CAN send failed: {e}") from e
         self.tx += 1
-        for lst in self.listeners:
-            lst.on_message_received(frame)
+        self._listen(frame)
         if self.loopback:
             self._pending.append((frame, now))
 
@@ -136,8 +136,7 @@ class BusRunner:
             if frame.channel is None:
                 frame.channel = self.channel
             self.rx += 1
-            for lst in self.listeners:
-                lst.on_message_received(frame)
+            self._listen(frame)
             if frame.is_error_frame:
                 self.rx_error_frames += 1
             elif frame.is_remote_frame:
@@ -146,6 +145,17 @@ class BusRunner:
                 self._backlog.popleft()
                 self.rx_dropped += 1
             self._backlog.append((frame, now))
+
+    def _listen(self, frame: can.Message) -> None:
+        """Hand ``frame`` to the listeners; a listener that fails (a log on a full disk) is
+        counted in :attr:`listener_errors`, never a bus error."""
+        for lst in self.listeners:
+            try:
+                lst.on_message_received(frame)
+            except Exception as e:
+                self.listener_errors += 1
+                if self.listener_errors <= 3:
+                    log.error("bus listener %s failed: %s", type(lst).__name__, e)
 
     @property
     def backlog(self) -> int:
@@ -173,8 +183,15 @@ class BusRunner:
 
 
 def open_log(path: str) -> can.Listener:
-    """A ``can.Logger`` for ``path`` (``.log`` = can-utils candump format)."""
+    """A ``can.Logger`` for ``path`` (``.log`` = can-utils candump format), flushed at least
+    every second; a write failure is kept in its ``error`` (see
+    :class:`ecu.outputs.FlushingLogger`), never raised to the bus."""
+    from ecu.errors import InputError
+    from ecu.outputs import FlushingLogger
+
     try:
-        return can.Logger(path)
-    except (OSError, ValueError) as e:
+        if str(path).lower().endswith(".log"):
+            return FlushingLogger(path)
+        return can.Logger(path)   # other formats: python-can's own writer
+    except (OSError, ValueError, InputError) as e:
         raise BusError(f"bus log {path!r}: cannot open: {e}") from e

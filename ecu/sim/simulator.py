@@ -26,6 +26,7 @@ import random
 import threading
 import time
 import uuid
+from array import array
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
@@ -43,6 +44,9 @@ log = logging.getLogger(__name__)
 
 ROW_CAMERA_LATERAL_RANGE_CM = 30.0
 EXPOSURE_S = 0.003
+#: per-step values kept (compactly) for the summary
+_SCORED = ("t_s", "true_error_cm", "optical_speed_mps", "true_speed_mps", "gnss_speed_mps",
+           "est_valid")
 REALTIME_SLIP_S = 0.02       # --realtime: further behind wall time than this -> resynchronise
 FAULT_KINDS = ("camera_dead", "camera_frozen", "black_frame", "saturated_frame", "row_lost",
                "bus_off", "send_fail", "serial_unplug", "claim_lost")
@@ -211,7 +215,9 @@ class Simulation:
                  bus_log: str | None = None, external_tractor: bool = False,
                  faults: tuple[Fault, ...] = (), realtime: bool = False,
                  firmware: str = "emu", vision: str = "render",
-                 external_hitch: bool = False) -> None:
+                 external_hitch: bool = False,
+                 trial_sink: Callable[[dict], None] | None = None,
+                 keep_trial: bool = True) -> None:
         if firmware not in ("emu", "simavr"):
             from ecu.errors import InputError
 
@@ -251,7 +257,15 @@ class Simulation:
         self.path = TractorPath(s.driver, s.duration_s + 1.0, s.seed)
         self.rig = HitchRig(s.implement, s.analog)
         self.rig.implement.state.y_m = self.path.lateral_m(0.0)
+        #: every trial row while ``keep_trial`` (else []); ``trial_sink`` sees each row as it
+        #: comes (e.g. a :class:`ecu.outputs.StreamingCsv`); the summary is scored from compact
+        #: per-step arrays (8 bytes a value) either way
         self.records: list[dict] = []
+        self.keep_trial = keep_trial
+        self.trial_sink = trial_sink
+        self._scored = {k: array("d") for k in _SCORED}
+        self.steps = 0
+        self.stopped_at_s: float | None = None   # set when should_stop() ended the run early
         self.health_log: list[dict] = []
         self._rogue = None
 
@@ -522,7 +536,7 @@ class Simulation:
 
     def _on_step(self, rec: StepRecord) -> None:
         fc = self.sim.field
-        self.records.append({
+        row = {
             "t_s": rec.t_s, "true_error_cm": self._true_error_cm(),
             "est_offset_cm": rec.est_offset_cm, "est_valid": int(rec.est_valid),
             "command": rec.command, "command_unit": rec.command_unit,
@@ -530,7 +544,15 @@ class Simulation:
             "optical_speed_mps": rec.optical_speed_mps, "gnss_speed_mps": rec.gnss_speed_mps,
             "crop": fc.crop, "crop_stage": crop_stage(fc.crop_height_cm),
             "set_speed_kmh": self.sim.driver.speed_kmh, "hitch": self.ecu_cfg.hitch.output,
-            "latency_ms": None if rec.latency_s is None else rec.latency_s * 1000.0})
+            "latency_ms": None if rec.latency_s is None else rec.latency_s * 1000.0}
+        self.steps += 1
+        for k, col in self._scored.items():
+            v = row[k]
+            col.append(math.nan if v is None else float(v))
+        if self.keep_trial:
+            self.records.append(row)
+        if self.trial_sink is not None:
+            self.trial_sink(row)
 
     def _fault(self, kind: str, target: str | None = None) -> bool:
         return any(f.kind == kind and f.active(self.t) and (target is None or f.target == target)
@@ -541,20 +563,25 @@ class Simulation:
         c = max(-ROW_CAMERA_LATERAL_RANGE_CM, min(ROW_CAMERA_LATERAL_RANGE_CM, y_cm))
         x = self.rig.implement.state.x_m
         for name, rf in (("left", self.row_left), ("right", self.row_right)):
-            cam = self.cams[name]
-            cam.dead = self._fault("camera_dead", name)
-            if cam.dead:
-                continue
-            if self._fault("camera_frozen", name) and getattr(cam, "_frozen_img", None) is not None:
-                cam.push(cam._frozen_img, t)
-                continue
             if self.vision == "truth":
-                img = self._noise_frame()
+                self._push_frame(name, t, self._noise_frame)
             else:
-                img, _ = rf.frame(c, x, speed, rng=self._rng, exposure_s=EXPOSURE_S)
-            img = self._frame_faults(img, name)
-            cam._frozen_img = img
-            cam.push(img, t)
+                self._push_frame(name, t, lambda rf=rf: rf.frame(
+                    c, x, speed, rng=self._rng, exposure_s=EXPOSURE_S)[0])
+
+    def _push_frame(self, name: str, t: float, render: Callable[[], np.ndarray]) -> None:
+        """Camera ``name`` captures at ``t``: nothing while dead, the last image again while
+        frozen, else ``render()`` with the active frame faults."""
+        cam = self.cams[name]
+        cam.dead = self._fault("camera_dead", name)
+        if cam.dead:
+            return
+        if self._fault("camera_frozen", name) and getattr(cam, "_frozen_img", None) is not None:
+            cam.push(cam._frozen_img, t)
+            return
+        img = self._frame_faults(render(), name)
+        cam._frozen_img = img
+        cam.push(img, t)
 
     def _noise_frame(self) -> np.ndarray:
         """--vision truth: a small live frame (mid-grey noise) for the camera health checks."""
@@ -572,17 +599,13 @@ class Simulation:
         return img
 
     def _render_ground(self, t: float, speed: float) -> None:
-        cam = self.cams["ground"]
-        cam.dead = self._fault("camera_dead", "ground")
-        if cam.dead:
-            return
         if self.vision == "truth":
-            cam.push(self._frame_faults(self._noise_frame(), "ground"), t)
+            self._push_frame("ground", t, self._noise_frame)
             return
         imp = self.rig.implement.state
         blur = speed * EXPOSURE_S * 1000.0 / self.ecu_cfg.ground.mm_per_px
-        img = self.ground_scene.frame(imp.x_m, imp.y_m, 0.0, blur_px=blur, rng=self._rng)
-        cam.push(self._frame_faults(img, "ground"), t)
+        self._push_frame("ground", t, lambda: self.ground_scene.frame(
+            imp.x_m, imp.y_m, 0.0, blur_px=blur, rng=self._rng))
 
     def _apply_bus_faults(self) -> None:
         self.ecu_bus.bus_off = self._fault("bus_off")
@@ -623,8 +646,12 @@ class Simulation:
         self._rogue = None
 
     # ------------------------------------------------------------------ run
-    def run(self, progress: Callable[[float], None] | None = None) -> SimResult:
-        """Run the trial; returns the summary (the trial rows are in ``result.trial``)."""
+    def run(self, progress: Callable[[float], None] | None = None,
+            should_stop: Callable[[], bool] = lambda: False) -> SimResult:
+        """Run the trial; returns the summary (the trial rows are in ``result.trial``).
+
+        ``should_stop()`` (checked every step, e.g. set by SIGTERM) ends the trial early the
+        normal way: hitch neutral, heartbeat 255, files closed, the summary of what ran."""
         wall0 = time.perf_counter()
         s = self.sim
         dt = 1.0 / s.physics_hz
@@ -669,6 +696,10 @@ class Simulation:
                 if progress is not None and t - last_prog >= 1.0:
                     last_prog = t
                     progress(t / s.duration_s)
+                if should_stop():
+                    log.warning("stopped at %.3f s of %.3f s", t, s.duration_s)
+                    self.stopped_at_s = t
+                    break
             self.ecu.shutdown(self.t)
             if self._tractor_runner is not None:
                 self._tractor_runner.pump()
@@ -700,14 +731,12 @@ class Simulation:
 
         rows = self.records
         # skip the start (address claim, first estimates): the first 2 s are not scored
-        scored = [r for r in rows if r["t_s"] >= min(2.0, 0.3 * self.sim.duration_s)]
-        e = np.array([r["true_error_cm"] for r in scored], float)
-        opt = np.array([np.nan if r["optical_speed_mps"] is None else r["optical_speed_mps"]
-                        for r in scored], float)
-        tru = np.array([r["true_speed_mps"] for r in scored], float)
-        gn = np.array([np.nan if r["gnss_speed_mps"] is None else r["gnss_speed_mps"]
-                       for r in scored], float)
-        est = np.array([r["est_valid"] for r in scored], float)
+        cols = {k: np.frombuffer(v, dtype=float) if len(v) else np.zeros(0)
+                for k, v in self._scored.items()}
+        keep = cols["t_s"] >= min(2.0, 0.3 * self.sim.duration_s)
+        e, opt, tru, gn, est = (cols[k][keep] for k in (
+            "true_error_cm", "optical_speed_mps", "true_speed_mps", "gnss_speed_mps",
+            "est_valid"))
         fc = self.sim.field
         settings = {"speed_kmh": self.sim.driver.speed_kmh, "crop": fc.crop,
                     "crop_height_cm": fc.crop_height_cm, "crop_stage": crop_stage(fc.crop_height_cm),
@@ -720,11 +749,12 @@ class Simulation:
                     "hitch_device": "external" if self.external_hitch else "emulated",
                     "realtime": self.realtime, "firmware": self.firmware_kind
                     if self.ecu_cfg.hitch.output == "pwm" else None}
-        bus = self.bus_stats.summary(self.sim.duration_s)
+        ran_s = self.stopped_at_s if self.stopped_at_s is not None else self.sim.duration_s
+        bus = self.bus_stats.summary(ran_s)
         bus.update(self.ecu.stats().get("bus", {}))
         finite = np.isfinite(opt)
         return SimResult(
-            settings=settings, duration_s=self.sim.duration_s, wall_s=wall, steps=len(rows),
+            settings=settings, duration_s=ran_s, wall_s=wall, steps=self.steps,
             lateral_rmse_cm=rmse(e), lateral_p95_cm=p95_abs(e),
             lateral_max_cm=float(np.max(np.abs(e))) if e.size else math.nan,
             row_valid_pct=100.0 * float(est.mean()) if est.size else 0.0,

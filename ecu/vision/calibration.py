@@ -82,7 +82,13 @@ class CameraCalibration:
 
     def save(self, path: str | Path) -> None:
         """Write as TOML (table ``[camera]``)."""
-        Path(path).write_text(to_toml(self.to_dict()), encoding="utf-8")
+        from ecu.outputs import atomic_output
+
+        try:
+            with atomic_output(path, encoding="utf-8") as fh:
+                fh.write(to_toml(self.to_dict()))
+        except OSError as e:
+            raise CalibrationError(f"{path}: cannot write: {e.strerror or e}") from None
 
     @classmethod
     def load(cls, path: str | Path) -> "CameraCalibration":
