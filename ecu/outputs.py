@@ -179,7 +179,8 @@ class StreamingCsv(_LineFile):
 
 
 class FlushingLogger(can.Listener, _LineFile):
-    """A can-utils ``.log`` bus log (python-can's ``CanutilsLogWriter`` formats each line)
+    """A can-utils ``.log`` bus log (:class:`ecu.isobus.buslog.CandumpLogWriter` formats each
+    line)
     written line-complete, at least every ``flush_s`` s; write failures recorded, never
     raised (the bus does not see them)."""
 
@@ -189,7 +190,9 @@ class FlushingLogger(can.Listener, _LineFile):
             raise ValueError(f"expected a can-utils .log file name, got {str(path)!r}")
         _LineFile.__init__(self, path, flush_s, clock)
         self._buf = io.StringIO()
-        self._writer = can.CanutilsLogWriter(self._buf)
+        from ecu.isobus.buslog import CandumpLogWriter
+
+        self._writer = CandumpLogWriter(self._buf)
         self.frames = 0
 
     def on_message_received(self, msg: can.Message) -> None:

@@ -7,6 +7,7 @@ import sys
 import time
 
 from ecu.cli import add_config_option, config_from_args
+from ecu.commands._ui import add_ui_options, start_ui, ui_wanted
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -16,6 +17,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="validate the config and open the hardware it names, then exit")
     p.add_argument("--duration", type=float, default=None, help="stop after this many s")
     p.add_argument("--trial-csv", metavar="FILE", help="trial log (one line per control step)")
+    add_ui_options(p)
     p.set_defaults(func=run)
 
 
@@ -112,13 +114,17 @@ def run(args: argparse.Namespace) -> int:
         trial.write({"t_s": r.t_s, "est_offset_cm": r.est_offset_cm,
                      "est_valid": int(r.est_valid), "command": r.command,
                      "command_unit": r.command_unit, "optical_speed_mps": r.optical_speed_mps,
-                     "gnss_speed_mps": r.gnss_speed_mps, "hitch": cfg.hitch.output})
+                     "gnss_speed_mps": r.gnss_speed_mps, "hitch": cfg.hitch.output,
+                     "kp": r.kp, "change": r.change})
 
     ecu = EcuRuntime(cfg, bus, left=srcs["left"], right=srcs["right"], ground=srcs["ground"],
                      hitch="auto", listeners=listeners,
                      on_step=_row if trial is not None else None)
     if trial is not None:
         ecu.log_sinks.append(trial)
+    server = None
+    if ui_wanted(args, cfg):
+        ecu.ui, server = start_ui(args, cfg)
     t0 = time.monotonic()
     with StopOnSignal() as stop:
         try:
@@ -129,6 +135,8 @@ def run(args: argparse.Namespace) -> int:
                 ecu.step(now)
                 time.sleep(0.002)
         finally:
+            if server is not None:
+                server.stop()
             ecu.shutdown(time.monotonic())
             ecu.close()
             bus.shutdown()

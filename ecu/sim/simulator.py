@@ -268,6 +268,7 @@ class Simulation:
         self.stopped_at_s: float | None = None   # set when should_stop() ended the run early
         self.health_log: list[dict] = []
         self._rogue = None
+        self.ui: Any = None     # an ecu.ui.bridge.UiBridge the runtime publishes to (--ui)
 
     # ------------------------------------------------------------------ setup
     def _open(self) -> can.BusABC:
@@ -327,6 +328,7 @@ class Simulation:
                               bus_clock=time.monotonic if self.realtime else None,
                               listeners=listeners, on_step=self._on_step,
                               rng=random.Random(s.seed))
+        self.ecu.ui = self.ui
         self._barrier = None
         if getattr(self, "_canopen_spy", None) is not None:
             ecu_net = getattr(getattr(self.ecu.hitch, "network", None), "notifier", None)
@@ -544,7 +546,8 @@ class Simulation:
             "optical_speed_mps": rec.optical_speed_mps, "gnss_speed_mps": rec.gnss_speed_mps,
             "crop": fc.crop, "crop_stage": crop_stage(fc.crop_height_cm),
             "set_speed_kmh": self.sim.driver.speed_kmh, "hitch": self.ecu_cfg.hitch.output,
-            "latency_ms": None if rec.latency_s is None else rec.latency_s * 1000.0}
+            "latency_ms": None if rec.latency_s is None else rec.latency_s * 1000.0,
+            "kp": rec.kp, "change": rec.change}
         self.steps += 1
         for k, col in self._scored.items():
             v = row[k]
