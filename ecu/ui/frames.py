@@ -120,10 +120,8 @@ class FrameEncoder:
         self.quality = quality
         self.watched = watched
         self._lock = threading.Lock()
-        self._cond = threading.Condition(self._lock)
         self._views: dict[tuple[str, int], Jpeg] = {}
         self._widths: dict[int, float] = {width_px: time.monotonic()}
-        self.version = 0
         self.encoded = 0
         self.failures = 0
         self._stop = threading.Event()
@@ -135,8 +133,6 @@ class FrameEncoder:
 
     def stop(self, timeout_s: float = 2.0) -> None:
         self._stop.set()
-        with self._cond:
-            self._cond.notify_all()
         if self._thread.is_alive():
             self._thread.join(timeout_s)
 
@@ -161,32 +157,40 @@ class FrameEncoder:
             return self._views.get((camera, width_px or self.width_px))
 
     def _loop(self) -> None:
+        """One camera per tick, round robin, ticks spread evenly over the period: each camera
+        at most ``fps``, and never the cost of all of them at once (a burst the control loop
+        would feel)."""
         background_priority()
         next_t = time.monotonic()
+        k = 0
         while not self._stop.is_set():
             now = time.monotonic()
             if now < next_t:
                 self._stop.wait(next_t - now)
                 continue
-            next_t = max(next_t + self.period_s, now)   # never catch up in a burst
+            next_t = max(next_t + self.period_s / len(CAMERAS), now)   # never catch up
+            cam = CAMERAS[k % len(CAMERAS)]
+            k += 1
             if not self.watched():
                 continue
             try:
-                self.encode_once()
+                self.encode_once((cam,))
             except Exception:  # a bad frame costs one view, never the thread
                 self.failures += 1
                 if self.failures <= 5:
                     log.exception("encoding a camera view failed")
 
-    def encode_once(self) -> int:
-        """Encode every camera whose frame changed since the last time; returns how many."""
+    def encode_once(self, cameras: tuple[str, ...] = CAMERAS) -> int:
+        """Encode each of ``cameras`` whose frame changed since its last view; returns how
+        many views were made."""
         snap = self.latest()
         if snap is None:
             return 0
         with self._lock:
             widths = sorted(self._widths)
         n = 0
-        for cam, fv in snap.frames.items():
+        for cam in cameras:
+            fv = snap.frames.get(cam)
             if fv is None or fv.image is None or getattr(fv.image, "ndim", 0) < 2:
                 continue
             todo = [w for w in widths if self._done.get((cam, w)) != fv.seq]
@@ -204,9 +208,5 @@ class FrameEncoder:
                     self._views[(cam, w)] = jpg
                 self._done[(cam, w)] = fv.seq
                 n += 1
-        if n:
-            self.encoded += n
-            with self._cond:
-                self.version += 1
-                self._cond.notify_all()
+        self.encoded += n
         return n

@@ -25,6 +25,7 @@ import asyncio
 import concurrent.futures
 import json
 import logging
+import math
 import queue
 import threading
 import time
@@ -47,6 +48,7 @@ PUSH_HZ = 5.0                # WebSocket state/view pushes per second per client
 SEND_TIMEOUT_S = 5.0         # a client that takes longer to take one message is dropped
 MAX_CLIENTS = 8              # WebSocket clients at once (more get 503)
 OPERATOR_MAX_CHARS = 32
+STOP_TIMEOUT_S = 2.0         # open connections get this long to close at stop
 
 
 def _error(status: int, message: str, problems: list[str] | None = None,
@@ -55,6 +57,17 @@ def _error(status: int, message: str, problems: list[str] | None = None,
     if problems is not None:
         body["problems"] = problems
     return web.json_response(body, status=status, headers=headers)
+
+
+def _finite(v: Any) -> Any:
+    """``v`` with every non-finite float replaced by None (recursively)."""
+    if isinstance(v, float):
+        return v if math.isfinite(v) else None
+    if isinstance(v, dict):
+        return {k: _finite(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_finite(x) for x in v]
+    return v
 
 
 def _same_origin(request: web.Request) -> bool:
@@ -137,7 +150,8 @@ class UiServer:
 
     async def _serve(self) -> None:
         self._stopping = asyncio.Event()
-        self._runner = web.AppRunner(self.app(), handle_signals=False, access_log=None)
+        self._runner = web.AppRunner(self.app(), handle_signals=False, access_log=None,
+                                     shutdown_timeout=STOP_TIMEOUT_S)
         try:
             await self._runner.setup()
             site = web.TCPSite(self._runner, self.host, self.port)
@@ -184,7 +198,10 @@ class UiServer:
             return None
         seq, text = self._json_cache
         if seq != snap.seq:
-            text = json.dumps(snap.state, allow_nan=False, separators=(",", ":"))
+            try:
+                text = json.dumps(snap.state, allow_nan=False, separators=(",", ":"))
+            except ValueError:      # a NaN somewhere: JSON has none, send null
+                text = json.dumps(_finite(snap.state), separators=(",", ":"))
             self._json_cache = (snap.seq, text)
         return text
 

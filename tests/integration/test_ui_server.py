@@ -305,3 +305,19 @@ def test_bind_in_use_is_a_clear_error(live):
     s = UiServer(live["bridge"], UI, TOKEN, bind=f"127.0.0.1:{live['server'].port}")
     with pytest.raises(ConfigError, match=r"ui.bind: cannot listen on 127.0.0.1:\d+"):
         s.start()
+
+
+def test_a_non_finite_value_is_sent_as_null(monkeypatch):
+    from ecu.ui.bridge import Snapshot
+
+    bridge = UiBridge(EcuConfig())
+    snap = Snapshot(1, {"seq": 1, "speed": {"optical_mps": float("nan")}, "t": float("inf")},
+                    {}, EcuConfig())
+    monkeypatch.setattr(bridge, "latest", lambda: snap)
+    server = UiServer(bridge, UI, TOKEN)
+    url = server.start()
+    try:
+        st, _, js, _ = get({"url": url}, "/api/state")
+        assert st == 200 and js == {"seq": 1, "speed": {"optical_mps": None}, "t": None}
+    finally:
+        server.stop()

@@ -113,3 +113,12 @@ def test_encoder_bounds_the_widths_it_serves():
 @pytest.mark.parametrize("fps", [0.2, 5.0])
 def test_encoder_period_is_the_configured_bound(fps):
     assert FrameEncoder(lambda: None, fps=fps, width_px=320, quality=70).period_s == 1.0 / fps
+
+
+def test_encoder_encodes_only_the_cameras_asked():
+    fv = FrameView(_field(), 1.0, 1, estimate=_est(100.0))
+    snap = Snapshot(1, {}, {"left_camera": fv, "right_camera": fv}, CFG)
+    enc = FrameEncoder(lambda: snap, fps=5.0, width_px=320, quality=70)
+    assert enc.encode_once(("right_camera",)) == 1
+    assert enc.view("left_camera") is None and enc.view("right_camera").seq == 1
+    assert enc.encode_once() == 1                    # the left one; the right is current
