@@ -36,10 +36,40 @@ class GroundConfig(Section):
                                    "max distance between fine and coarse shift")
     flow_max_residual_px: float = bounded(1.5, 0.1, 20.0, "px",
                                           "an inlier fits the similarity within this")
+    forward_image_deg: float = bounded(90.0, 0.0, 360.0, "deg",
+                                       "direction the ground moves in the image when driving "
+                                       "forward (0 = +x, 90 = down the image)")
+    vibration_deg: float = bounded(0.3, 0.0, 2.0, "deg",
+                                   "camera pitch/roll jitter amplitude (motion filter noise, "
+                                   "standstill band)")
+    standstill_window: int = bounded(4, 2, 100, "frames",
+                                     "standstill: image position within the vibration band "
+                                     "this long")
+    standstill_mps: float = bounded(0.08, 0.0, 1.0, "m/s",
+                                    "standstill only below this filtered speed")
+    standstill_hold: bool = flag(False, "standstill: clamp the motion filter to zero speed")
+    ground_jerk: float = bounded(1.0e7, 1.0, 1.0e12, "(mm/s^3)^2 s",
+                                 "motion filter: white-jerk spectral density")
+    ground_coast_frames: int = bounded(3, 0, 25, "frames",
+                                       "frames without a measurement bridged by the filter")
+    ground_grid_cols: int = bounded(10, 2, 64, "", "default method: grid columns")
+    ground_grid_rows: int = bounded(8, 2, 64, "", "default method: grid rows")
+    ground_window_px: int = bounded(15, 5, 61, "px", "default method: LK window (half size)")
+    ground_pyramid_levels: int = bounded(2, 0, 5, "", "default method: LK pyramid levels")
+    ground_min_inliers: int = bounded(12, 3, 4096, "",
+                                      "default method: fewer consistent vectors = no measurement")
+    flow_parallax: float = bounded(0.1, 0.0, 0.5, "",
+                                   "relief: a point may move this fraction of the shift off "
+                                   "the ground-plane flow")
+    ground_bounce_time_constant_s: float = bounded(0.4, 0.05, 60.0, "s",
+                                                   "default method: high-pass of the bounce "
+                                                   "estimate")
     bounce_compensation: bool = flag(True, "integrate the frame-to-frame scale to undo bounce")
     bounce_time_constant_s: float = bounded(1.0, 0.05, 60.0, "s", "high-pass of the bounce estimate")
 
     def cross_check(self) -> list[str]:
-        if self.flow_window_px % 2 == 0:
-            return [f"flow_window_px: expected an odd number, got {self.flow_window_px}"]
-        return []
+        errs = []
+        for name in ("flow_window_px", "ground_window_px"):
+            if getattr(self, name) % 2 == 0:
+                errs.append(f"{name}: expected an odd number, got {getattr(self, name)}")
+        return errs

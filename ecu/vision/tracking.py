@@ -61,7 +61,7 @@ class SpeedSample:
     ``heading_deg`` direction of ground motion in the image (0..360, NaN when invalid),
     ``inliers`` consistent vectors used, ``valid`` an estimate was made, ``fault`` the tracker
     could not process the input at all (bad frame, internal error) as opposed to merely having
-    no estimate.
+    no estimate; ``reverse`` the direction (the default method; the others say forward).
     """
 
     t_s: float
@@ -71,6 +71,8 @@ class SpeedSample:
     inliers: int
     valid: bool
     fault: bool = False
+    reverse: bool = False
+    """The vehicle travels backwards (ground moves against ``forward_image_deg``)."""
 
 
 @dataclass
@@ -451,9 +453,10 @@ class PhaseTracker(Tracker):
 # ------------------------------------------------------------------ default: coarse-to-fine flow
 
 class FlowTracker(Tracker):
-    """Phase-correlation seed + pyramidal Lucas-Kanade on a grid + gated similarity fit."""
+    """Phase-correlation seed + pyramidal Lucas-Kanade on a grid + gated similarity fit
+    (the default before the field conditions; kept as ``flow`` for comparison)."""
 
-    name = "default"
+    name = "flow"
 
     @staticmethod
     def _median_window(cfg: GroundConfig) -> int:
@@ -605,6 +608,294 @@ class FlowTracker(Tracker):
         return math.hypot(tx, ty), math.degrees(math.atan2(ty, tx)) % 360.0, n_in, ratio
 
 
+# ------------------------------------------------------------------ default: field ground tracker
+
+class _MotionFilter:
+    """Constant-acceleration Kalman filter of the accumulated image position (one per axis).
+
+    State (position mm, velocity mm/s, acceleration mm/s^2) for x and y; the measurement is
+    the accumulated frame-to-frame displacement, whose error is the camera's vibration (a
+    rotation that shifts the image without travel, bounded, not accumulated) -- so averaging
+    positions over a few frames removes it, while the acceleration state follows
+    stop-and-go without lag.  ``sigma_mm`` is the position noise (vibration), ``jerk`` the
+    white-jerk spectral density (mm/s^3)^2 s.
+    """
+
+    def __init__(self, sigma_mm: float, jerk: float) -> None:
+        self.r = float(sigma_mm) ** 2
+        self.q = float(jerk)
+        self.reset()
+
+    def reset(self, pos: np.ndarray | None = None) -> None:
+        self.x = np.zeros((3, 2))
+        if pos is not None:
+            self.x[0] = pos
+        self.p = np.diag([self.r, 1e6, 1e7])
+        self.started = pos is not None
+
+    def predict(self, dt: float) -> None:
+        f = np.array([[1.0, dt, 0.5 * dt * dt], [0.0, 1.0, dt], [0.0, 0.0, 1.0]])
+        q = self.q * np.array([[dt ** 5 / 20, dt ** 4 / 8, dt ** 3 / 6],
+                               [dt ** 4 / 8, dt ** 3 / 3, dt ** 2 / 2],
+                               [dt ** 3 / 6, dt ** 2 / 2, dt]])
+        self.x = f @ self.x
+        self.p = f @ self.p @ f.T + q
+
+    def correct(self, pos: np.ndarray) -> None:
+        s = self.p[0, 0] + self.r
+        k = self.p[:, 0] / s
+        self.x += np.outer(k, pos - self.x[0])
+        self.p -= np.outer(k, self.p[0])
+
+    def hold(self) -> None:
+        """Standing still: velocity and acceleration are zero (and known to be)."""
+        self.x[1:] = 0.0
+        self.p[1:, :] = 0.0
+        self.p[:, 1:] = 0.0
+        self.p[1, 1] = 1.0
+        self.p[2, 2] = 10.0
+
+
+class GroundTracker(Tracker):
+    """The default: robust grid flow, a motion filter over frames, standstill and direction.
+
+    Per frame (grey, reduced to half size -- or decoded reduced, see ``px_scale``):
+    phase correlation on a further 2x reduced frame (cropped to the overlap predicted from the
+    filtered motion) seeds pyramidal Lucas-Kanade on a grid of points; a similarity (shift,
+    rotation, scale) is fitted by iterated trimmed least squares whose inlier band grows with
+    the shift (``flow_parallax`` x |shift|), because relief makes the flow non-rigid but
+    consistent: points on a clod move a few % faster, in a furrow slower, and the least-squares
+    shift is that of the mean ground plane.  Static content (shadow edge, lens dirt, implement
+    parts) falls out as outliers.  The accumulated shift is filtered by :class:`_MotionFilter`
+    (vibration averages out; acceleration is tracked), and a standstill detector declares 0.00
+    m/s when the image position has stayed within the vibration band over
+    ``standstill_window`` frames.  The sign comes from the configured ``forward_image_deg``
+    (direction the ground moves in the image when the vehicle drives forward).
+    """
+
+    name = "default"
+
+    @staticmethod
+    def _median_window(cfg: GroundConfig) -> int:
+        return 1
+
+    def __init__(self, cfg: GroundConfig, calibration: CameraCalibration | None = None) -> None:
+        super().__init__(cfg, calibration)
+        self._win = (int(cfg.ground_window_px), int(cfg.ground_window_px))
+        self._crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 30, 0.005)
+        self._min_inliers = int(cfg.ground_min_inliers)
+        self._parallax = float(cfg.flow_parallax)
+        f_px = cfg.subject_depth_cm * 10.0 / cfg.mm_per_px  # focal length, px (full size)
+        self._vib_mm = f_px * math.tan(math.radians(cfg.vibration_deg)) * cfg.mm_per_px
+        self._filter = _MotionFilter(max(0.3, 0.6 * self._vib_mm), float(cfg.ground_jerk))
+        self._fwd = math.radians(cfg.forward_image_deg)
+        self._cal_at: dict[tuple[int, int], object] = {}
+        self._reset_state()
+
+    def _reset_state(self) -> None:
+        self._prev_small: np.ndarray | None = None
+        self._prev_half: np.ndarray | None = None
+        self._pos = np.zeros(2)
+        self._hist: deque[np.ndarray] = deque(maxlen=int(self.cfg.standstill_window))
+        self._filter.reset()
+        self._log_scale = 0.0
+        self._misses = 0
+        self._reverse = False
+        self._still = False
+
+    def _grid(self, w: int, h: int, shift: np.ndarray) -> tuple[np.ndarray, np.ndarray, object,
+                                                                   np.ndarray]:
+        """Grid points of the previous frame inside the overlap that ``shift`` (px) leaves:
+        (points, their undistorted offsets from the centre, scaled calibration, centre)."""
+        cal = self._cal_at.get((w, h), False)
+        if cal is False:
+            cal = self.calibration.scaled((w, h)) if self.calibration is not None else None
+            self._cal_at[(w, h)] = cal
+        nx, ny = int(self.cfg.ground_grid_cols), int(self.cfg.ground_grid_rows)
+        m = self._win[0] // 2 + 2
+        sx = min(abs(float(shift[0])), 0.6 * w)
+        sy = min(abs(float(shift[1])), 0.6 * h)
+        x0, x1 = m + (sx if shift[0] < 0 else 0.0), w - 1 - m - (sx if shift[0] > 0 else 0.0)
+        y0, y1 = m + (sy if shift[1] < 0 else 0.0), h - 1 - m - (sy if shift[1] > 0 else 0.0)
+        gx, gy = np.meshgrid(np.linspace(x0, x1, nx, dtype=np.float32),
+                             np.linspace(y0, y1, ny, dtype=np.float32))
+        pts = np.stack([gx.ravel(), gy.ravel()], axis=1)
+        ideal = cal.undistort_points(pts) if cal is not None else pts
+        centre = (np.array([cal.cx, cal.cy]) if cal is not None
+                  else np.array([(w - 1) / 2.0, (h - 1) / 2.0]))
+        return pts, (ideal - centre).astype(np.float64), cal, centre
+
+    def update(self, frame: np.ndarray, t_s: float, px_scale: int = 1) -> SpeedSample:
+        """Track one frame taken at ``t_s`` s.  ``px_scale`` is 2 (or 4) when the frame was
+        decoded reduced (e.g. ``cv2.IMREAD_REDUCED_GRAYSCALE_2``): one pixel is then
+        ``px_scale x mm_per_px``.  Output ``speed_mps`` >= 0, ``reverse`` from the sign."""
+        self.stats.frames += 1
+        if px_scale not in (1, 2, 4):
+            raise InputError(f"px_scale: expected 1, 2 or 4, got {px_scale!r}")
+        try:
+            grey = self._to_grey(frame)
+        except InputError as e:
+            log.warning("%s: bad frame at t=%.3f s: %s", self.name, t_s, e)
+            self._drop_previous()
+            return self._fault(t_s)
+        try:
+            dt = self._frame_interval(t_s)
+            return self._track(grey, float(t_s), dt, px_scale)
+        except (cv2.error, ValueError, FloatingPointError, np.linalg.LinAlgError) as e:
+            log.warning("%s: tracker fault at t=%.3f s: %s", self.name, t_s, e)
+            self._drop_previous()
+            return self._fault(t_s)
+
+    def _track(self, grey: np.ndarray, t_s: float, dt: float, px_scale: int) -> SpeedSample:
+        t = time.perf_counter()
+        red = 2 // px_scale if px_scale < 2 else 1
+        half = grey if red == 1 else cv2.resize(grey, (grey.shape[1] // 2, grey.shape[0] // 2),
+                                                interpolation=cv2.INTER_AREA)
+        mm = self._mm_per_px * px_scale * red  # mm per pixel of ``half``
+        small = cv2.resize(half, (half.shape[1] // 2, half.shape[0] // 2),
+                           interpolation=cv2.INTER_AREA).astype(np.float32)
+        t = self._stage("downscale", t)
+        prev_small, prev_half = self._prev_small, self._prev_half
+        self._prev_small, self._prev_half = small, half
+        self._prev_t = t_s
+        if prev_small is None or _textureless(half):
+            self._misses = 0
+            self._filter.reset()
+            self._hist.clear()
+            self.stats.no_estimate += 1
+            return SpeedSample(t_s, NAN, NAN, NAN, 0, False, False)
+        f = self._filter
+        if f.started:
+            f.predict(dt)
+            pred = f.x[1] * dt / mm  # px of ``half`` this frame
+        else:
+            pred = np.zeros(2)
+        sx, sy, _resp = phase_shift(prev_small, small, (pred[0] / 2.0, pred[1] / 2.0))
+        coarse = np.array([2.0 * sx, 2.0 * sy])
+        t = self._stage("phase", t)
+        shift = self._fine(prev_half, half, coarse)
+        t = self._stage("lk", t)
+        if shift is None:
+            self._misses += 1
+            if not f.started or self._misses > int(self.cfg.ground_coast_frames):
+                f.reset()
+                self._hist.clear()
+                self.stats.no_estimate += 1
+                return SpeedSample(t_s, NAN, NAN, NAN, 0, False, False)
+            self._pos = f.x[0].copy()  # coast on the prediction
+            n_in = 0
+        else:
+            d_px, ratio, n_in = shift
+            self._misses = 0
+            corr = 1.0
+            if self.cfg.bounce_compensation:
+                alpha = min(1.0, dt / self.cfg.ground_bounce_time_constant_s)
+                self._log_scale = (1.0 - alpha) * (self._log_scale - math.log(ratio))
+                corr = math.exp(self._log_scale)
+            step = d_px * mm * corr * self._crop  # ground travel this frame (mm)
+            self._pos = self._pos + step
+            if not f.started:
+                f.reset(self._pos - d_px * mm)
+                f.x[1] = d_px * mm / dt
+                f.predict(dt)
+            f.correct(self._pos)
+        self._hist.append(self._pos.copy())
+        v = f.x[1] - 0.5 * dt * f.x[2]  # mean velocity over the last frame interval (mm/s)
+        speed = float(math.hypot(v[0], v[1])) / 1000.0
+        span = np.ptp(np.array(self._hist), axis=0).max() if len(self._hist) else 0.0
+        band = 2.0 * self._vib_mm + 1.5 * mm
+        self._still = (len(self._hist) >= 2 and span <= band
+                       and speed < float(self.cfg.standstill_mps))
+        if self._still:
+            if self.cfg.standstill_hold:
+                f.hold()
+            speed = 0.0
+            heading = NAN
+        else:
+            heading = math.degrees(math.atan2(v[1], v[0])) % 360.0
+            if speed > float(self.cfg.standstill_mps):
+                self._reverse = math.cos(math.radians(heading) - self._fwd) < 0.0
+        self._stage("filter", t)
+        self.stats.valid += 1
+        raw = math.hypot(*step) / 1000.0 / dt if shift is not None else NAN
+        return SpeedSample(t_s, speed, raw, heading, int(n_in), True, False, self._reverse)
+
+    def _fine(self, prev: np.ndarray, cur: np.ndarray, coarse: np.ndarray
+              ) -> tuple[np.ndarray, float, int] | None:
+        """LK on the grid from the coarse shift + trimmed similarity fit -> (shift px, scale
+        ratio, inliers) in ``cur`` pixels, or None when the gate rejects the frame."""
+        h, w = cur.shape
+        p0, pa, cal, centre = self._grid(w, h, coarse)
+        guess = (p0 + coarse[None, :].astype(np.float32)).astype(np.float32)
+        p1, st, _err = cv2.calcOpticalFlowPyrLK(
+            prev, cur, p0, guess, winSize=self._win, maxLevel=int(self.cfg.ground_pyramid_levels),
+            criteria=self._crit, flags=cv2.OPTFLOW_USE_INITIAL_FLOW, minEigThreshold=1e-4)
+        ok = (st.ravel() == 1) & (p1[:, 0] >= 0) & (p1[:, 0] < w) & (p1[:, 1] >= 0) & (p1[:, 1] < h)
+        if ok.sum() < self._min_inliers:
+            return None
+        b = p1[ok]
+        if cal is not None:
+            b = cal.undistort_points(b)
+        pb = b.astype(np.float64) - centre
+        pa = pa[ok]
+        flow = pb - pa
+        med = np.median(flow, axis=0)
+        mag = float(np.hypot(*med))
+        band = max(1.0, self._parallax * mag)
+        dev = np.hypot(*(flow - med).T)
+        inl = dev <= band + 2.0
+        params = None
+        for _ in range(3):
+            if inl.sum() < self._min_inliers:
+                return None
+            x, y = pa[inl, 0], pa[inl, 1]
+            n = x.size
+            a = np.zeros((2 * n, 4))
+            a[0::2, 0] = 1.0
+            a[1::2, 1] = 1.0
+            a[0::2, 2] = x
+            a[0::2, 3] = -y
+            a[1::2, 2] = y
+            a[1::2, 3] = x
+            params, *_ = np.linalg.lstsq(a, pb[inl].reshape(-1), rcond=None)
+            tx, ty, sc, r = params
+            res = np.hypot(tx + sc * pa[:, 0] - r * pa[:, 1] - pb[:, 0],
+                           ty + r * pa[:, 0] + sc * pa[:, 1] - pb[:, 1])
+            mad = float(np.median(res[inl]))
+            new = res <= max(band, 3.0 * 1.4826 * mad, 0.75)
+            if np.array_equal(new, inl):
+                break
+            inl = new
+        assert params is not None
+        tx, ty, sc, r = params
+        n_in = int(inl.sum())
+        if n_in < self._min_inliers or n_in < 0.3 * len(ok):
+            return None
+        ratio = _pair_scale(pa[inl], pb[inl], math.atan2(r, sc))
+        if not (0.85 < ratio < 1.18) or abs(math.degrees(math.atan2(r, sc))) > 10.0:
+            return None
+        return np.array([tx, ty]), ratio, n_in
+
+
+def _pair_scale(a: np.ndarray, b: np.ndarray, rot_rad: float = 0.0, min_px: float = 30.0
+                ) -> float:
+    """Scale between two point sets: the median over all point pairs (apart by >= ``min_px``
+    in ``a``) of the length of the pair in ``b`` (rotated back by ``rot_rad``) projected on its
+    direction in ``a``, over its length in ``a``.  Robust to a minority of wrong points (a
+    shadow edge that biases some flows) and, being linear in the point errors, unbiased by the
+    random parallax of relief; 1.0 when there are too few pairs."""
+    c, s = math.cos(rot_rad), math.sin(rot_rad)
+    b = np.stack([c * b[:, 0] + s * b[:, 1], -s * b[:, 0] + c * b[:, 1]], axis=1)
+    i, j = np.triu_indices(len(a), 1)
+    da = a[i] - a[j]
+    db = b[i] - b[j]
+    n2 = np.einsum("ij,ij->i", da, da)
+    far = n2 >= min_px * min_px
+    if far.sum() < 10:
+        return 1.0
+    return float(np.median(np.einsum("ij,ij->i", db[far], da[far]) / n2[far]))
+
+
 # ------------------------------------------------------------------ factory
 
 def make_tracker(method: str, cfg: GroundConfig | None = None,
@@ -615,10 +906,10 @@ def make_tracker(method: str, cfg: GroundConfig | None = None,
     m = match or cfg.match
     if m not in MATCHERS:
         raise InputError(f"match: expected one of {', '.join(MATCHERS)}, got {m!r}")
-    if method in ("default", "flow"):
-        tr: Tracker = FlowTracker(cfg, calibration)
-        tr.name = method
-        return tr
+    if method == "default":
+        return GroundTracker(cfg, calibration)
+    if method == "flow":
+        return FlowTracker(cfg, calibration)
     if method == "phase":
         return PhaseTracker(cfg, calibration)
     if method == "clorb":

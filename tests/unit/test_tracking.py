@@ -144,10 +144,88 @@ def test_crop_height_scales_the_speed(seq):
         s0 = base.update(f, g.t_s)
         s1 = crop.update(f, g.t_s)
     factor = (100.0 - 20.0 ** 1.0918) / 100.0
-    assert s1.raw_speed_mps == pytest.approx(s0.raw_speed_mps * factor, rel=1e-9)
+    # (the default predicts the next search window from its own, scaled, motion: the grid
+    # lands a fraction of a pixel elsewhere, hence not bit-exact)
+    assert s1.raw_speed_mps == pytest.approx(s0.raw_speed_mps * factor, rel=1e-3)
 
 
 def test_speed_sample_is_frozen():
     s = SpeedSample(0.0, 1.0, 1.0, 90.0, 10, True)
     with pytest.raises(dataclasses.FrozenInstanceError):
         s.speed_mps = 2.0  # type: ignore[misc]
+
+
+# ------------------------------------------------------------------ default method, field conditions
+
+def _run(method, cond, schedule, n, seed=4, cfg=None, surface="gravel"):
+    from ecu.sim.groundscene import CONDITIONS
+
+    cfg = cfg or GroundConfig(subject_depth_cm=60.0)
+    tr = make_tracker(method, cfg)
+    out = []
+    for img, g in ground_sequence(surface, schedule, 25.0, seed, n_frames=n,
+                                  conditions=CONDITIONS[cond]):
+        out.append((tr.update(img, g.t_s), g))
+    return out
+
+
+def test_default_measures_relief_parallax_instead_of_rejecting_it():
+    res = _run("default", "relief", Profile(1.5, 5.0, 1.5), 40)[5:]
+    valid = [s.valid for s, _ in res]
+    err = np.array([abs(s.speed_mps - g.speed_mps) for s, g in res if s.valid])
+    assert np.mean(valid) == 1.0
+    assert np.percentile(err, 95) < 0.06
+
+
+def test_default_reads_zero_at_standstill_despite_vibration_and_follows_creep():
+    from ecu.sim.groundscene import SpeedSchedule
+
+    sched = SpeedSchedule(((1.2, 0.0), (1.2, 0.3)), accel_mps2=1.5)
+    res = _run("default", "standstill", sched, 60)
+    still = [s for s, g in res[6:28] if g.speed_mps == 0.0]
+    assert still and all(s.valid and s.speed_mps == 0.0 for s in still)
+    creep = [(s, g) for s, g in res[45:] if g.speed_mps > 0.25]
+    assert creep and all(s.valid and abs(s.speed_mps - g.speed_mps) < 0.05 for s, g in creep)
+
+
+def test_default_detects_reverse_from_the_configured_forward_direction():
+    from ecu.sim.groundscene import SpeedSchedule
+
+    sched = SpeedSchedule(((0.8, 1.0), (1.6, -1.0)), accel_mps2=2.0, v0_mps=1.0)
+    res = _run("default", "reverse", sched, 60)
+    t_rev = min(g.t_s for _, g in res if g.reverse)
+    for s, g in res[3:]:
+        if g.reverse and g.t_s > t_rev + 0.3:
+            assert s.reverse and abs(s.speed_mps - g.speed_mps) < 0.06
+        elif not g.reverse and g.speed_mps > 0.3:
+            assert not s.reverse
+    # the camera mounted the other way round: the same images read as reverse
+    flipped = _run("default", "reverse", sched, 12,
+                   cfg=GroundConfig(subject_depth_cm=60.0, forward_image_deg=270.0))
+    assert all(s.reverse for s, _ in flipped[3:])
+
+
+def test_default_on_a_reduced_decode_gives_the_same_speed():
+    seq = list(ground_sequence("turf", Profile(2.0, 3.0, 1.0), 25.0, 2, n_frames=12))
+    full, red = make_tracker("default"), make_tracker("default")
+    for img, g in seq:
+        a = full.update(img, g.t_s)
+        grey = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+        b = red.update(cv2.resize(grey, (320, 240), interpolation=cv2.INTER_AREA), g.t_s,
+                       px_scale=2)
+    assert a.valid and b.valid and b.speed_mps == pytest.approx(a.speed_mps, rel=0.01)
+    assert a.speed_mps == pytest.approx(seq[-1][1].speed_mps, abs=0.05)
+    with pytest.raises(InputError, match="px_scale"):
+        red.update(grey, 1.0, px_scale=3)
+
+
+def test_pair_scale_is_robust_and_unbiased():
+    from ecu.vision.tracking import _pair_scale
+
+    rng = np.random.default_rng(1)
+    a = rng.uniform(-150, 150, (80, 2))
+    th = np.radians(1.5)
+    rot = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
+    b = 1.01 * a @ rot.T + rng.normal(0, 0.7, a.shape)  # parallax-like noise
+    b[:5] = a[:5]  # a few static points (shadow edge)
+    assert _pair_scale(a, b, th) == pytest.approx(1.01, abs=0.002)
