@@ -111,6 +111,8 @@ class StepRecord:
     wheel_speed_mps: float | None
     latency_s: float | None
     hitch_neutral: bool
+    kp: float | None = None       # proportional gain in use (after the gain schedule)
+    change: str = ""              # an operator change applied just before this step, and who
 
 
 class ThreadedCamera:
@@ -369,8 +371,19 @@ class EcuRuntime:
         self._seen_tx_errors = 0
         self._seen_rx_errors = 0
         self._seen_send_failed = 0
+        self._seen_rx_counts = (0, 0, 0)   # error frames, remote frames, dropped (runner)
+        self._bus_warn_at: float | None = None
+        self._bus_warn = ""
         self.started = False
         self.stopped = False
+        # the operator UI (ecu.ui.bridge.UiBridge): publishes snapshots and applies queued
+        # change requests between steps; None = no UI
+        self.ui: Any = None
+        self.operator_hold = ""       # non-empty: the operator holds the hitch at neutral
+        self.last_record: StepRecord | None = None
+        self.last_estimate: Any = None
+        self.last_frames: dict[str, CapturedFrame] = {}   # newest frame per camera, good or bad
+        self._change_note = ""
 
         self.runner = None
         self.node = None
@@ -462,6 +475,8 @@ class EcuRuntime:
         if self.hitch is not None:
             self._safe(lambda: self.hitch.tick(now), "hitch tick")
         self._safe(lambda: self._update_health(now), "health")
+        if self.ui is not None:     # after the command left: publishing never delays it
+            self._safe(lambda: self.ui.between_steps(self, now), "ui")
 
     def _safe(self, fn: Callable[[], Any], what: str) -> Any:
         try:
@@ -492,9 +507,11 @@ class EcuRuntime:
             if self.sources[key] is None:
                 continue
             for fr in self._grab(key, now):
+                self.last_frames[key] = fr
                 self._latest[key] = fr if self.monitors[key].check(fr) else None
         if self.sources["ground_camera"] is not None:
             for fr in self._grab("ground_camera", now):
+                self.last_frames["ground_camera"] = fr
                 ok = self.monitors["ground_camera"].check(fr)
                 self._ground(fr, ok, now)
 
@@ -559,6 +576,7 @@ class EcuRuntime:
             self._used_seq["right_camera"] = right.seq
         est = self.detector.estimate(lf.image if lf else None, rf.image if rf else None) \
             if (lf or rf) else None
+        self.last_estimate = est
         valid = bool(est is not None and est.valid and est.offset_cm is not None)
         speed = self.optical_speed()
         u = None
@@ -576,7 +594,9 @@ class EcuRuntime:
             self.pid.freeze()
             if self._row_lost_since is None:
                 self._row_lost_since = now
-            self._row_health = Health.degraded("row lost" if (lf or rf) else "no row frames")
+            why = getattr(est, "reason", "") if est is not None else ""
+            self._row_health = Health.degraded(
+                (f"row lost: {why}" if why else "row lost") if (lf or rf) else "no row frames")
         hitch_ok = self.hitch is not None
         if hitch_ok:
             must_neutral = self._neutral_reason(now)
@@ -598,14 +618,19 @@ class EcuRuntime:
             # valid == False but within ROW_LOST_NEUTRAL_S: hold (the PID is frozen; the last
             # command stays on the output, which keeps its own keep-alive)
         self.steps += 1
+        gains = self.pid.last.gains if self.pid.last is not None else None
+        rec = StepRecord(
+            t_s=now, est_offset_cm=float(est.offset_cm) if valid else None, est_valid=valid,
+            fusion=getattr(getattr(est, "case", None), "value", "") if est else "none",
+            u=u, command=command, command_unit=unit, optical_speed_mps=speed,
+            gnss_speed_mps=self._reading(self.gnss, now),
+            wheel_speed_mps=self._reading(self.wheel, now), latency_s=latency,
+            hitch_neutral=self._hitch_neutral, kp=gains.kp if gains else None,
+            change=self._change_note)
+        self._change_note = ""
+        self.last_record = rec
         if self.on_step is not None:
-            self.on_step(StepRecord(
-                t_s=now, est_offset_cm=float(est.offset_cm) if valid else None, est_valid=valid,
-                fusion=getattr(getattr(est, "case", None), "value", "") if est else "none",
-                u=u, command=command, command_unit=unit, optical_speed_mps=speed,
-                gnss_speed_mps=self._reading(self.gnss, now),
-                wheel_speed_mps=self._reading(self.wheel, now), latency_s=latency,
-                hitch_neutral=self._hitch_neutral))
+            self.on_step(rec)
 
     def _command_value(self, res: Any, u: float) -> float | None:
         """The command as sent (V or %) from what the hitch output returned."""
@@ -619,11 +644,42 @@ class EcuRuntime:
 
     def _neutral_reason(self, now: float) -> str:
         """Why the hitch must be at neutral now ('' = it may be commanded)."""
+        if self.operator_hold:
+            return self.operator_hold
         if self._row_lost_since is not None and now - self._row_lost_since >= ROW_LOST_NEUTRAL_S:
             return self._row_health.reason or "row lost"
         if self.cfg.hitch.output != "pwm" and self.node is not None and not self.node.claimed:
             return "no address claimed"
         return ""
+
+    # ------------------------------------------------------------------ operator changes
+    def apply_config(self, cfg: EcuConfig, who: str, changed: Iterable[str] = ()) -> None:
+        """Use ``cfg`` from the next control step on (an operator's tuning, checked by the
+        caller against the schema and the limits).  Only what can change live is taken: PID
+        gains, limits and schedule, the hitch mapping, plant and row parameters; the hitch
+        output, rates, buses and ports stay as built.  Recorded in the events and the next
+        trial-log line as ``changed`` by ``who``."""
+        note = ", ".join(changed) or "config"
+        self.cfg = cfg
+        self.pid = self.pid.retuned(cfg.hitch.pid)
+        from ecu.vision.rows import RowDetector
+
+        if type(self.detector) is RowDetector:
+            self.detector = RowDetector(cfg.plants, cfg.rows)
+        if self.hitch is not None and hasattr(self.hitch, "cfg"):
+            self.hitch.cfg = cfg.hitch     # its mapping reads cfg on every command
+        self._change_note = f"{note} by {who}"
+        t = self._last_control if self._last_control is not None else 0.0
+        self.events.append(HealthEvent(t, "config", "changed", self._change_note))
+        log.warning("config changed: %s", self._change_note)
+
+    def set_guidance(self, engaged: bool, who: str) -> None:
+        """Engage guidance, or hold the hitch at neutral (from the next control step)."""
+        self.operator_hold = "" if engaged else f"operator hold ({who})"
+        t = self._last_control if self._last_control is not None else 0.0
+        what = "engaged" if engaged else "hold"
+        self.events.append(HealthEvent(t, "guidance", what, f"guidance {what} by {who}"))
+        log.warning("guidance %s by %s", what, who)
 
     # ------------------------------------------------------------------ health
     def _bus_health(self, now: float) -> Health:
@@ -642,10 +698,16 @@ class EcuRuntime:
             self._bus_error_at = now
             self._bus_error = "bus-off"
         if self._bus_error_at is not None and now - self._bus_error_at < BUS_ERROR_HOLD_S:
-            reason = self._bus_error
-            if "off" in reason.lower():
-                return Health.failed(f"bus error: {reason}")
-            return Health.failed(f"bus error: {reason}")
+            return Health.failed(f"bus error: {self._bus_error}")
+        counts = (r.rx_error_frames, r.rx_remote_frames, r.rx_dropped)
+        if counts != self._seen_rx_counts:
+            new = [b - a for a, b in zip(self._seen_rx_counts, counts)]
+            self._seen_rx_counts = counts
+            self._bus_warn_at = now
+            self._bus_warn = ", ".join(f"{n} {what}" for n, what in zip(
+                new, ("error frames", "remote frames", "frames dropped (bus overload)")) if n)
+        if self._bus_warn_at is not None and now - self._bus_warn_at < BUS_ERROR_HOLD_S:
+            return Health.degraded(f"bus: {self._bus_warn}")
         return Health.good()
 
     def _network_health(self, now: float) -> Health:
@@ -725,7 +787,10 @@ class EcuRuntime:
                                "latency_capture_to_speed_update": self.speed_latency.summary()}
         if self.runner is not None:
             out["bus"] = {"rx": self.runner.rx, "tx": self.runner.tx,
-                          "tx_errors": self.runner.tx_errors, "rx_errors": self.runner.rx_errors}
+                          "tx_errors": self.runner.tx_errors, "rx_errors": self.runner.rx_errors,
+                          "rx_error_frames": self.runner.rx_error_frames,
+                          "rx_remote_frames": self.runner.rx_remote_frames,
+                          "rx_dropped": self.runner.rx_dropped}
             if self.node is not None:
                 out["address"] = self.node.address
                 out["claim_send_failed"] = self.node.stats.claim_send_failed
@@ -744,6 +809,7 @@ class ErrorInjectingBus:
         self.fail_sends = False
         self.bus_off = False
         self.channel_info = getattr(inner, "channel_info", "wrapped")
+        self.channel_id = getattr(inner, "channel_id", None)   # the runner names frames by it
         self._is_shutdown = False
 
     @property
