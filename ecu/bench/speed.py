@@ -15,6 +15,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--size", default="640x480", help="frame size WxH")
     parser.add_argument("--methods", default="default,phase,clorb,orb,sift",
                         help="comma-separated methods")
+    parser.add_argument("--e2e-frames", type=int, default=100,
+                        help="JPEG frames for the end-to-end (decode + track) default vs clorb "
+                             "comparison; 0 skips it")
 
 
 def run(args: argparse.Namespace) -> dict:
@@ -53,4 +56,42 @@ def run(args: argparse.Namespace) -> dict:
             "mean_ms": mean, "median_ms": total[n // 2], "p95_ms": total[min(n - 1, int(0.95 * n))],
             "fps": 1000.0 / mean,
             "stages_ms": {k: v / n for k, v in stages.items()}}
+    if args.e2e_frames > 0:
+        out["end_to_end"] = end_to_end(args.surface, (w, h), int(args.e2e_frames))
     return out
+
+
+def end_to_end(surface: str, size: tuple[int, int], frames: int) -> dict:
+    """``ecu speed``'s loop (decode included) on the same JPEG files: default vs clorb.
+
+    Frames are written as JPEG (quality 90) to a temporary directory; each method's whole
+    pass (decode as :func:`ecu.commands.speed.track_source` does + track) is timed twice, the
+    faster pass counts.  Returns ms per frame of each and the ratio clorb / default.
+    """
+    import tempfile
+    from pathlib import Path
+
+    import cv2
+
+    from ecu.commands.speed import track_source
+    from ecu.sim.groundscene import Profile, ground_sequence
+    from ecu.vision.ground_config import GroundConfig
+    from ecu.vision.tracking import make_tracker
+
+    res: dict = {"frames": frames, "format": "jpeg q90"}
+    with tempfile.TemporaryDirectory() as d:
+        for f, g in ground_sequence(surface, Profile(1.0, 5.0, 0.25), 25.0, 8, frames=frames,
+                                    size=size):
+            cv2.imwrite(str(Path(d) / f"f_{g.frame:05d}.jpg"), f, [cv2.IMWRITE_JPEG_QUALITY, 90])
+        pattern = str(Path(d) / "f_%05d.jpg")
+        for method in ("default", "clorb"):
+            best = float("inf")
+            for _ in range(2):
+                tr = make_tracker(method, GroundConfig())
+                t0 = time.perf_counter()
+                for _n, _t, _s in track_source(pattern, tr, 25.0):
+                    pass
+                best = min(best, (time.perf_counter() - t0) * 1000.0 / frames)
+            res[f"{method}_ms_per_frame"] = best
+    res["clorb_over_default"] = res["clorb_ms_per_frame"] / res["default_ms_per_frame"]
+    return res

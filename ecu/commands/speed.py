@@ -11,7 +11,8 @@ from ecu.errors import SourceError
 
 log = logging.getLogger(__name__)
 
-COLUMNS = ("frame", "t_s", "speed_mps", "raw_speed_mps", "heading_deg", "inliers", "valid")
+COLUMNS = ("frame", "t_s", "speed_mps", "raw_speed_mps", "heading_deg", "inliers", "valid",
+           "reverse")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -38,8 +39,6 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import cv2
-
     from ecu.cli import config_from_args
     from ecu.vision.calibration import CameraCalibration
     from ecu.vision.tracking import make_tracker
@@ -64,30 +63,79 @@ def run(args: argparse.Namespace) -> int:
         changes["match"] = args.match
     g = g.replace(**changes)  # checked: bad numbers raise ConfigError naming the field
     tracker = make_tracker(g.method, g, cal)
-    src = int(args.video) if args.video.isdigit() else args.video
-    cap = cv2.VideoCapture(src)
-    if not cap.isOpened():
-        raise SourceError(f"{args.video}: cannot open video")
-    n = 0
     with open(args.csv, "w", newline="", encoding="utf-8") as fh:
         w = csv.writer(fh)
         w.writerow(COLUMNS)
-        while True:
-            ok, frame = cap.read()
-            if not ok:
-                break
-            t = n / g.fps
-            s = tracker.update(frame, t)
+        for n, t, s in track_source(args.video, tracker, g.fps):
             w.writerow([n, f"{t:.6f}", _f(s.speed_mps), _f(s.raw_speed_mps), _f(s.heading_deg),
-                        s.inliers, int(s.valid)])
-            n += 1
-    cap.release()
-    if n == 0:
-        raise SourceError(f"{args.video}: no frames could be read")
+                        s.inliers, int(s.valid), int(s.reverse)])
     st = tracker.stats
-    print(f"{n} frames, {st.valid} valid, {st.no_estimate} without estimate, {st.faults} faults "
-          f"-> {args.csv}")
+    print(f"{st.frames} frames, {st.valid} valid, {st.no_estimate} without estimate, "
+          f"{st.faults} faults -> {args.csv}")
     return 0
+
+
+def _pattern_files(source: str) -> list[str] | None:
+    """The files of an image pattern like ``img_%04d.png`` (from index 0 or 1), else None."""
+    import os
+
+    if "%" not in source:
+        return None
+    try:
+        first = 0 if os.path.exists(source % 0) else 1
+        if not os.path.exists(source % first):
+            return None
+        files = []
+        i = first
+        while os.path.exists(source % i):
+            files.append(source % i)
+            i += 1
+        return files
+    except (TypeError, ValueError):
+        return None
+
+
+def track_source(source: str, tracker, fps: float):
+    """Yield ``(frame index, t_s, SpeedSample)`` for every frame of ``source``.
+
+    Decodes no more than the method needs: the default method gets image files decoded
+    reduced and grey (``cv2.IMREAD_REDUCED_GRAYSCALE_2``: JPEG scales in the DCT) and video
+    frames converted to grey at half size; the other methods get full BGR frames.  Raises
+    SourceError when nothing can be read.
+    """
+    import cv2
+
+    from ecu.vision.tracking import GroundTracker
+
+    reduced = isinstance(tracker, GroundTracker)
+    files = _pattern_files(source) if isinstance(source, str) else None
+    n = 0
+    if files is not None:
+        flag = cv2.IMREAD_REDUCED_GRAYSCALE_2 if reduced else cv2.IMREAD_COLOR
+        for path in files:
+            img = cv2.imread(path, flag)
+            if img is None:
+                raise SourceError(f"{path}: cannot read image")
+            t = n / fps
+            yield n, t, (tracker.update(img, t, px_scale=2) if reduced else tracker.update(img, t))
+            n += 1
+    else:
+        src = int(source) if isinstance(source, str) and source.isdigit() else source
+        cap = cv2.VideoCapture(src)
+        if not cap.isOpened():
+            raise SourceError(f"{source}: cannot open video")
+        try:
+            while True:
+                ok, frame = cap.read()
+                if not ok:
+                    break
+                t = n / fps
+                yield n, t, tracker.update(frame, t)
+                n += 1
+        finally:
+            cap.release()
+    if n == 0:
+        raise SourceError(f"{source}: no frames could be read")
 
 
 def _f(x: float) -> str:

@@ -56,8 +56,9 @@ def test_evaluate_quick_json(capsys, monkeypatch):
     calls = {}
     real = ev.evaluate_speed
 
-    def small(methods, frames, seed, fps):
+    def small(methods, frames, seed, fps, conditions):
         calls["methods"] = methods
+        calls["conditions"] = conditions
         return real(["default", "phase"], frames=8, seed=seed, fps=fps,
                     surfaces=("gravel",), texture_px=1024)
 
@@ -65,5 +66,6 @@ def test_evaluate_quick_json(capsys, monkeypatch):
     assert main(["evaluate", "speed", "--quick", "--json"]) == 0
     res = json.loads(capsys.readouterr().out)
     assert "sift" not in calls["methods"] and "clorb" in calls["methods"]
+    assert calls["conditions"] == ("flat",)
     r = res["results"]["default"]
     assert r["frames"] > 0 and math.isfinite(r["total"]["p95_mps"]) and r["fps"] > 0
