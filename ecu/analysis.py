@@ -38,6 +38,7 @@ TRIAL_COLUMNS = (
     "set_speed_kmh",      # the trial's set speed, km/h
     "hitch",              # pwm | j1939 | canopen
     "kp",                 # proportional gain in use at this step (after the gain schedule)
+    "canopy_height_cm",   # crop-canopy height estimated from speed (empty when not estimated)
     "change",             # operator change applied before this step and who made it (or empty)
 )
 

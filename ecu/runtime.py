@@ -45,6 +45,7 @@ import numpy as np
 from ecu.config import EcuConfig
 from ecu.errors import SourceError
 from ecu.health import Health, State, worst
+from ecu.isobus.states import Direction
 
 log = logging.getLogger(__name__)
 
@@ -112,6 +113,7 @@ class StepRecord:
     latency_s: float | None
     hitch_neutral: bool
     kp: float | None = None       # proportional gain in use (after the gain schedule)
+    canopy_height_cm: float | None = None  # estimated crop-canopy height (ground.canopy_*)
     change: str = ""              # an operator change applied just before this step, and who
 
 
@@ -388,6 +390,8 @@ class EcuRuntime:
         self.runner = None
         self.node = None
         self.speed_sender = None
+        self.canopy = None         # canopy-height part (ground.canopy_estimation, needs a bus)
+        self.canopy_sender = None
         self.wheel = None
         self.gnss = None
         if bus is not None:
@@ -407,6 +411,13 @@ class EcuRuntime:
                 stale_s=self.speed_stale_s,
                 machine_selected_speed=cfg.isobus.send_machine_selected_speed)
             self.node.add_app(self.speed_sender)
+            if cfg.ground.canopy_estimation:
+                from ecu.isobus.canopy import CanopyHeightSender
+                from ecu.vision.canopy import CanopyEstimator
+
+                self.canopy = CanopyEstimator.from_config(cfg.ground)
+                self.canopy_sender = CanopyHeightSender(self.node)
+                self.node.add_app(self.canopy_sender)
             self.wheel = WheelSpeedReceiver(stale_s=self.speed_stale_s)
             self.wheel.attach(self.node)
             self.gnss = GnssSpeedReceiver(stale_s=self.speed_stale_s)
@@ -538,10 +549,24 @@ class EcuRuntime:
         else:
             self._speed_valid_at = fr.t_s
             self._ground_health = Health.good()
+        speed = s.speed_mps if valid else math.nan
+        if self.canopy is not None:
+            speed = self._canopy_step(speed if valid else None, fr.t_s)
         if self.speed_sender is not None:
-            self.speed_sender.update(s.speed_mps if valid else math.nan, valid=valid,
-                                     fault=fault, now=fr.t_s)
+            self.speed_sender.update(speed, valid=valid, fault=fault, now=fr.t_s,
+                                     direction=Direction.REVERSE if getattr(s, "reverse", False)
+                                     else Direction.FORWARD)
             self.speed_latency.add(max(0.0, self.clock() - fr.t_s))
+
+    def _canopy_step(self, optical_mps: float | None, now: float) -> float:
+        """Canopy height from the optical and the GNSS (else wheel) speed; returns the optical
+        speed corrected by it (NaN when not valid)."""
+        ref = self._reading(self.gnss, now)
+        if ref is None:
+            ref = self._reading(self.wheel, now)
+        est = self.canopy.update(now, optical_mps, ref)
+        self.canopy_sender.update(est)
+        return est.speed_mps if est.speed_mps is not None else math.nan
 
     # ------------------------------------------------------------------ control
     def optical_speed(self) -> float | None:
@@ -626,7 +651,8 @@ class EcuRuntime:
             gnss_speed_mps=self._reading(self.gnss, now),
             wheel_speed_mps=self._reading(self.wheel, now), latency_s=latency,
             hitch_neutral=self._hitch_neutral, kp=gains.kp if gains else None,
-            change=self._change_note)
+            change=self._change_note,
+            canopy_height_cm=self.canopy.height_cm if self.canopy is not None else None)
         self._change_note = ""
         self.last_record = rec
         if self.on_step is not None:

@@ -255,6 +255,66 @@ def format_table(res: dict, condition: str | None = None) -> str:
     return "\n".join(lines)
 
 
+def evaluate_canopy(heights_cm: tuple[float, ...] = (0, 10, 20, 30, 40, 50, 60),
+                    gnss_s: float = 12.0, lost_s: float = 60.0, seed: int = 1,
+                    fps: float = 25.0, surface: str = "pasture", camera_cm: float = 100.0,
+                    gnss_noise_mps: float = 0.03) -> dict:
+    """Canopy height from speed on rendered canopy (thesis appendix D).
+
+    Per height: a canopy of that height under a camera ``camera_cm`` over bare ground, driven
+    at 1.2-1.8 m/s; the GNSS speed (truth + ``gnss_noise_mps`` noise, 10 Hz) is valid for
+    ``gnss_s`` then lost for ``lost_s``.  Reports the p95 height error once 10 m were driven
+    with GNSS, and the p95 / max error of the corrected optical speed while GNSS is lost.
+    """
+    import cv2
+
+    from ecu.sim.groundscene import FieldConditions, Profile, ground_sequence
+    from ecu.vision.canopy import CanopyEstimator
+    from ecu.vision.ground_config import GroundConfig
+    from ecu.vision.tracking import make_tracker
+
+    cv2.setNumThreads(1)
+    cfg = GroundConfig(fps=fps, subject_depth_cm=camera_cm)
+    rng = np.random.default_rng(seed)
+    out: dict = {"heights": {}, "camera_cm": camera_cm, "gnss_s": gnss_s, "lost_s": lost_s}
+    h_err: list[float] = []
+    v_err: list[float] = []
+    for h in heights_cm:
+        cond = FieldConditions(camera_height_mm=camera_cm * 10.0, canopy_cm=float(h))
+        tr = make_tracker("default", cfg)
+        est = CanopyEstimator.from_config(cfg)
+        n = int((gnss_s + lost_s) * fps)
+        gnss = None
+        he, ve = [], []
+        driven = 0.0
+        for img, g in ground_sequence(surface, Profile(1.2, 1.8, 0.05), fps, seed + int(h),
+                                      n_frames=n, conditions=cond):
+            s = tr.update(img, g.t_s)
+            if g.t_s <= gnss_s:
+                if g.frame % max(1, int(round(fps / 10))) == 0:
+                    gnss = g.speed_mps + float(rng.normal(0.0, gnss_noise_mps))
+                driven += g.speed_mps / fps
+            else:
+                gnss = None
+            e = est.update(g.t_s, s.speed_mps if s.valid else None, gnss)
+            if gnss is not None and driven >= 10.0 and e.height_cm is not None:
+                he.append(e.height_cm - h)
+            if gnss is None and e.speed_mps is not None:
+                ve.append(e.speed_mps - g.speed_mps)
+        a, b = np.abs(he), np.abs(ve)
+        out["heights"][f"{h:g}"] = {
+            "height_p95_cm": float(np.percentile(a, 95)) if a.size else math.nan,
+            "final_height_cm": est.height_cm,
+            "speed_p95_after_loss_mps": float(np.percentile(b, 95)) if b.size else math.nan,
+            "speed_max_after_loss_mps": float(b.max()) if b.size else math.nan}
+        h_err += he
+        v_err += ve
+    out["height_p95_cm"] = float(np.percentile(np.abs(h_err), 95)) if h_err else math.nan
+    out["speed_p95_after_loss_mps"] = float(np.percentile(np.abs(v_err), 95)) if v_err else math.nan
+    out["speed_max_after_loss_mps"] = float(np.abs(v_err).max()) if v_err else math.nan
+    return out
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     from ecu.vision.tracking import METHODS
 
@@ -273,6 +333,18 @@ def register(sub: argparse._SubParsersAction) -> None:
                          + ")")
     sp.add_argument("--json", action="store_true", help="print one JSON object")
     sp.set_defaults(func=_run_speed)
+    cp = esub.add_parser("canopy", help="canopy height from speed on rendered canopy 0-60 cm "
+                                        "(thesis appendix D), and the speed after GNSS loss")
+    cp.add_argument("--gnss-s", type=float, default=12.0, help="seconds with GNSS")
+    cp.add_argument("--lost-s", type=float, default=60.0, help="seconds after GNSS is lost")
+    cp.add_argument("--seed", type=int, default=1)
+    cp.set_defaults(func=_run_canopy)
+
+
+def _run_canopy(args: argparse.Namespace) -> int:
+    res = evaluate_canopy(gnss_s=args.gnss_s, lost_s=args.lost_s, seed=args.seed)
+    print(json.dumps(res, indent=2, sort_keys=True))
+    return 0
 
 
 def _condition_names() -> list[str]:

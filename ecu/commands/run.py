@@ -140,6 +140,7 @@ def run(args: argparse.Namespace) -> int:
                                           "optical_speed_mps": r.optical_speed_mps,
                                           "gnss_speed_mps": r.gnss_speed_mps,
                                           "hitch": cfg.hitch.output, "kp": r.kp,
+                                          "canopy_height_cm": r.canopy_height_cm,
                                           "change": r.change} for r in rows))
     print(f"stopped: {ecu.steps} control steps, {ecu.errors} errors", file=sys.stderr)
     return 0

@@ -241,6 +241,18 @@ class FieldConditions:
     dirt: int = 0
     contrast: float = 1.0
     light: float = 1.0
+    canopy_cm: float = 0.0
+    """A crop canopy this high: the camera sees a surface nearer by ``canopy_cm``, which
+    looks bigger by f = ((D - h) / D) ** (1 / P) (thesis appendix D, P = -1.0918, D the camera
+    height): frames are rendered at footprint scale / f; truth stays the ground speed."""
+
+    def canopy_factor(self) -> float:
+        """Apparent scale f of the canopy (1.0 without one)."""
+        if self.canopy_cm <= 0:
+            return 1.0
+        from ecu.vision.depth import scale_factor
+
+        return scale_factor(self.canopy_cm, self.camera_height_mm / 10.0)
 
     def __post_init__(self) -> None:
         check_range("relief_mm", self.relief_mm, 0.0, 100.0, "mm")
@@ -254,6 +266,7 @@ class FieldConditions:
         check_range("dirt", self.dirt, 0, 50, "blotches")
         check_range("contrast", self.contrast, 0.05, 2.0)
         check_range("light", self.light, 0.1, 2.0)
+        check_range("canopy_cm", self.canopy_cm, 0.0, 0.8 * self.camera_height_mm / 10.0, "cm")
 
 
 def _pixel_grid(size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
@@ -676,6 +689,7 @@ def ground_sequence(surface: str, profile: Profile = THESIS_PROFILE, fps: float 
     ef = rng.uniform(0.1, 0.4)
     eph = rng.uniform(0, 2 * math.pi)
     vib = math.radians(cond.vibration_deg)
+    canopy_f = cond.canopy_factor()
     vrng = np.random.default_rng([seed if motion_seed is None else motion_seed, 4321])
     vf = vrng.uniform(*cond.vibration_hz, 2)
     vph = vrng.uniform(0, 2 * math.pi, 2)
@@ -691,7 +705,7 @@ def ground_sequence(surface: str, profile: Profile = THESIS_PROFILE, fps: float 
             x += d * math.cos(mid_yaw)
             y += d * math.sin(mid_yaw)
             yaw += rate
-        scale = 1.0 + bounce * math.sin(2 * math.pi * bf * t + bph)
+        scale = (1.0 + bounce * math.sin(2 * math.pi * bf * t + bph)) / canopy_f
         if rng.random() < 0.03:
             step = float(rng.uniform(-0.5, 0.5)) * exposure_change
         exposure = 1.0 + exposure_change * 0.5 * math.sin(2 * math.pi * ef * t + eph) + step

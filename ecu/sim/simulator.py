@@ -533,7 +533,7 @@ class Simulation:
             "crop": fc.crop, "crop_stage": crop_stage(fc.crop_height_cm),
             "set_speed_kmh": self.sim.driver.speed_kmh, "hitch": self.ecu_cfg.hitch.output,
             "latency_ms": None if rec.latency_s is None else rec.latency_s * 1000.0,
-            "kp": rec.kp, "change": rec.change})
+            "kp": rec.kp, "canopy_height_cm": rec.canopy_height_cm, "change": rec.change})
 
     def _fault(self, kind: str, target: str | None = None) -> bool:
         return any(f.kind == kind and f.active(self.t) and (target is None or f.target == target)

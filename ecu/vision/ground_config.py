@@ -64,6 +64,20 @@ class GroundConfig(Section):
     ground_bounce_time_constant_s: float = bounded(0.4, 0.05, 60.0, "s",
                                                    "default method: high-pass of the bounce "
                                                    "estimate")
+    canopy_estimation: bool = flag(False, "estimate the crop-canopy height from the optical "
+                                          "and the GNSS (else wheel) speed, correct the optical "
+                                          "speed by it and send it (CanopyHeight, dbc/canopy.dbc)")
+    canopy_exponent: float = bounded(-1.0918, -5.0, -0.1, "",
+                                     "P of d / D = f^P (`ecu calibrate depth`); D is "
+                                     "subject_depth_cm")
+    canopy_filter_distance_m: float = bounded(5.0, 0.5, 1000.0, "m",
+                                              "canopy height: filtered over this distance")
+    canopy_learn_distance_m: float = bounded(5.0, 0.0, 1000.0, "m",
+                                             "canopy height: reported after this distance")
+    canopy_min_speed_mps: float = bounded(0.5, 0.0, 10.0, "m/s",
+                                          "canopy height: both speeds above this")
+    canopy_max_accel_mps2: float = bounded(0.5, 0.01, 20.0, "m/s^2",
+                                           "canopy height: not while accelerating harder")
     bounce_compensation: bool = flag(True, "integrate the frame-to-frame scale to undo bounce")
     bounce_time_constant_s: float = bounded(1.0, 0.05, 60.0, "s", "high-pass of the bounce estimate")
 
