@@ -126,6 +126,26 @@ def _runs(condition: str, surface: str, si: int, frames: int, seed: int, fps: fl
             for b, (lo, _hi) in enumerate(BINS)]
 
 
+def _single_threaded(fn):
+    """Run ``fn`` with OpenCV single-threaded (the process rate is per core) and restore the
+    thread count afterwards: OpenCV's results can depend on it, and other work in the same
+    process (a campaign's serial reference) must not inherit it."""
+    import functools
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        import cv2
+
+        n = cv2.getNumThreads()
+        cv2.setNumThreads(1)
+        try:
+            return fn(*args, **kwargs)
+        finally:
+            cv2.setNumThreads(n)
+    return wrapper
+
+
+@_single_threaded
 def evaluate_speed(methods: list[str], frames: int = 400, seed: int = 1, fps: float = 25.0,
                    surfaces: tuple[str, ...] | None = None, size: tuple[int, int] = (640, 480),
                    texture_px: int = 2048, conditions: tuple[str, ...] = ("flat",)) -> dict:
@@ -138,8 +158,6 @@ def evaluate_speed(methods: list[str], frames: int = 400, seed: int = 1, fps: fl
     drive their schedules.  Frames are rendered once and fed to every variant in lockstep.
     ``results`` is the first condition's (as before conditions existed).
     """
-    import cv2
-
     from ecu.sim.groundscene import CONDITION_SCHEDULES, CONDITIONS, SURFACES, ground_sequence
     from ecu.vision.ground_config import GroundConfig
     from ecu.vision.tracking import make_tracker
@@ -149,7 +167,6 @@ def evaluate_speed(methods: list[str], frames: int = 400, seed: int = 1, fps: fl
     for c in conditions:
         if c not in CONDITIONS:
             raise InputError(f"conditions: expected names from {', '.join(CONDITIONS)}, got {c!r}")
-    cv2.setNumThreads(1)
     surfaces = surfaces or SURFACES
     vs = variants(methods)
     skipped: dict[str, str] = {}
@@ -255,6 +272,7 @@ def format_table(res: dict, condition: str | None = None) -> str:
     return "\n".join(lines)
 
 
+@_single_threaded
 def evaluate_canopy(heights_cm: tuple[float, ...] = (0, 10, 20, 30, 40, 50, 60),
                     gnss_s: float = 12.0, lost_s: float = 60.0, seed: int = 1,
                     fps: float = 25.0, surface: str = "pasture", camera_cm: float = 100.0,
@@ -266,14 +284,11 @@ def evaluate_canopy(heights_cm: tuple[float, ...] = (0, 10, 20, 30, 40, 50, 60),
     ``gnss_s`` then lost for ``lost_s``.  Reports the p95 height error once 10 m were driven
     with GNSS, and the p95 / max error of the corrected optical speed while GNSS is lost.
     """
-    import cv2
-
     from ecu.sim.groundscene import FieldConditions, Profile, ground_sequence
     from ecu.vision.canopy import CanopyEstimator
     from ecu.vision.ground_config import GroundConfig
     from ecu.vision.tracking import make_tracker
 
-    cv2.setNumThreads(1)
     cfg = GroundConfig(fps=fps, subject_depth_cm=camera_cm)
     rng = np.random.default_rng(seed)
     out: dict = {"heights": {}, "camera_cm": camera_cm, "gnss_s": gnss_s, "lost_s": lost_s}

@@ -127,9 +127,10 @@ class Rig:
 
     def __init__(self, bus_factory, output: str = "j1939", hitch=None, hitch_port=None,
                  self_configurable: bool = True, wrap_bus: bool = True,
-                 **isobus: int) -> None:
+                 ground: dict | None = None, **isobus: int) -> None:
         cfg = EcuConfig()
         cfg = cfg.replace(hitch=cfg.hitch.replace(output=output),
+                          ground=cfg.ground.replace(**(ground or {})),
                           isobus=cfg.isobus.replace(name=cfg.isobus.name.replace(
                               self_configurable=self_configurable), **isobus))
         self.raw = bus_factory()
@@ -620,5 +621,34 @@ def test_no_address_and_no_commands_while_the_bus_refuses_every_frame(bus_factor
         r.bus.fail_sends = False
         r.run(1.5)
         assert r.ecu.node.claimed and r.hitch.commands
+    finally:
+        r.close()
+
+
+# ---------------------------------------------------------------------------- issue 11
+def test_canopy_part_broadcasts_its_height_and_logs_it(bus_factory):
+    from ecu.vision.canopy import CanopyState
+
+    canopy_db = load("canopy")
+    r = Rig(bus_factory, ground={"canopy_estimation": True})
+    try:
+        r.run(1.0)
+        assert r.ecu.node.claimed and r.ecu.canopy is not None
+        frames, speeds = [], []
+        end = r.t + 2.0
+        while r.t < end:
+            r.run(DT)
+            while (m := r.spy.recv(0)) is not None:
+                d = canopy_db.decode(m)
+                if d is not None:
+                    frames.append((r.t, d.signals))
+                g = DB.decode(m)
+                if g is not None and g.name == "GroundBasedSpeedAndDistance":
+                    speeds.append(g.signals["GroundBasedSpeed"])
+        assert 3 <= len(frames) <= 5  # every 500 ms
+        # no GNSS or wheel speed on this bus: learning, height not available, f = 1
+        assert all(s["CanopyHeightState"] == CanopyState.LEARNING for _, s in frames)
+        assert r.ecu.last_record.canopy_height_cm is None
+        assert speeds and all(v == pytest.approx(1.7) for v in speeds)  # uncorrected (f = 1)
     finally:
         r.close()
