@@ -60,6 +60,9 @@ def run(args: argparse.Namespace) -> int:
         return run_depth(args)
     if not args.out:
         raise CalibrationError("--out: required for a checkerboard calibration")
+    from ecu.outputs import check_output_file
+
+    check_output_file(args.out, "--out")
     squares = parse_squares(args.squares)
     imgs = []
     for path in args.images:
