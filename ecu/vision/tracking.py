@@ -450,7 +450,27 @@ class PhaseTracker(Tracker):
         return math.hypot(sx, sy) * self._ds, math.degrees(math.atan2(sy, sx)) % 360.0, 1, 1.0
 
 
-# ------------------------------------------------------------------ default: coarse-to-fine flow
+def similarity_fit(pa: np.ndarray, pb: np.ndarray, use: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """Least-squares similarity ``pb = t + [[s, -r], [r, s]] pa`` over the points ``use``
+    selects (px, float64 (n, 2)): returns (tx, ty, s, r) and every point's residual (px)."""
+    x, y = pa[use, 0], pa[use, 1]
+    n = x.size
+    a = np.zeros((2 * n, 4))
+    a[0::2, 0] = 1.0
+    a[1::2, 1] = 1.0
+    a[0::2, 2] = x
+    a[0::2, 3] = -y
+    a[1::2, 2] = y
+    a[1::2, 3] = x
+    params, *_ = np.linalg.lstsq(a, pb[use].reshape(-1), rcond=None)
+    tx, ty, sc, r = params
+    res = np.hypot(tx + sc * pa[:, 0] - r * pa[:, 1] - pb[:, 0],
+                   ty + r * pa[:, 0] + sc * pa[:, 1] - pb[:, 1])
+    return params, res
+
+
+# ------------------------------------------------------------------ flow: the previous default
 
 class FlowTracker(Tracker):
     """Phase-correlation seed + pyramidal Lucas-Kanade on a grid + gated similarity fit
@@ -573,21 +593,7 @@ class FlowTracker(Tracker):
         for _ in range(3):
             if inl.sum() < self._min_inliers:
                 return None
-            # pb = t + [[s, -r], [r, s]] pa  ->  unknowns (tx, ty, s, r)
-            x, y = pa[inl, 0], pa[inl, 1]
-            n = x.size
-            A = np.zeros((2 * n, 4))
-            A[0::2, 0] = 1.0
-            A[1::2, 1] = 1.0
-            A[0::2, 2] = x
-            A[0::2, 3] = -y
-            A[1::2, 2] = y
-            A[1::2, 3] = x
-            rhs = pb[inl].reshape(-1)
-            params, *_ = np.linalg.lstsq(A, rhs, rcond=None)
-            tx, ty, s, r = params
-            pred_b = np.stack([tx + s * pa[:, 0] - r * pa[:, 1], ty + r * pa[:, 0] + s * pa[:, 1]], 1)
-            res = np.linalg.norm(pred_b - pb, axis=1)
+            params, res = similarity_fit(pa, pb, inl)
             mad = np.median(res[inl])
             new = res <= min(self._max_resid, max(0.5, 3.0 * 1.4826 * mad))
             if np.array_equal(new, inl):
@@ -848,19 +854,7 @@ class GroundTracker(Tracker):
         for _ in range(3):
             if inl.sum() < self._min_inliers:
                 return None
-            x, y = pa[inl, 0], pa[inl, 1]
-            n = x.size
-            a = np.zeros((2 * n, 4))
-            a[0::2, 0] = 1.0
-            a[1::2, 1] = 1.0
-            a[0::2, 2] = x
-            a[0::2, 3] = -y
-            a[1::2, 2] = y
-            a[1::2, 3] = x
-            params, *_ = np.linalg.lstsq(a, pb[inl].reshape(-1), rcond=None)
-            tx, ty, sc, r = params
-            res = np.hypot(tx + sc * pa[:, 0] - r * pa[:, 1] - pb[:, 0],
-                           ty + r * pa[:, 0] + sc * pa[:, 1] - pb[:, 1])
+            params, res = similarity_fit(pa, pb, inl)
             mad = float(np.median(res[inl]))
             new = res <= max(band, 3.0 * 1.4826 * mad, 0.75)
             if np.array_equal(new, inl):
