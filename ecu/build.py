@@ -43,6 +43,8 @@ class EcuParts:
     wheel: Any = None
     gnss: Any = None
     isobus: Any = None       # :class:`ecu.parts.IsobusPart` of the five above
+    canopy: Any = None       # canopy-height estimator (ground.canopy_estimation, needs a bus)
+    canopy_sender: Any = None
     cameras: dict[str, Any] = field(default_factory=dict)
 
 
@@ -130,6 +132,13 @@ def build_ecu(cfg: EcuConfig, bus: can.BusABC | None = None, *,
         for k, v in isobus.items():
             setattr(parts, k, v)
         parts.isobus = IsobusPart(bus, **isobus)
+        if cfg.ground.canopy_estimation:
+            from ecu.isobus.canopy import CanopyHeightSender
+            from ecu.vision.canopy import CanopyEstimator
+
+            parts.canopy = CanopyEstimator.from_config(cfg.ground)
+            parts.canopy_sender = CanopyHeightSender(parts.node)
+            parts.node.add_app(parts.canopy_sender)
     if output is True:
         from ecu.control.hitch import make_hitch_output
 

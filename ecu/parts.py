@@ -18,6 +18,7 @@ import can
 
 from ecu.health import Health
 from ecu.isobus.node import ClaimState
+from ecu.isobus.states import Direction
 
 log = logging.getLogger(__name__)
 
@@ -135,13 +136,16 @@ class GroundSpeedPart:
     :meth:`on_frame` takes each ground camera frame (``ok`` = the camera checks passed):
     tracker -> ``speed_sender`` (None without a bus); a bad frame makes the speed not available
     at once, a tracker fault an error; one invalid estimate is not a fault (the sender holds the
-    last speed until ``stale_s``), longer is "optical speed not valid".
+    last speed until ``stale_s``), longer is "optical speed not valid".  ``correct(speed or
+    None, t_s) -> speed`` (the canopy-height part) corrects the speed sent; a tracker that saw
+    the ground move backwards sends direction reverse.
     """
 
     def __init__(self, tracker: Any, speed_sender: Any, stale_s: float,
-                 clock: Callable[[], float], on_latency: Callable[[float], None]) -> None:
+                 clock: Callable[[], float], on_latency: Callable[[float], None],
+                 correct: Callable[[float | None, float], float] | None = None) -> None:
         self.tracker, self.speed_sender, self.stale_s = tracker, speed_sender, stale_s
-        self.clock, self._on_latency = clock, on_latency
+        self.clock, self._on_latency, self._correct = clock, on_latency, correct
         self.sample: Any = None                 # the tracker's last SpeedSample (None: bad frame)
         self.health = Health.good()
         self._valid_at: float | None = None
@@ -167,9 +171,13 @@ class GroundSpeedPart:
         else:
             self._valid_at = t_s
             self.health = Health.good()
+        speed = s.speed_mps if valid else math.nan
+        if self._correct is not None:
+            speed = self._correct(speed if valid else None, t_s)
         if self.speed_sender is not None:
-            self.speed_sender.update(s.speed_mps if valid else math.nan, valid=valid,
-                                     fault=fault, now=t_s)
+            self.speed_sender.update(speed, valid=valid, fault=fault, now=t_s,
+                                     direction=Direction.REVERSE if getattr(s, "reverse", False)
+                                     else Direction.FORWARD)
             self._on_latency(max(0.0, self.clock() - t_s))
 
     def speed_mps(self) -> float | None:

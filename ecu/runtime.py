@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import functools
 import logging
+import math
 import re
 import threading
 import time
@@ -117,6 +118,7 @@ class StepRecord:
     latency_s: float | None
     hitch_neutral: bool
     kp: float | None = None       # proportional gain in use (after the gain schedule)
+    canopy_height_cm: float | None = None  # estimated crop-canopy height (ground.canopy_*)
     change: str = ""              # an operator change applied just before this step, and who
 
 
@@ -355,6 +357,8 @@ class EcuRuntime:
         self.runner = parts.runner
         self.node = parts.node
         self.speed_sender = parts.speed_sender
+        self.canopy = parts.canopy                 # canopy-height part (ground.canopy_estimation)
+        self.canopy_sender = parts.canopy_sender
         self.wheel = parts.wheel
         self.gnss = parts.gnss
         self.on_step = on_step
@@ -377,9 +381,15 @@ class EcuRuntime:
         self._row_health = Health.good()
         self.speed_stale_s = self.cfg.isobus.speed_stale_ms / 1000.0
         self.ground = GroundSpeedPart(self.tracker, self.speed_sender, self.speed_stale_s,
-                                      self.clock, self.speed_latency.add)
+                                      self.clock, self.speed_latency.add,
+                                      correct=self._canopy_step if self.canopy is not None
+                                      else None)
         self._hitch_neutral = True
         self._hitch_neutral_reason = "start"
+        #: files the ECU writes (bus log, trial CSV): objects with ``error`` (None or the first
+        #: write failure); a failure is the health component "logging", never a bus error
+        self.log_sinks: list[Any] = [lst for lst in (self.runner.listeners if self.runner
+                                                     is not None else ()) if hasattr(lst, "error")]
         self.started = False
         self.stopped = False
         # the operator UI (ecu.ui.bridge.UiBridge): publishes snapshots and applies queued
@@ -519,6 +529,16 @@ class EcuRuntime:
         """The tracker's last speed sample (None after a bad frame)."""
         return self.ground.sample
 
+    def _canopy_step(self, optical_mps: float | None, now: float) -> float:
+        """Canopy height from the optical and the GNSS (else wheel) speed; returns the optical
+        speed corrected by it (NaN when not valid)."""
+        ref = self._reading(self.gnss, now)
+        if ref is None:
+            ref = self._reading(self.wheel, now)
+        est = self.canopy.update(now, optical_mps, ref)
+        self.canopy_sender.update(est)
+        return est.speed_mps if est.speed_mps is not None else math.nan
+
     # ------------------------------------------------------------------ control
     def optical_speed(self) -> float | None:
         """Latest valid optical speed (m/s) or None."""
@@ -604,7 +624,8 @@ class EcuRuntime:
             optical_speed_mps=speed, gnss_speed_mps=self._reading(self.gnss, now),
             wheel_speed_mps=self._reading(self.wheel, now), latency_s=latency,
             hitch_neutral=self._hitch_neutral, kp=gains.kp if gains else None,
-            change=self._change_note)
+            change=self._change_note,
+            canopy_height_cm=self.canopy.height_cm if self.canopy is not None else None)
         self._change_note = ""
         self.last_record = rec
         if self.on_step is not None:
@@ -675,6 +696,10 @@ class EcuRuntime:
             table["ground_speed"] = worst(self.ground.health, table["ground_camera"])
         if self.isobus is not None:
             table.update(self.isobus.health(now))
+        if self.log_sinks:
+            errs = [s.error for s in self.log_sinks if getattr(s, "error", None)]
+            table["logging"] = Health.failed(f"write failed: {errs[0]}") if errs \
+                else Health.good()
         if self.hitch is not None:
             hh = _health_of(self.hitch, now)
             if self._hitch_neutral and self._hitch_neutral_reason not in ("", "start") \
@@ -702,6 +727,8 @@ class EcuRuntime:
     def stats(self) -> dict[str, Any]:
         """Counters for summaries (JSON-able)."""
         out: dict[str, Any] = {"steps": self.steps, "errors": self.errors,
+                               "write_errors": [s.error for s in self.log_sinks
+                                                if getattr(s, "error", None)],
                                "latency_capture_to_command": self.latency.summary(),
                                "latency_capture_to_speed_update": self.speed_latency.summary()}
         if self.isobus is not None:

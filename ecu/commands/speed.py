@@ -11,7 +11,11 @@ from ecu.errors import SourceError
 
 log = logging.getLogger(__name__)
 
-COLUMNS = ("frame", "t_s", "speed_mps", "raw_speed_mps", "heading_deg", "inliers", "valid")
+COLUMNS = ("frame", "t_s", "speed_mps", "raw_speed_mps", "heading_deg", "inliers", "valid",
+           "reverse")
+#: this many unreadable frames in a row is the end of the input (fewer, then a good frame:
+#: they were bad frames, counted and skipped)
+END_AFTER_BAD = 5
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -38,12 +42,12 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import cv2
-
     from ecu.cli import config_from_args
     from ecu.vision.calibration import CameraCalibration
+    from ecu.outputs import atomic_output, check_output_file
     from ecu.vision.tracking import make_tracker
 
+    check_output_file(args.csv, "--csv")
     g = config_from_args(args).ground
     cal = None
     cal_path = args.calibration or g.calibration or None
@@ -64,30 +68,100 @@ def run(args: argparse.Namespace) -> int:
         changes["match"] = args.match
     g = g.replace(**changes)  # checked: bad numbers raise ConfigError naming the field
     tracker = make_tracker(g.method, g, cal)
-    src = int(args.video) if args.video.isdigit() else args.video
-    cap = cv2.VideoCapture(src)
-    if not cap.isOpened():
-        raise SourceError(f"{args.video}: cannot open video")
-    n = 0
-    with open(args.csv, "w", newline="", encoding="utf-8") as fh:
+    n = 0          # frames read
+    bad: list[int] = []
+    # a temporary file renamed on success: a failing run leaves an existing CSV as it was
+    with atomic_output(args.csv, newline="", encoding="utf-8") as fh:
         w = csv.writer(fh)
         w.writerow(COLUMNS)
-        while True:
-            ok, frame = cap.read()
-            if not ok:
-                break
-            t = n / g.fps
-            s = tracker.update(frame, t)
-            w.writerow([n, f"{t:.6f}", _f(s.speed_mps), _f(s.raw_speed_mps), _f(s.heading_deg),
-                        s.inliers, int(s.valid)])
+        for index, t, s in track_source(args.video, tracker, g.fps, bad):
+            w.writerow([index, f"{t:.6f}", _f(s.speed_mps), _f(s.raw_speed_mps),
+                        _f(s.heading_deg), s.inliers, int(s.valid), int(s.reverse)])
             n += 1
-    cap.release()
-    if n == 0:
-        raise SourceError(f"{args.video}: no frames could be read")
     st = tracker.stats
-    print(f"{n} frames, {st.valid} valid, {st.no_estimate} without estimate, {st.faults} faults "
-          f"-> {args.csv}")
+    skipped = f", {len(bad)} unreadable frame(s) skipped (index {', '.join(map(str, bad))})" \
+        if bad else ""
+    print(f"{n} frames, {st.valid} valid, {st.no_estimate} without estimate, {st.faults} faults"
+          f"{skipped} -> {args.csv}")
     return 0
+
+
+def _pattern_files(source: str) -> list[str] | None:
+    """The files of an image pattern like ``img_%04d.png`` (from index 0 or 1), else None."""
+    import os
+
+    if "%" not in source:
+        return None
+    try:
+        first = 0 if os.path.exists(source % 0) else 1
+        if not os.path.exists(source % first):
+            return None
+        files = []
+        i = first
+        while os.path.exists(source % i):
+            files.append(source % i)
+            i += 1
+        return files
+    except (TypeError, ValueError):
+        return None
+
+
+def track_source(source: str, tracker, fps: float, bad: list[int] | None = None):
+    """Yield ``(frame index, t_s, SpeedSample)`` for every readable frame of ``source``.
+
+    Decodes no more than the method needs: the default method gets image files decoded
+    reduced and grey (``cv2.IMREAD_REDUCED_GRAYSCALE_2``: JPEG scales in the DCT); the other
+    methods (and any video, which has no reduced decode) get full BGR frames.  An unreadable
+    frame keeps its slot in time and is appended to ``bad`` when a good frame follows;
+    :data:`END_AFTER_BAD` in a row end the input.  Raises SourceError when the source cannot
+    be opened or no frame could be read.
+    """
+    import cv2
+
+    from ecu.vision.tracking import GroundTracker
+
+    reduced = isinstance(tracker, GroundTracker)
+    files = _pattern_files(source) if isinstance(source, str) else None
+    cap = None
+    if files is None:
+        src = int(source) if isinstance(source, str) and source.isdigit() else source
+        cap = cv2.VideoCapture(src)
+        if not cap.isOpened():
+            raise SourceError(f"{source}: cannot open video")
+    flag = cv2.IMREAD_REDUCED_GRAYSCALE_2 if reduced else cv2.IMREAD_COLOR
+    n = index = 0
+    pending: list[int] = []
+    try:
+        while len(pending) < END_AFTER_BAD:
+            if files is not None:
+                if index >= len(files):
+                    break
+                frame = cv2.imread(files[index], flag)
+            else:
+                ok, frame = cap.read()
+                if not ok:
+                    frame = None
+            if frame is None:
+                pending.append(index)
+                index += 1
+                continue
+            if pending:   # a good frame after unreadable ones: those were bad frames
+                log.warning("%s: %d unreadable frame(s) skipped at index %s", source,
+                            len(pending), ", ".join(map(str, pending)))
+                if bad is not None:
+                    bad.extend(pending)
+                pending = []
+            t = index / fps
+            s = tracker.update(frame, t, px_scale=2) if reduced and files is not None \
+                else tracker.update(frame, t)
+            yield index, t, s
+            n += 1
+            index += 1
+    finally:
+        if cap is not None:
+            cap.release()
+    if n == 0:
+        raise SourceError(f"{source}: no frames could be read")
 
 
 def _f(x: float) -> str:

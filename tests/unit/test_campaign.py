@@ -139,6 +139,22 @@ def test_timeout_is_recorded_and_the_campaign_goes_on(tmp_path):
     assert all("exceeded timeout_s" in r["error"] for r in rows)
 
 
+def test_batches_group_runs_of_one_scene():
+    from ecu.campaign.engine import BATCH_MAX, batches, scene_key
+
+    spec = _spec({"speed_kmh": [6, 8, 10, 12, 14, 16], "crop": ["soy", "corn"]},
+                 fixed={"vision": "render"}, seeds=(1, 2))
+    runs = spec.runs()
+    jobs = [(r.run_id, r.config) for r in runs]
+    got = batches(jobs, threads=2)
+    assert sorted(j for b in got for j, _ in b) == sorted(r.run_id for r in runs)
+    assert all(len({scene_key(c) for _, c in b}) == 1 for b in got)   # one scene a batch
+    assert max(len(b) for b in got) == BATCH_MAX == 4 and len(got) == 8  # 4 scenes x 6 runs
+    assert len(batches(jobs[:8], threads=2)) == 4                        # >= 2 per worker
+    truth = [(r.run_id, r.config) for r in _spec({"speed_kmh": [6, 8]}).runs()]
+    assert scene_key(truth[0][1]) is None and [len(b) for b in batches(truth, 2)] == [1, 1]
+
+
 def test_progress_bar_counts_and_eta():
     buf = io.StringIO()
     bar = ProgressBar(10, skipped=2, stream=buf, width=10, period_s=0.0)
@@ -238,3 +254,21 @@ def test_campaign_cli_set_and_exit_code(tmp_path, capsys):
     assert {r["seed"] for r in rows} == {"4"} and {r["duration_s"] for r in rows} == {"2.0"}
     assert main(["campaign", "--out", str(tmp_path / "o")]) == 2     # neither spec nor --matrix
     assert "expected a SPEC.toml or --matrix" in capsys.readouterr().err
+
+
+def test_parquet_table_matches_the_csv(tmp_path):
+    pq = pytest.importorskip("pyarrow.parquet", reason="pyarrow not installed: no Parquet")
+    spec = _spec({"cell": [{"label": "soy", "crop": "soy", "height_cm": 8}]},
+                 runs=[{"interface": "virtual"}, {"interface": "bogus"}])
+    rep = run_campaign(spec, tmp_path, workers=1, progress=False)
+    assert rep.tables == [str(tmp_path / "results.csv"), str(tmp_path / "results.parquet")]
+    table = pq.read_table(tmp_path / "results.parquet").to_pylist()
+    rows = _rows(tmp_path / "results.csv")
+    assert [r["run_id"] for r in table] == [r["run_id"] for r in rows]
+    for got, want in zip(table, rows, strict=True):
+        assert got["status"] == want["status"] and got["cell"] == want["cell"] == "soy"
+        if want["status"] == "ok":
+            assert got["lateral_p95_cm"] == pytest.approx(float(want["lateral_p95_cm"]))
+            assert got["seed"] == int(want["seed"]) == 1
+        else:
+            assert got["lateral_p95_cm"] is None and "bogus" in got["error"]

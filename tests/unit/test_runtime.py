@@ -132,9 +132,10 @@ class Rig:
 
     def __init__(self, bus_factory, output: str = "j1939", hitch=None, hitch_port=None,
                  self_configurable: bool = True, wrap_bus: bool = True,
-                 **isobus: int) -> None:
+                 ground: dict | None = None, **isobus: int) -> None:
         cfg = EcuConfig()
         cfg = cfg.replace(hitch=cfg.hitch.replace(output=output),
+                          ground=cfg.ground.replace(**(ground or {})),
                           isobus=cfg.isobus.replace(name=cfg.isobus.name.replace(
                               self_configurable=self_configurable), **isobus))
         self.raw = bus_factory()
@@ -692,7 +693,7 @@ def test_ground_speed_part_holds_one_invalid_estimate_then_degrades_after_stale_
     sent, lat = [], []
 
     class Sender:
-        def update(self, speed, valid, fault, now):
+        def update(self, speed, valid, fault, now, direction=None):
             sent.append((round(speed, 3) if valid else None, now))
 
     part = GroundSpeedPart(Tracker(), Sender(), 0.3, lambda: 1.0, lat.append)
@@ -705,3 +706,32 @@ def test_ground_speed_part_holds_one_invalid_estimate_then_degrades_after_stale_
     part.on_frame(None, 0.5, False, Health.degraded("black frame (mean 3)"))
     assert part.sample is None and "black" in part.health.reason
     assert sent == [(1.5, 0.0), (None, 0.2), (None, 0.4), (None, 0.5)] and len(lat) == 3
+
+
+# ---------------------------------------------------------------------------- issue 11
+def test_canopy_part_broadcasts_its_height_and_logs_it(bus_factory):
+    from ecu.vision.canopy import CanopyState
+
+    canopy_db = load("canopy")
+    r = Rig(bus_factory, ground={"canopy_estimation": True})
+    try:
+        r.run(1.0)
+        assert r.ecu.node.claimed and r.ecu.canopy is not None
+        frames, speeds = [], []
+        end = r.t + 2.0
+        while r.t < end:
+            r.run(DT)
+            while (m := r.spy.recv(0)) is not None:
+                d = canopy_db.decode(m)
+                if d is not None:
+                    frames.append((r.t, d.signals))
+                g = DB.decode(m)
+                if g is not None and g.name == "GroundBasedSpeedAndDistance":
+                    speeds.append(g.signals["GroundBasedSpeed"])
+        assert 3 <= len(frames) <= 5  # every 500 ms
+        # no GNSS or wheel speed on this bus: learning, height not available, f = 1
+        assert all(s["CanopyHeightState"] == CanopyState.LEARNING for _, s in frames)
+        assert r.ecu.last_record.canopy_height_cm is None
+        assert speeds and all(v == pytest.approx(1.7) for v in speeds)  # uncorrected (f = 1)
+    finally:
+        r.close()
