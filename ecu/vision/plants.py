@@ -145,10 +145,12 @@ def noise_sigma(index: np.ndarray) -> float:
     From the differences of horizontally adjacent pixels: for independent noise of standard
     deviation ``s`` they have standard deviation ``s sqrt(2)``, and their median absolute value is
     ``0.6745 s sqrt(2)``; plant edges are a small share of the pixel pairs and barely move the
-    median (Immerkaer's idea with a median instead of a mean)."""
+    median (Immerkaer's idea with a median instead of a mean).  Every second image row is
+    enough for the median (38 k pairs of a 320 x 240 frame) and halves the cost."""
     if index.shape[1] < 2:
         return 0.0
-    d = cv2.absdiff(index[:, 1:], index[:, :-1])
+    rows = index[::2] if index.shape[0] >= 16 else index
+    d = cv2.absdiff(rows[:, 1:], rows[:, :-1])
     hist = cv2.calcHist([d], [0], None, [256], (0, 256)).ravel()
     med = float(np.searchsorted(np.cumsum(hist), hist.sum() / 2.0))
     return med / (0.6745 * math.sqrt(2.0))

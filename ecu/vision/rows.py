@@ -267,7 +267,8 @@ def occupancy_profile(counts: np.ndarray, dilate_px: int = 9) -> np.ndarray:
 
 
 def occupancy_line(counts: np.ndarray, cfg: RowConfig | None = None,
-                   prior: np.ndarray | None = None) -> tuple[float, int] | None:
+                   prior: np.ndarray | None = None, occ: np.ndarray | None = None
+                   ) -> tuple[float, int] | None:
     """(lateral centroid px, occupancy at it) of the row from segment counts, or None.
 
     1. The peak of the occupancy profile (ties broken by the smoothed plant sums).
@@ -276,10 +277,13 @@ def occupancy_line(counts: np.ndarray, cfg: RowConfig | None = None,
     3. The row line is the median of those per-segment centroids: a stem-line estimate that a
        long leaf pointing sideways in one plant, or a weed touching the band in one segment,
        moves by at most one rank.  Steps 2-3 are repeated once around the first estimate.
+
+    ``occ``: ``occupancy_profile(counts, cfg.occ_dilate_px)`` if the caller has it already.
     """
     cfg = cfg or RowConfig()
     lat = counts.shape[0]
-    occ = occupancy_profile(counts, cfg.occ_dilate_px)
+    if occ is None:
+        occ = occupancy_profile(counts, cfg.occ_dilate_px)
     if int(occ.max()) <= 0:
         return None
     sums = counts.sum(axis=1, dtype=np.int64)
@@ -479,24 +483,20 @@ def estimate_camera(mask: np.ndarray, cam: RowCameraConfig, cfg: RowConfig | Non
     plant_px = int(sums.sum())
     if plant_px < cfg.min_plant_px:
         return RowEstimate.none(cam.cm_per_px, plant_px, NO_PLANT)
-    occ = 0
+    if counts is None and (cfg.centroid == "occupancy" or cfg.fusion_strength == "occupancy"):
+        counts = segment_counts(mask, cfg.segments, cfg.travel_axis)
+    occ_prof = None if counts is None else occupancy_profile(counts, cfg.occ_dilate_px)
     if cfg.centroid == "occupancy":
-        if counts is None:
-            counts = segment_counts(mask, cfg.segments, cfg.travel_axis)
-        line = occupancy_line(counts, cfg, prior)
+        assert counts is not None
+        line = occupancy_line(counts, cfg, prior, occ_prof)
         c = None if line is None else line[0]
-        if line is not None:
-            occ = line[1]
     else:
         c = row_centroid(sums, cfg)
     if c is None:
         return RowEstimate.none(cam.cm_per_px, plant_px)
-    if counts is None and cfg.fusion_strength == "occupancy":
-        counts = segment_counts(mask, cfg.segments, cfg.travel_axis)
-        occ = int(occupancy_profile(counts, cfg.occ_dilate_px)[min(sums.size - 1, max(0, int(round(c))))])
+    occ = 0 if occ_prof is None else int(occ_prof[min(sums.size - 1, max(0, int(round(c))))])
     travel_len = mask.shape[1] if cfg.travel_axis == "x" else mask.shape[0]
-    profile = (None if counts is None
-               else _box(occupancy_profile(counts, cfg.occ_dilate_px), cfg.smooth_px))
+    profile = None if occ_prof is None else _box(occ_prof, cfg.smooth_px)
     peak, conf = camera_confidence(sums, c, travel_len, cfg, profile)
     if cfg.crop == "corn":
         # the row was located (strength, confidence) by the occupancy estimate; the stem
