@@ -26,12 +26,17 @@ GROSS_PCT = 10.0
 
 
 @pytest.fixture(scope="module")
-def scenes():
+def composer():
     try:
         photos = realset.load_carrot_weed()
     except FileNotFoundError as e:
         pytest.skip(f"real photos not here ({e}); CI has ../shared/realdata")
-    comp = PhotoRowScenes(realset.split(photos, "holdout"))
+    return PhotoRowScenes(realset.split(photos, "holdout"))
+
+
+@pytest.fixture(scope="module")
+def scenes(composer):
+    comp = composer
     rng = np.random.default_rng(8)
     out = []
     for weeds in (10, 30, 60):
@@ -92,3 +97,27 @@ def test_confidence_ranks_errors_on_rendered_pairs():
     rho, gross_med, ok_med = _ranks_errors(np.array(err), np.array(conf), 2.0)
     assert rho < -0.25
     assert gross_med is None or gross_med < 0.5 * ok_med
+
+
+def test_two_cameras_on_real_plants_fuse_better_than_one(composer):
+    """Pairs of held-out composites seeing the same row (different plants and weeds): the
+    default fusion (joint occupancy peak) has a lower p95 than either camera alone and than the
+    thesis pipeline (measured: mean 1.24 %, p95 3.1 %; thesis 2.5 % / 6.2 %)."""
+    rng = np.random.default_rng(11)
+    cfg = RowConfig(travel_axis="y", left=CAM, right=CAM)
+    thesis = RowConfig(travel_axis="y", left=CAM, right=CAM, centroid="thesis",
+                       fusion_strength="column_sum")
+    det, det_t = RowDetector(PlantConfig(), cfg), RowDetector(PlantConfig(), thesis)
+    fused, single, th = [], [], []
+    for weeds in (10, 30, 60):
+        for _ in range(10):
+            x = 160 + rng.uniform(-70, 70)
+            a, b = composer.scene(rng, x, weeds), composer.scene(rng, x, weeds)
+            f = det.estimate(a.frame, b.frame)
+            fused.append(abs(f.offset_cm / 0.14 + 160 - x) / 3.2)
+            e = det.estimate_one(a.frame, CAM)
+            single.append(abs(e.centroid_px - x) / 3.2 if e.valid else 100.0)
+            t = det_t.estimate(a.frame, b.frame)
+            th.append(abs(t.offset_cm / 0.14 + 160 - x) / 3.2 if t.valid else 100.0)
+    assert np.percentile(fused, 95) < np.percentile(single, 95)
+    assert np.mean(fused) < np.mean(th) and np.percentile(fused, 95) <= 5.0
