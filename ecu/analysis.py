@@ -39,6 +39,9 @@ TRIAL_COLUMNS = (
     "hitch",              # pwm | j1939 | canopen
     "kp",                 # proportional gain in use at this step (after the gain schedule)
     "change",             # operator change applied before this step and who made it (or empty)
+    "true_yaw_deg",       # pivot hitch: the tool-bar's true yaw from the rows, deg
+    "est_yaw_deg",        # the ECU's orientation estimate (empty when not valid or off), deg
+    "yaw_correction_cm",  # the compensation added to the row offsets (mean of the cameras), cm
 )
 
 SAVGOL_WINDOW = 25   # samples (about 1.6 s at 16 Hz)
@@ -62,6 +65,9 @@ class Trial:
     set_speed_kmh: float = math.nan
     hitch: str = ""
     command_unit: str = ""
+    true_yaw_deg: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    est_yaw_deg: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    yaw_correction_cm: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
 
 def _num(s: str) -> float:
@@ -86,7 +92,9 @@ def load_trial(path: str | Path) -> Trial:
                              f"got {', '.join(reader.fieldnames or [])}")
         cols: dict[str, list[float]] = {c: [] for c in ("t_s", "true_error_cm", "est_offset_cm",
                                                         "command", "true_speed_mps",
-                                                        "optical_speed_mps", "gnss_speed_mps")}
+                                                        "optical_speed_mps", "gnss_speed_mps",
+                                                        "true_yaw_deg", "est_yaw_deg",
+                                                        "yaw_correction_cm")}
         labels: dict[str, str] = {}
         for lineno, row in enumerate(reader, start=2):
             for c, out in cols.items():
@@ -175,6 +183,22 @@ class TrialStats:
     speed_p95_mps: float
     speed_vs_true_p95_mps: float
     speed_valid_pct: float
+    yaw_max_deg: float = math.nan         # largest |true yaw| (pivot hitch)
+    yaw_err_p95_deg: float = math.nan     # 95th pct |estimated - true yaw| where estimated
+    yaw_valid_pct: float = math.nan       # steps with a valid orientation estimate
+    yaw_correction_p95_cm: float = math.nan
+
+
+def _yaw_stats(trial: Trial) -> dict:
+    """The orientation metrics of a trial with yaw columns (pivot hitch), else {}."""
+    ty, ey = trial.true_yaw_deg, trial.est_yaw_deg
+    if ty.size != trial.t_s.size or not np.isfinite(ty).any() or not np.any(ty != 0):
+        return {}
+    ok = np.isfinite(ey) & np.isfinite(ty)
+    return {"yaw_max_deg": float(np.nanmax(np.abs(ty))),
+            "yaw_err_p95_deg": p95_abs(ey[ok] - ty[ok]) if ok.any() else math.nan,
+            "yaw_valid_pct": 100.0 * float(ok.mean()),
+            "yaw_correction_p95_cm": p95_abs(trial.yaw_correction_cm)}
 
 
 def trial_stats(trial: Trial) -> TrialStats:
@@ -194,7 +218,8 @@ def trial_stats(trial: Trial) -> TrialStats:
         row_valid_pct=100.0 * float(np.mean(np.isfinite(trial.est_offset_cm))),
         speed_rmse_mps=rmse(serr), speed_p95_mps=p95_abs(serr),
         speed_vs_true_p95_mps=p95_abs(strue),
-        speed_valid_pct=100.0 * float(np.mean(np.isfinite(trial.optical_speed_mps))))
+        speed_valid_pct=100.0 * float(np.mean(np.isfinite(trial.optical_speed_mps))),
+        **_yaw_stats(trial))
 
 
 @dataclass
@@ -304,6 +329,13 @@ def format_report(rep: Report) -> str:
     for b in rep.speed:
         lines.append(f"{b.lo_mps:.0f}-{b.hi_mps:.0f}{'':<5} {b.n:>6} {_f(b.rmse_mps, 3):>7} "
                      f"{_f(b.p95_mps, 3):>7} {_f(b.bias_mps, 3):>7}")
+    yaw = [s for s in rep.trials if math.isfinite(s.yaw_max_deg)]
+    if yaw:
+        lines += ["", "Pivot hitch orientation (deg) and its compensation of the row offset (cm)",
+                  f"{'trial':<28} {'|yaw|max':>8} {'errP95':>7} {'valid%':>6} {'corrP95':>7}"]
+        for s in yaw:
+            lines.append(f"{s.name[:28]:<28} {_f(s.yaw_max_deg):>8} {_f(s.yaw_err_p95_deg):>7} "
+                         f"{_f(s.yaw_valid_pct, 0):>6} {_f(s.yaw_correction_p95_cm):>7}")
     return "\n".join(lines)
 
 
@@ -357,5 +389,21 @@ def plot(trials: Sequence[Trial], rep: Report, out_dir: str | Path) -> list[Path
     fig.tight_layout()
     fig.savefig(paths[-1], dpi=100)
     plt.close(fig)
+
+    yawed = [t for t in trials if _yaw_stats(t)]
+    if yawed:
+        fig, ax = plt.subplots(figsize=(9, 4))
+        for t in yawed[:8]:
+            line, = ax.plot(t.t_s, t.true_yaw_deg, lw=0.8, label=f"{t.name} true")
+            ax.plot(t.t_s, t.est_yaw_deg, lw=0.8, ls="--", color=line.get_color(),
+                    label=f"{t.name} estimated")
+        ax.set_xlabel("time (s)")
+        ax.set_ylabel("tool-bar yaw (deg)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+        paths.append(out / "orientation.png")
+        fig.tight_layout()
+        fig.savefig(paths[-1], dpi=100)
+        plt.close(fig)
     log.info("wrote %s", ", ".join(str(p) for p in paths))
     return paths

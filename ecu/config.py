@@ -14,7 +14,7 @@ from ecu.control.config import HitchConfig
 from ecu.isobus.config import IsobusConfig
 from ecu.sim.config import SimConfig
 from ecu.ui.config import UiConfig
-from ecu.vision.config import PlantConfig, RowConfig
+from ecu.vision.config import OrientationConfig, PlantConfig, RowConfig
 from ecu.vision.ground_config import GroundConfig
 
 
@@ -24,6 +24,7 @@ class EcuConfig(Section):
 
     plants: PlantConfig = section(PlantConfig)
     rows: RowConfig = section(RowConfig)
+    orientation: OrientationConfig = section(OrientationConfig)
     ground: GroundConfig = section(GroundConfig)
     isobus: IsobusConfig = section(IsobusConfig)
     hitch: HitchConfig = section(HitchConfig)

@@ -115,6 +115,19 @@ class StepRecord:
     change: str = ""              # an operator change applied just before this step, and who
 
 
+def _orientation(cfg: EcuConfig, detector: Any) -> Any:
+    """The pivot-hitch orientation compensation of ``cfg.orientation``
+    (:mod:`ecu.vision.orientation`), hooked into ``detector`` before its fusion; None when
+    ``orientation.source`` is none or the detector has no hook (a truth model)."""
+    from ecu.vision.orientation import make_row_orientation
+
+    o = make_row_orientation(cfg.orientation, cfg.rows.left, cfg.rows.right, cfg.rows.travel_axis)
+    if o is not None and hasattr(detector, "correct"):
+        detector.correct = o.correct
+        return o
+    return None
+
+
 class ThreadedCamera:
     """A :class:`FrameSource` that grabs in its own thread, so a slow camera never blocks the
     control loop.
@@ -336,6 +349,7 @@ class EcuRuntime:
         self.monitors = {k: CameraMonitor(k, getattr(s, "period_s", 0.04))
                          for k, s in self.sources.items() if s is not None}
         self.detector = detector or RowDetector(cfg.plants, cfg.rows)
+        self.orientation = _orientation(cfg, self.detector)   # pivot hitches; None = off
         self.pid = Pid(cfg.hitch.pid)
         self.period_s = 1.0 / cfg.hitch.pid.rate_hz
         self.hitch = hitch
@@ -509,6 +523,8 @@ class EcuRuntime:
             for fr in self._grab(key, now):
                 self.last_frames[key] = fr
                 self._latest[key] = fr if self.monitors[key].check(fr) else None
+                if self.orientation is not None and self._latest[key] is not None:
+                    self.orientation.observe(key.split("_")[0], fr.image, fr.t_s)
         if self.sources["ground_camera"] is not None:
             for fr in self._grab("ground_camera", now):
                 self.last_frames["ground_camera"] = fr
@@ -524,6 +540,9 @@ class EcuRuntime:
             return
         s = self.tracker.update(fr.image, fr.t_s)
         self._speed = s
+        if self.orientation is not None:
+            self.orientation.observe_heading(getattr(s, "heading_deg", math.nan),
+                                             bool(getattr(s, "valid", False)), fr.t_s)
         valid = bool(getattr(s, "valid", False)) and s.speed_mps is not None \
             and math.isfinite(s.speed_mps)
         fault = bool(getattr(s, "fault", False))
@@ -666,6 +685,7 @@ class EcuRuntime:
 
         if type(self.detector) is RowDetector:
             self.detector = RowDetector(cfg.plants, cfg.rows)
+            self.orientation = _orientation(cfg, self.detector)
         if self.hitch is not None and hasattr(self.hitch, "cfg"):
             self.hitch.cfg = cfg.hitch     # its mapping reads cfg on every command
         self._change_note = f"{note} by {who}"
@@ -751,6 +771,8 @@ class EcuRuntime:
             table[k] = m.health(now)
         if self.sources["left_camera"] is not None or self.sources["right_camera"] is not None:
             table["row"] = self._row_health
+        if self.orientation is not None:
+            table["orientation"] = self.orientation.health()
         if self.sources["ground_camera"] is not None:
             gh = self._ground_health
             table["ground_speed"] = worst(gh, table["ground_camera"])

@@ -20,6 +20,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--weeds", choices=("none", "low", "medium", "high"), default=None)
     p.add_argument("--hitch", choices=("pwm", "j1939", "canopen"), default=None)
     p.add_argument("--implement", choices=("stabilizer", "pivot", "sideshift"), default=None)
+    p.add_argument("--orientation", choices=("none", "row_cameras", "ground_camera"),
+                   default=None, help="pivot hitch orientation compensation (orientation.source"
+                   "; default: row_cameras with --implement pivot, else the config's)")
     p.add_argument("--duration", type=float, default=None, help="field time in s (default 20)")
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("-i", "--interface", default="virtual", help="python-can interface")
@@ -76,6 +79,10 @@ def _configs(args: argparse.Namespace):
     sim = sim.replace(**changes)
     if args.hitch:
         cfg = cfg.replace(hitch=cfg.hitch.replace(output=args.hitch))
+    source = getattr(args, "orientation", None) or (
+        "row_cameras" if args.implement == "pivot" else None)
+    if source:
+        cfg = cfg.replace(orientation=cfg.orientation.replace(source=source))
     return cfg, sim
 
 

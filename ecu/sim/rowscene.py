@@ -399,15 +399,26 @@ class RowField:
 
     def frame(self, camera_lateral_cm: float, along_track_m: float, speed_mps: float = 0.0,
               light: str | Light = "normal", rng: np.random.Generator | None = None,
-              exposure_s: float = 0.003, shadow_index: int | None = None) -> tuple[np.ndarray, float]:
+              exposure_s: float = 0.003, shadow_index: int | None = None,
+              yaw_rad: float = 0.0) -> tuple[np.ndarray, float]:
         """(BGR ``uint8`` frame h x w, true row offset in cm) for a camera at lateral
         ``camera_lateral_cm`` (relative to the nominal row line) and along-track
         ``along_track_m``; motion blur over ``speed_mps * exposure_s``; ``rng`` drives noise and
-        the choice of shadow (the field's own generator when None)."""
+        the choice of shadow (the field's own generator when None).  ``yaw_rad``: the camera
+        turned about its image centre (index ``(w/2, h/2)``), + = its travel axis towards the
+        larger lateral index (:mod:`ecu.vision.orientation`); the true offset is then the
+        distance to the row along the camera's turned lateral axis."""
         rng = self._rng_frames if rng is None else rng
         lt = Light.named(light) if isinstance(light, str) else light
         j0, k0, c_used = self._window(camera_lateral_cm, along_track_m)
-        img = self.strip[j0:j0 + self.h, k0:k0 + self.w]
+        if yaw_rad:
+            # turned: the window is resampled anyway, at the exact (sub-pixel) camera position
+            fr = camera_lateral_cm / self.cm_per_px - round(camera_lateral_cm / self.cm_per_px)
+            fc = along_track_m * 100.0 / self.cm_per_px - round(along_track_m * 100.0 / self.cm_per_px)
+            img = self._turned(j0, k0, yaw_rad, fr, fc)
+            c_used += fr * self.cm_per_px
+        else:
+            img = self.strip[j0:j0 + self.h, k0:k0 + self.w]
         blur_px = int(round(abs(speed_mps) * exposure_s * 100.0 / self.cm_per_px))
         if blur_px >= 2:
             img = cv2.blur(img, (blur_px, 1))
@@ -429,7 +440,25 @@ class RowField:
             img = cv2.addWeighted(img, 1.0, pos, sc, 0.0)
             img = cv2.addWeighted(img, 1.0, neg, -sc, 0.0)
         r = float(self.row_line_cm[k0:k0 + self.w].mean())
-        return img, r - c_used
+        return img, (r - c_used) / math.cos(yaw_rad)
+
+    def _turned(self, j0: int, k0: int, yaw_rad: float, frac_row: float = 0.0,
+                frac_col: float = 0.0) -> np.ndarray:
+        """The h x w window at (j0 + frac_row, k0 + frac_col) turned by ``yaw_rad`` about its
+        centre: image index (u, v) shows the strip at ``(k0 + frac_col + w/2, j0 + frac_row +
+        h/2) + R (u - w/2, v - h/2)`` with ``R = [[cos, -sin], [sin, cos]]`` (columns along
+        travel wrap with the strip's period)."""
+        h, w = self.h, self.w
+        r, s = math.cos(yaw_rad), math.sin(yaw_rad)
+        pad = int(math.ceil(max(h, w) / 2.0 * abs(s) + (1.0 - r) * max(h, w) / 2.0)) + 2
+        cols = (k0 - pad + np.arange(w + 2 * pad)) % self.period_px
+        r0, r1 = max(0, j0 - pad), min(self.strip_h, j0 + h + pad)
+        sub = np.take(self.strip[r0:r1], cols, axis=1)
+        cx, cy = pad + frac_col + w / 2.0, j0 + frac_row + h / 2.0 - r0   # centre in ``sub``
+        m = np.float64([[r, -s, cx - r * w / 2.0 + s * h / 2.0],
+                        [s, r, cy - s * w / 2.0 - r * h / 2.0]])
+        return cv2.warpAffine(sub, m, (w, h), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                              borderMode=cv2.BORDER_REPLICATE)
 
 
 def _pt(p: tuple[float, float]) -> tuple[int, int]:

@@ -533,16 +533,40 @@ class Simulation:
             "crop": fc.crop, "crop_stage": crop_stage(fc.crop_height_cm),
             "set_speed_kmh": self.sim.driver.speed_kmh, "hitch": self.ecu_cfg.hitch.output,
             "latency_ms": None if rec.latency_s is None else rec.latency_s * 1000.0,
-            "kp": rec.kp, "change": rec.change})
+            "kp": rec.kp, "change": rec.change, **self._orientation_log()})
+
+    def _orientation_log(self) -> dict:
+        """Trial-log columns of the pivot hitch: the true tool-bar yaw, the ECU's estimate
+        (None while not valid or with orientation.source none) and the mean compensation."""
+        o = getattr(self.ecu, "orientation", None)
+        est = None if o is None else o.theta_deg()
+        corr = None if o is None or est is None or not o.last_correction_cm else \
+            float(np.mean(list(o.last_correction_cm.values())))
+        return {"true_yaw_deg": math.degrees(self.rig.implement.state.yaw_rad),
+                "est_yaw_deg": est, "yaw_correction_cm": corr}
 
     def _fault(self, kind: str, target: str | None = None) -> bool:
         return any(f.kind == kind and f.active(self.t) and (target is None or f.target == target)
                    for f in self.faults)
 
+    def _camera_lateral_cm(self, name: str) -> float:
+        """The lateral position (cm, from its row) of row camera ``name``: the tool-bar's, plus,
+        when the pivot model has turned the tool-bar, the camera's sideways move about the
+        pin relative to the tool-bar (C.1, the cameras where ``rows.<name>.pivot_*`` says, the
+        tool-bar ``implement.pivot_distance_m`` behind the pin); clamped to the render range."""
+        from ecu.vision.orientation import false_lateral_cm
+
+        c = self.rig.implement.y_m * 100.0
+        yaw = self.rig.implement.state.yaw_rad
+        if yaw:
+            cam = getattr(self.ecu_cfg.rows, name)
+            c += false_lateral_cm(yaw, cam.pivot_lateral_cm, cam.pivot_forward_cm,
+                                  -100.0 * self.sim.implement.pivot_distance_m)
+        return max(-ROW_CAMERA_LATERAL_RANGE_CM, min(ROW_CAMERA_LATERAL_RANGE_CM, c))
+
     def _render_rows(self, t: float, speed: float) -> None:
-        y_cm = self.rig.implement.y_m * 100.0
-        c = max(-ROW_CAMERA_LATERAL_RANGE_CM, min(ROW_CAMERA_LATERAL_RANGE_CM, y_cm))
         x = self.rig.implement.state.x_m
+        yaw = self.rig.implement.state.yaw_rad
         for name, rf in (("left", self.row_left), ("right", self.row_right)):
             cam = self.cams[name]
             cam.dead = self._fault("camera_dead", name)
@@ -554,7 +578,8 @@ class Simulation:
             if self.vision == "truth":
                 img = self._noise_frame()
             else:
-                img, _ = rf.frame(c, x, speed, rng=self._rng, exposure_s=EXPOSURE_S)
+                img, _ = rf.frame(self._camera_lateral_cm(name), x, speed, rng=self._rng,
+                                  exposure_s=EXPOSURE_S, yaw_rad=yaw)
             img = self._frame_faults(img, name)
             cam._frozen_img = img
             cam.push(img, t)

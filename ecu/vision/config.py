@@ -64,6 +64,14 @@ class RowCameraConfig(Section):
                                      "line where it should see its row (added to its offset)")
     width_px: int = bounded(320, 16, 4096, "px")
     height_px: int = bounded(240, 16, 4096, "px")
+    pivot_lateral_cm: float = bounded(0.0, -1000.0, 1000.0, "cm",
+                                      "pivot hitches (orientation.source not none): the "
+                                      "camera's optical centre relative to the hitch pivot, "
+                                      "across travel, + towards the larger lateral pixel index")
+    pivot_forward_cm: float = bounded(-70.0, -1000.0, 1000.0, "cm",
+                                      "the same along travel, + ahead of the pivot (default: "
+                                      "the simulator's rig, cameras 50 cm ahead of a tool-bar "
+                                      "120 cm behind the drawbar pin)")
 
 
 @dataclass(frozen=True)
@@ -112,3 +120,44 @@ class RowConfig(Section):
                                    "the row that counts as confidence 1")
     left: RowCameraConfig = section(RowCameraConfig)
     right: RowCameraConfig = section(RowCameraConfig)
+
+
+@dataclass(frozen=True)
+class OrientationConfig(Section):
+    """Tool-bar orientation for pivot hitches and the compensation of the row offsets (thesis
+    appendix C; see :mod:`ecu.vision.orientation`).  Angles: + = the tool-bar turned from the
+    travel axis towards the larger lateral pixel index at its front (the simulator's yaw_rad)."""
+
+    source: str = choice("none", ("none", "row_cameras", "ground_camera", "bus"),
+                         "none: no compensation (stabilizer and sideshift hitches, whose "
+                         "tool-bar does not turn); row_cameras: direction of the ground motion "
+                         "in the row cameras' own frames; ground_camera: the ground tracker's "
+                         "motion heading (only when the ground camera is on the tool-bar); bus: "
+                         "a hitch angle sensor (not supported yet: no message in dbc/)")
+    tool_forward_cm: float = bounded(-120.0, -1000.0, 1000.0, "cm",
+                                     "the guided line of the tool-bar (whose lateral error is "
+                                     "steered to 0) relative to the pivot along travel, "
+                                     "+ ahead; it lies on the implement's centre line")
+    min_shift_px: float = bounded(4.0, 0.0, 1000.0, "px", "row_cameras: a ground shift along "
+                                  "travel below this (full-resolution px per frame) is too slow "
+                                  "to give a direction: not valid")
+    min_response: float = bounded(0.6, 0.0, 1.0, "", "row_cameras: a normalised correlation "
+                                  "peak of the ground profiles below this (texture-less or "
+                                  "blurred ground, a frame that does not follow): not valid")
+    max_deg: float = bounded(20.0, 1.0, 45.0, "deg", "a raw direction beyond +-max_deg is "
+                             "implausible for a pivot hitch: not valid")
+    median_frames: int = bounded(3, 1, 15, "", "robust median over the last valid raw angles")
+    filter_gain: float = bounded(0.6, 0.01, 1.0, "", "first-order filter: weight of the new "
+                                 "median per frame (1 = no smoothing)")
+    crab_steps: int = bounded(8, 1, 100, "", "row_cameras: control steps over which the row's "
+                              "offset change gives the camera's crab angle (8 = 0.5 s at 16 Hz)")
+    crab_gain: float = bounded(0.3, 0.0, 1.0, "", "row_cameras: first-order filter weight of a "
+                               "new crab angle per control step (0 = no crab correction)")
+    hold_frames: int = bounded(6, 1, 100, "", "consecutive frames without a valid direction "
+                               "after which the orientation is not valid (no compensation)")
+
+    def cross_check(self) -> list[str]:
+        if self.source == "bus":
+            return ["source: expected one of none, row_cameras, ground_camera (bus needs a "
+                    "hitch angle message that dbc/ does not define yet), got 'bus'"]
+        return []

@@ -38,6 +38,7 @@ import enum
 import logging
 import math
 from dataclasses import dataclass
+from typing import Callable
 
 import cv2
 import numpy as np
@@ -535,8 +536,13 @@ class RowDetector:
     """Two row cameras -> fused lateral row offset.  Stateless between frames.
 
     ``estimate(left_frame, right_frame)``: frames are ``uint8`` (H, W, 3) in
-    ``plants.color_order``; either may be None (camera missing).
+    ``plants.color_order``; either may be None (camera missing).  ``correct``: None, or a
+    ``(camera 'left'|'right', RowEstimate) -> RowEstimate`` applied to each camera's estimate
+    before fusion (the orientation compensation of pivot hitches,
+    :meth:`ecu.vision.orientation.RowOrientation.correct`).
     """
+
+    correct: Callable[[str, RowEstimate | None], RowEstimate | None] | None = None
 
     def __init__(self, plants: PlantConfig | None = None, rows: RowConfig | None = None) -> None:
         self.plants = plants or PlantConfig()
@@ -598,7 +604,7 @@ class RowDetector:
                 or right_frame is None):
             left = self.estimate_one(left_frame, cfg.left)
             right = self.estimate_one(right_frame, cfg.right)
-            return fuse(left, right, cfg)
+            return self._fuse(left, right)
         if self._scale > 1:
             ml, mr = self._small_mask(left_frame, "left"), self._small_mask(right_frame, "right")
             cfg = self._work
@@ -621,6 +627,12 @@ class RowDetector:
         if self._scale > 1:
             left = self._full_res(left, ml, left_frame, self.rows.left)
             right = self._full_res(right, mr, right_frame, self.rows.right)
+        return self._fuse(left, right)
+
+    def _fuse(self, left: RowEstimate | None, right: RowEstimate | None) -> FusedRow:
+        """:func:`fuse` of the two estimates after :attr:`correct` (when set)."""
+        if self.correct is not None:
+            left, right = self.correct("left", left), self.correct("right", right)
         return fuse(left, right, self.rows)
 
 
