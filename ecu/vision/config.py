@@ -149,10 +149,11 @@ class OrientationConfig(Section):
     median_frames: int = bounded(3, 1, 15, "", "robust median over the last valid raw angles")
     filter_gain: float = bounded(0.6, 0.01, 1.0, "", "first-order filter: weight of the new "
                                  "median per frame (1 = no smoothing)")
-    crab_steps: int = bounded(8, 1, 100, "", "row_cameras: control steps over which the row's "
-                              "offset change gives the camera's crab angle (8 = 0.5 s at 16 Hz)")
-    crab_gain: float = bounded(0.3, 0.0, 1.0, "", "row_cameras: first-order filter weight of a "
-                               "new crab angle per control step (0 = no crab correction)")
+    crab_steps: int = bounded(6, 2, 100, "", "row_cameras: control steps of row offsets (and "
+                              "the ground motion between them) fitted for the row's direction, "
+                              "which removes the camera's crab angle (6 = 0.375 s at 16 Hz)")
+    crab_gain: float = bounded(0.7, 0.01, 1.0, "", "row_cameras: first-order filter weight of "
+                               "a new row-direction fit per control step")
     hold_frames: int = bounded(6, 1, 100, "", "consecutive frames without a valid direction "
                                "after which the orientation is not valid (no compensation)")
 

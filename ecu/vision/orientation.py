@@ -50,9 +50,10 @@ the grey frames (:meth:`MotionOrientation.shift`); the raw angle is
 median of the last ``median_frames`` raw angles and a first-order filter (``filter_gain``).
 That is the direction the camera moves in; it differs from the row direction by the camera's
 crab angle (its sideways speed over its speed: the tractor wandering, the hitch steering, the
-tool-bar turning), which the row itself shows: the change of the row's offset in the camera
-over the ground travelled (:meth:`MotionOrientation.row_offset`, over ``crab_steps`` control
-steps, first-order filtered by ``crab_gain``) is added.  Not valid: shift
+tool-bar turning).  The row, fixed to the ground, removes it: with the ground motion summed
+between the frames the row detector used, the row's offsets over the last ``crab_steps``
+control steps fit the row's direction (:meth:`MotionOrientation.row_offset`), which is then
+the orientation (the filtered motion direction until there are 3 offsets).  Not valid: shift
 below ``min_shift_px`` (too slow), correlation response below ``min_response``, a raw angle
 beyond ``max_deg``; after ``hold_frames`` frames without a valid direction the orientation
 is not valid and the offsets are not compensated.
@@ -199,8 +200,8 @@ class MotionOrientation:
         self._raw: deque[float] = deque(maxlen=self.cfg.median_frames)
         self._theta: float | None = None     # filtered, rad
         self._misses = 0
-        self._travel_px = 0.0                # ground travel summed over the valid frames
-        self._crab = 0.0                     # rad, the camera's motion direction from the row
+        self._ground = (0.0, 0.0)            # ground motion summed over the valid frames, px
+        self._row: float | None = None       # rad, the row's direction from the row line fit
         self._crab_hist: deque[tuple[float, float]] = deque(maxlen=self.cfg.crab_steps + 1)
         self.last: OrientationSample | None = None
         self.frames = 0
@@ -214,24 +215,35 @@ class MotionOrientation:
         self._misses = 0
         self._crab_hist.clear()
 
+    def _output(self) -> float:
+        """The orientation (rad): the row fit when there is one, else the motion direction."""
+        assert self._theta is not None
+        return self._theta if self._row is None else self._row
+
     def row_offset(self, offset_px: float | None) -> None:
-        """The row's lateral offset (px, uncompensated) this camera's detector found in the
-        newest frame fed to :meth:`update` (None: no row).  The ground moves at ``a`` to the
-        travel axis while the row, at ``theta``, shifts sideways by ``do`` over ``g`` px of
-        travel: ``tan(theta) = tan(a) - do / g``; ``-atan(do / g)`` over the last
-        ``crab_steps`` offsets is the camera's crab angle, added to the filtered ``a``."""
+        """The row's lateral offset (px, uncompensated) the detector found in the newest frame
+        fed to :meth:`update` (None: no row).  The row is fixed to the ground: when the ground
+        has moved by ``(P_t, P_l)`` px, the row's offset is ``o0 + P_l - tan(theta) P_t``
+        whatever the camera's own sideways motion (crab), so the least-squares slope of
+        ``o - P_l`` against ``P_t`` over the last ``crab_steps`` offsets is ``-tan(theta)``; the
+        result is first-order filtered with ``crab_gain``."""
         if offset_px is None or not math.isfinite(offset_px) or self._theta is None:
             self._crab_hist.clear()
+            self._row = None
             return
-        self._crab_hist.append((float(offset_px), self._travel_px))
-        o0, g0 = self._crab_hist[0]
-        g = self._travel_px - g0
-        if len(self._crab_hist) > 1 and g > 0:
-            sample = -math.atan2(float(offset_px) - o0, g)
-            self._crab += self.cfg.crab_gain * (sample - self._crab)
+        pt, pl = self._ground
+        self._crab_hist.append((pt, float(offset_px) - pl))
+        if len(self._crab_hist) >= 3:
+            x = np.array([h[0] for h in self._crab_hist])
+            y = np.array([h[1] for h in self._crab_hist])
+            x = x - x.mean()
+            sxx = float(x @ x)
+            if sxx > 0:
+                th = math.atan(-float(x @ (y - y.mean())) / sxx)
+                self._row = th if self._row is None else \
+                    self._row + self.cfg.crab_gain * (th - self._row)
         if self.last is not None and self.last.valid:
-            self.last = dataclasses.replace(
-                self.last, theta_deg=math.degrees(self._theta + self._crab))
+            self.last = dataclasses.replace(self.last, theta_deg=math.degrees(self._output()))
 
     def _grey(self, frame: np.ndarray) -> np.ndarray:
         """Grey ``uint8`` frame with travel along axis 1."""
@@ -268,7 +280,7 @@ class MotionOrientation:
         col = cv2.reduce(g, 0, cv2.REDUCE_SUM, dtype=cv2.CV_32F).ravel().astype(np.float64)
         self.frames += 1
         prev, self._prev = self._prev, (g, col)
-        raw = shift = resp = math.nan
+        raw = shift = resp = d_lat = math.nan
         why = NO_FRAME
         if prev is not None and prev[0].shape == g.shape:
             d_trav, d_lat, resp, inside = self.shift(prev, g, col)
@@ -286,7 +298,7 @@ class MotionOrientation:
                 else:
                     raw, why = a, ""
         if not why:
-            self._travel_px += shift
+            self._ground = (self._ground[0] + shift, self._ground[1] + d_lat)
             self._raw.append(raw)
             med = float(np.median(self._raw))
             old = self._theta
@@ -295,13 +307,14 @@ class MotionOrientation:
         else:
             self._misses += 1
             self._crab_hist.clear()
+            self._row = None
             if self._misses >= cfg.hold_frames:
                 self._theta = None
                 self._raw.clear()
         valid = self._theta is not None
         if valid:
             self.valid_frames += 1
-        s = OrientationSample(t_s, math.degrees(self._theta + self._crab) if valid else math.nan,
+        s = OrientationSample(t_s, math.degrees(self._output()) if valid else math.nan,
                               math.degrees(raw) if math.isfinite(raw) else math.nan,
                               float(shift), float(resp) if math.isfinite(resp) else math.nan,
                               valid, "" if valid else why)
