@@ -295,6 +295,16 @@ class _Stat:
                 "p95_ms": float(np.percentile(a, 95)), "max_ms": float(a.max())}
 
 
+def make_ground_tracker(cfg: Any) -> Any:
+    """The tracker ``ground.method`` names, with the camera calibration ``ground.calibration``
+    (a TOML file written by ``ecu calibrate``; '' = none) undistorting its frames."""
+    from ecu.vision.calibration import CameraCalibration
+    from ecu.vision.tracking import make_tracker
+
+    cal = CameraCalibration.load(cfg.calibration) if cfg.calibration else None
+    return make_tracker(cfg.method, cfg, cal)
+
+
 def _health_of(obj: Any, now: float) -> Health:
     """Health of a part that exposes ``health`` as a property, a method of now, or neither."""
     h = getattr(obj, "health", None)
@@ -355,9 +365,7 @@ class EcuRuntime:
         self.hitch = hitch
         self.tracker = tracker
         if self.tracker is None and ground is not None:
-            from ecu.vision.tracking import make_tracker
-
-            self.tracker = make_tracker(cfg.ground.method, cfg.ground)
+            self.tracker = make_ground_tracker(cfg.ground)
         self.on_step = on_step
         self.events: list[HealthEvent] = []
         self.errors = 0
@@ -388,6 +396,9 @@ class EcuRuntime:
         self._seen_rx_counts = (0, 0, 0)   # error frames, remote frames, dropped (runner)
         self._bus_warn_at: float | None = None
         self._bus_warn = ""
+        #: files the ECU writes (bus log, trial CSV): objects with ``error`` (None or the first
+        #: write failure); a failure is the health component "logging", never a bus error
+        self.log_sinks: list[Any] = [lst for lst in listeners if hasattr(lst, "error")]
         self.started = False
         self.stopped = False
         # the operator UI (ecu.ui.bridge.UiBridge): publishes snapshots and applies queued
@@ -779,6 +790,10 @@ class EcuRuntime:
         if self.runner is not None:
             table["bus"] = self._bus_health(now)
             table["network"] = self._network_health(now)
+        if self.log_sinks:
+            errs = [s.error for s in self.log_sinks if getattr(s, "error", None)]
+            table["logging"] = Health.failed(f"write failed: {errs[0]}") if errs \
+                else Health.good()
         if self.hitch is not None:
             hh = _health_of(self.hitch, now)
             if self._hitch_neutral and self._hitch_neutral_reason not in ("", "start") \
@@ -805,6 +820,8 @@ class EcuRuntime:
     def stats(self) -> dict[str, Any]:
         """Counters for summaries (JSON-able)."""
         out: dict[str, Any] = {"steps": self.steps, "errors": self.errors,
+                               "write_errors": [s.error for s in self.log_sinks
+                                                if getattr(s, "error", None)],
                                "latency_capture_to_command": self.latency.summary(),
                                "latency_capture_to_speed_update": self.speed_latency.summary()}
         if self.runner is not None:

@@ -73,8 +73,14 @@ def run(args: argparse.Namespace) -> int:
         raise InputError("ecu rows: expected LEFT [RIGHT] --csv OUT (or --demo)")
     if args.max_frames < 0:
         raise InputError(f"--max-frames: expected 0 (all) or more, got {args.max_frames}")
+    import contextlib
+
+    from ecu.outputs import atomic_output, check_output_file
     from ecu.vision.camera import open_source
     from ecu.vision.rows import NO_PLANT, FusedRow, FusionCase, RowDetector
+
+    if args.csv != "-":
+        check_output_file(args.csv, "--csv")
 
     plants, rows = _configs(args)
     det = RowDetector(plants, rows)
@@ -86,37 +92,40 @@ def run(args: argparse.Namespace) -> int:
         sources[0].close()
         raise
     two = len(sources) == 2
-    out = sys.stdout if args.csv == "-" else open(args.csv, "w", newline="", encoding="utf-8")
     n = 0
     counts = {"no_plant_left": 0, "no_plant_right": 0, "no_row": 0}
+    # a temporary file renamed on success: a failing run leaves an existing CSV as it was
+    sink = atomic_output(args.csv, newline="", encoding="utf-8") if args.csv != "-" \
+        else contextlib.nullcontext(sys.stdout)
     try:
-        w = csv.writer(out)
-        w.writerow(["frame", "offset_cm", "left_offset_cm", "right_offset_cm", "fused",
-                    "confidence", "valid", "reason"])
-        while not args.max_frames or n < args.max_frames:
-            frames = [src.read()[0] for src in sources]
-            if any(f is None for f in frames):
-                break
-            if two:
-                r = det.estimate(frames[0], frames[1])
-            else:
-                e = det.estimate_one(frames[0], rows.left, "left")
-                r = FusedRow(e.offset_cm, e.offset_cm, None,
-                             FusionCase.LEFT_ONLY if e.valid else FusionCase.NONE,
-                             e.confidence, e.valid, e, None)
-            for side, est in (("left", r.left), ("right", r.right)):
-                if est is not None and est.reason == NO_PLANT:
-                    counts[f"no_plant_{side}"] += 1
-            counts["no_row"] += 0 if r.valid else 1
-            w.writerow([n, _fmt(r.offset_cm), _fmt(r.left_offset_cm), _fmt(r.right_offset_cm),
-                        r.case.value if two else "single", f"{r.confidence:.3f}",
-                        int(r.valid), r.reason])
-            n += 1
+        with sink as out:
+            w = csv.writer(out)
+            w.writerow(["frame", "offset_cm", "left_offset_cm", "right_offset_cm", "fused",
+                        "confidence", "valid", "reason"])
+            while not args.max_frames or n < args.max_frames:
+                frames = [src.read()[0] for src in sources]
+                if any(f is None for f in frames):
+                    break
+                if two:
+                    r = det.estimate(frames[0], frames[1])
+                else:
+                    e = det.estimate_one(frames[0], rows.left, "left")
+                    r = FusedRow(e.offset_cm, e.offset_cm, None,
+                                 FusionCase.LEFT_ONLY if e.valid else FusionCase.NONE,
+                                 e.confidence, e.valid, e, None)
+                for side, est in (("left", r.left), ("right", r.right)):
+                    if est is not None and est.reason == NO_PLANT:
+                        counts[f"no_plant_{side}"] += 1
+                counts["no_row"] += 0 if r.valid else 1
+                w.writerow([n, _fmt(r.offset_cm), _fmt(r.left_offset_cm),
+                            _fmt(r.right_offset_cm), r.case.value if two else "single",
+                            f"{r.confidence:.3f}", int(r.valid), r.reason])
+                n += 1
+            if n == 0:
+                raise InputError(f"{args.left}: no frame could be read")
     finally:
         for src in sources:
             src.close()
-        if out is not sys.stdout:
-            out.close()
     log.info("rows: %d frames", n)
     extra = f", {counts['no_plant_right']} with no plant (right)" if two else ""
     print(f"ecu rows: {n} frame{' pairs' if two else 's'} -> {args.csv}: {counts['no_row']} "
@@ -133,6 +142,8 @@ def demo(args: argparse.Namespace) -> int:
     from ecu.vision.rows import RowDetector
 
     cv2.setNumThreads(1)
+    if args.frames < 1:
+        raise InputError(f"--frames: expected >= 1, got {args.frames}")
     plants, rows = _configs(args)
     det = RowDetector(plants, rows)
     errs: dict[str, list[float]] = defaultdict(list)

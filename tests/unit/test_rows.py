@@ -58,14 +58,24 @@ def test_thesis_centroid_keeps_only_top_indices():
     assert R.row_centroid(sums, cfg) == pytest.approx(105.5)
 
 
-def test_peak_and_band_reject_far_weed_cluster():
+def test_band_rejects_far_weed_cluster():
     sums = np.zeros(240, np.int64)
     sums[60:80] = 100                 # row
     sums[200:204] = 120               # a dense weed clump, narrow
     thesis = R.row_centroid(sums, RowConfig(centroid="thesis"))
     assert thesis > 90                # pulled towards the weeds
-    for m in ("peak", "band"):
-        assert R.row_centroid(sums, RowConfig(centroid=m)) == pytest.approx(69.5, abs=0.6)
+    assert R.row_centroid(sums, RowConfig(centroid="band")) == pytest.approx(69.5, abs=0.6)
+
+
+def test_removed_knobs_are_named_when_a_config_still_has_them():
+    from ecu.config import EcuConfig
+    from ecu.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=r"rows.peak_band_px: removed \(the 'peak' centroid"):
+        EcuConfig.from_dict({"rows": {"peak_band_px": 40}})
+    with pytest.raises(ConfigError, match="rows.centroid: expected one of thesis, band, "
+                                          "occupancy, got 'peak'"):
+        EcuConfig.from_dict({"rows": {"centroid": "peak"}})
 
 
 def test_no_plants_is_no_row():
@@ -74,7 +84,7 @@ def test_no_plants_is_no_row():
     assert not est.valid and est.offset_cm is None and est.confidence == 0.0
 
 
-@pytest.mark.parametrize("method", ["thesis", "peak", "band"])
+@pytest.mark.parametrize("method", ["thesis", "band"])
 def test_offset_sign_and_units(method):
     cfg = RowConfig(centroid=method)
     cam = RowCameraConfig(cm_per_px=0.25, mount_offset_cm=1.5)
@@ -212,13 +222,19 @@ def test_joint_peak_uses_other_camera_and_mount_offsets():
     rows = RowConfig()
     rows = dataclasses.replace(rows, right=dataclasses.replace(rows.right, mount_offset_cm=2.0))
     det = R.RowDetector(PlantConfig(), rows)
+    worst_alone = []
     for along in (0.1, 0.6, 1.1):
         left, truth = fl.frame(4.0, along, 1.0)
         right, truth_r = fr.frame(6.0, along, 1.0)    # mounted 2 cm further: sees the row 2 cm lower
         assert truth_r == pytest.approx(truth - 2.0, abs=1e-6)
         f = det.estimate(left, right)
-        assert f.valid and abs(f.offset_cm - truth) < 1.5
+        # corn 0-5 cm in high weeds, with real-photo colours: 4 seedlings per frame
+        assert f.valid and abs(f.offset_cm - truth) < 2.0
         assert abs(f.right_offset_cm - truth) < 2.0 and abs(f.left_offset_cm - truth) < 2.0
+        alone = R.RowDetector(PlantConfig(), dataclasses.replace(rows, joint_peak=False))
+        worst_alone.append(max(abs(v - truth) for v in (alone.estimate(left, right).left_offset_cm,
+                                                        alone.estimate(left, right).right_offset_cm)))
+    assert max(worst_alone) > 5.0      # on its own one camera locks onto weeds at least once
 
 
 def _band_centroid_loops(sums, cfg, peak=None):
