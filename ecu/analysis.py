@@ -41,6 +41,7 @@ TRIAL_COLUMNS = (
     "set_speed_kmh",      # the trial's set speed, km/h
     "hitch",              # pwm | j1939 | canopen
     "kp",                 # proportional gain in use at this step (after the gain schedule)
+    "canopy_height_cm",   # crop-canopy height estimated from speed (empty when not estimated)
     "change",             # operator change applied before this step and who made it (or empty)
     "true_yaw_deg",       # pivot hitch: the tool-bar's true yaw from the rows, deg
     "est_yaw_deg",        # the ECU's orientation estimate (empty when not valid or off), deg

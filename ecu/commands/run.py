@@ -119,7 +119,8 @@ def run(args: argparse.Namespace) -> int:
                      "est_valid": int(r.est_valid), "command": r.command,
                      "command_unit": r.command_unit, "optical_speed_mps": r.optical_speed_mps,
                      "gnss_speed_mps": r.gnss_speed_mps, "hitch": cfg.hitch.output,
-                     "kp": r.kp, "change": r.change})
+                     "kp": r.kp, "canopy_height_cm": r.canopy_height_cm,
+                     "change": r.change})
 
     ecu = EcuRuntime(cfg, bus, left=srcs["left"], right=srcs["right"], ground=srcs["ground"],
                      hitch="auto", listeners=listeners,
