@@ -122,6 +122,19 @@ class StepRecord:
     change: str = ""              # an operator change applied just before this step, and who
 
 
+def _orientation(cfg: EcuConfig, detector: Any) -> Any:
+    """The pivot-hitch orientation compensation of ``cfg.orientation``
+    (:mod:`ecu.vision.orientation`), hooked into ``detector`` before its fusion; None when
+    ``orientation.source`` is none or the detector has no hook (a truth model)."""
+    from ecu.vision.orientation import make_row_orientation
+
+    o = make_row_orientation(cfg.orientation, cfg.rows.left, cfg.rows.right, cfg.rows.travel_axis)
+    if o is not None and hasattr(detector, "correct"):
+        detector.correct = o.correct
+        return o
+    return None
+
+
 class ThreadedCamera:
     """A :class:`FrameSource` that grabs in its own thread, so a slow camera never blocks the
     control loop.
@@ -349,6 +362,7 @@ class EcuRuntime:
         self.monitors = {k: CameraMonitor(k, getattr(s, "period_s", 0.04))
                          for k, s in self.sources.items() if s is not None}
         self.detector = parts.detector
+        self.orientation = _orientation(cfg, self.detector)   # pivot hitches; None = off
         self.pid = parts.pid
         self.period_s = 1.0 / cfg.hitch.pid.rate_hz
         self.hitch = parts.hitch
@@ -515,6 +529,8 @@ class EcuRuntime:
             for fr in self._grab(key, now):
                 self.last_frames[key] = fr
                 self._latest[key] = fr if self.monitors[key].check(fr) else None
+                if self.orientation is not None and self._latest[key] is not None:
+                    self.orientation.observe(key.split("_")[0], fr.image, fr.t_s)
         if self.sources["ground_camera"] is not None:
             for fr in self._grab("ground_camera", now):
                 self.last_frames["ground_camera"] = fr
@@ -523,6 +539,10 @@ class EcuRuntime:
 
     def _ground(self, fr: CapturedFrame, ok: bool, now: float) -> None:
         self.ground.on_frame(fr.image, fr.t_s, ok, self.monitors["ground_camera"].frame_health)
+        s = self.ground.sample
+        if ok and s is not None and self.orientation is not None:
+            self.orientation.observe_heading(getattr(s, "heading_deg", math.nan),
+                                             bool(getattr(s, "valid", False)), fr.t_s)
 
     @property
     def _speed(self) -> Any:
@@ -666,6 +686,7 @@ class EcuRuntime:
 
         if type(self.detector) is RowDetector:
             self.detector = RowDetector(cfg.plants, cfg.rows)
+            self.orientation = _orientation(cfg, self.detector)
         if self.hitch is not None and hasattr(self.hitch, "cfg"):
             self.hitch.cfg = cfg.hitch     # its mapping reads cfg on every command
         self._change_note = f"{note} by {who}"
@@ -692,6 +713,8 @@ class EcuRuntime:
             table[k] = m.health(now)
         if self.sources["left_camera"] is not None or self.sources["right_camera"] is not None:
             table["row"] = self._row_health
+        if self.orientation is not None:
+            table["orientation"] = self.orientation.health()
         if self.sources["ground_camera"] is not None:
             table["ground_speed"] = worst(self.ground.health, table["ground_camera"])
         if self.isobus is not None:

@@ -26,6 +26,7 @@ OVERRIDES: dict[str, Any] = {
     "isobus.bus.interface": "socketcan",
     "sim.duration_s": 1.5,
     "ground.flow_window_px": 23,        # odd
+    "ground.ground_window_px": 17,      # odd
     "plants.channels": "rgb",           # a valid channel order
     "ui.bind": "127.0.0.1:0",           # any free port
 }
