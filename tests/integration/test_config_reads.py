@@ -32,6 +32,20 @@ OVERRIDES: dict[str, Any] = {
 }
 
 
+# keys these scenarios do not reach yet (added after the test; read only on a path the short
+# runs here do not take); each needs a scenario, then its line goes.  A key listed here that
+# the scenarios do read fails the test too, so the list only shrinks.
+NOT_REACHED: dict[str, str] = {
+    "ground.ground_coast_frames": "coasting over bad ground frames (issue 11)",
+    "ground.standstill_hold": "the standstill detector holding 0 (issue 11)",
+    "orientation.crab_gain": "orientation estimator on a pivot run with rows (issue 15)",
+    "orientation.filter_gain": "orientation estimator on a pivot run with rows (issue 15)",
+    "orientation.max_deg": "orientation estimator on a pivot run with rows (issue 15)",
+    "orientation.min_response": "orientation estimator on a pivot run with rows (issue 15)",
+    "orientation.tool_forward_cm": "orientation estimator on a pivot run with rows (issue 15)",
+}
+
+
 def _other(f: dataclasses.Field, owner: type) -> Any:
     """A valid value of field ``f`` that is not its default."""
     meta = f.metadata
@@ -203,7 +217,10 @@ def test_every_config_key_is_read_by_the_code(tmp_path):
             fn(cfg)
         read |= r
     unread = sorted(p for p, key in leaf_paths(EcuConfig).items() if key not in read)
-    assert not unread, f"{len(unread)} config keys are accepted and never read: {unread}"
+    never = [p for p in unread if p not in NOT_REACHED]
+    assert not never, f"{len(never)} config keys are accepted and never read: {never}"
+    reached = sorted(set(NOT_REACHED) - set(unread))
+    assert not reached, f"read now, take them out of NOT_REACHED: {reached}"
 
 
 def test_tracking_sees_a_read_and_ignores_checks():
