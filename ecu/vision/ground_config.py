@@ -45,7 +45,7 @@ class GroundConfig(Section):
     standstill_window: int = bounded(4, 2, 100, "frames",
                                      "standstill: image position within the vibration band "
                                      "this long")
-    standstill_mps: float = bounded(0.08, 0.0, 1.0, "m/s",
+    standstill_mps: float = bounded(0.15, 0.0, 1.0, "m/s",
                                     "standstill only below this filtered speed")
     standstill_hold: bool = flag(False, "standstill: clamp the motion filter to zero speed")
     ground_jerk: float = bounded(1.0e7, 1.0, 1.0e12, "(mm/s^3)^2 s",
