@@ -69,3 +69,23 @@ def test_evaluate_quick_json(capsys, monkeypatch):
     assert calls["conditions"] == ("flat",)
     r = res["results"]["default"]
     assert r["frames"] > 0 and math.isfinite(r["total"]["p95_mps"]) and r["fps"] > 0
+
+
+def test_evaluate_per_condition_reports_standstill_and_reverse():
+    import numpy as np
+
+    from ecu.commands.evaluate import evaluate_speed, format_table, reverse_delays
+
+    res = evaluate_speed(["default"], frames=8, surfaces=("gravel",), texture_px=1024,
+                         size=(320, 240), conditions=("reverse",))
+    c = res["conditions"]["reverse"]
+    assert c["bins"][0] == "0-1"
+    r = c["results"]["default"]
+    assert r["reverse_segments"] == 2 and r["reverse_detected"] == 2
+    assert r["standstill_p99_mps"] <= 0.02 and r["valid_fraction"] == 1.0
+    text = format_table(res)
+    assert "condition: reverse" in text and "0-1 p95/rmse" in text and " 2/2" in text
+    t = np.arange(8) * 0.1
+    truth = np.array([0, 1, 1, 1, 0, 1, 1, 0], bool)
+    est = np.array([0, 0, 0, 1, 0, 0, 0, 0], bool)
+    assert reverse_delays(t, truth, est, np.ones(8, bool)) == [pytest.approx(0.2), math.inf]
