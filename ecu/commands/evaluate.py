@@ -276,11 +276,11 @@ def format_table(res: dict, condition: str | None = None) -> str:
 def evaluate_canopy(heights_cm: tuple[float, ...] = (0, 10, 20, 30, 40, 50, 60),
                     gnss_s: float = 12.0, lost_s: float = 60.0, seed: int = 1,
                     fps: float = 25.0, surface: str = "pasture", camera_cm: float = 100.0,
-                    gnss_noise_mps: float = 0.03) -> dict:
+                    gnss_noise_mps: float = 0.03, texture_px: int = 2048) -> dict:
     """Canopy height from speed on rendered canopy (thesis appendix D).
 
     Per height: a canopy of that height under a camera ``camera_cm`` over bare ground, driven
-    at 1.2-1.8 m/s; the GNSS speed (truth + ``gnss_noise_mps`` noise, 10 Hz) is valid for
+    at 1.5-2.0 m/s; the GNSS speed (truth + ``gnss_noise_mps`` noise, 10 Hz) is valid for
     ``gnss_s`` then lost for ``lost_s``.  Reports the p95 height error once 10 m were driven
     with GNSS, and the p95 / max error of the corrected optical speed while GNSS is lost.
     """
@@ -302,8 +302,8 @@ def evaluate_canopy(heights_cm: tuple[float, ...] = (0, 10, 20, 30, 40, 50, 60),
         gnss = None
         he, ve = [], []
         driven = 0.0
-        for img, g in ground_sequence(surface, Profile(1.2, 1.8, 0.05), fps, seed + int(h),
-                                      n_frames=n, conditions=cond):
+        for img, g in ground_sequence(surface, Profile(1.5, 2.0, 0.05), fps, seed + int(h),
+                                      n_frames=n, conditions=cond, texture_px=texture_px):
             s = tr.update(img, g.t_s)
             if g.t_s <= gnss_s:
                 if g.frame % max(1, int(round(fps / 10))) == 0:

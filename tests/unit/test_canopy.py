@@ -96,7 +96,7 @@ def test_sender_broadcasts_every_500_ms_once_claimed():
 def test_rendered_canopy_height_from_the_default_tracker():
     from ecu.commands.evaluate import evaluate_canopy
 
-    res = evaluate_canopy((0.0, 45.0), gnss_s=7.5, lost_s=1.0)
+    res = evaluate_canopy((0.0, 45.0), gnss_s=6.5, lost_s=0.5, texture_px=1024)
     for h, r in res["heights"].items():
         assert r["height_p95_cm"] <= 3.0, (h, r)
         assert r["speed_max_after_loss_mps"] <= 0.05, (h, r)

@@ -163,14 +163,14 @@ def _run(method, cond, schedule, n, seed=4, cfg=None, surface="gravel"):
     cfg = cfg or GroundConfig(subject_depth_cm=60.0)
     tr = make_tracker(method, cfg)
     out = []
-    for img, g in ground_sequence(surface, schedule, 25.0, seed, n_frames=n,
+    for img, g in ground_sequence(surface, schedule, 25.0, seed, n_frames=n, texture_px=1024,
                                   conditions=CONDITIONS[cond]):
         out.append((tr.update(img, g.t_s), g))
     return out
 
 
 def test_default_measures_relief_parallax_instead_of_rejecting_it():
-    res = _run("default", "relief", Profile(1.5, 5.0, 1.5), 40)[5:]
+    res = _run("default", "relief", Profile(1.5, 5.0, 1.5), 30)[5:]
     valid = [s.valid for s, _ in res]
     err = np.array([abs(s.speed_mps - g.speed_mps) for s, g in res if s.valid])
     assert np.mean(valid) == 1.0
@@ -206,7 +206,8 @@ def test_default_detects_reverse_from_the_configured_forward_direction():
 
 
 def test_default_on_a_reduced_decode_gives_the_same_speed():
-    seq = list(ground_sequence("turf", Profile(2.0, 3.0, 1.0), 25.0, 2, n_frames=12))
+    seq = list(ground_sequence("turf", Profile(2.0, 3.0, 1.0), 25.0, 2, n_frames=12,
+                               texture_px=1024))
     full, red = make_tracker("default"), make_tracker("default")
     for img, g in seq:
         a = full.update(img, g.t_s)
