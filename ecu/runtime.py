@@ -14,7 +14,10 @@ argument of :meth:`EcuRuntime.step` (``time.monotonic`` in ``ecu run``, the simu
 3. feeds each ground frame to the tracker and the speed sender;
 4. at the PID rate (16 Hz): row detector on the newest left/right frames -> PID -> hitch output;
    a lost row freezes the PID at once and sends the hitch to neutral after ``ROW_LOST_NEUTRAL_S``;
-5. ticks the hitch output and updates the health table.
+5. ticks the hitch output and updates the health table;
+6. with an operator UI attached (:attr:`EcuRuntime.ui`, an :class:`ecu.ui.bridge.UiBridge`),
+   after the command left: applies the changes the UI queued (:meth:`apply_config`,
+   :meth:`set_guidance`) and publishes a latest-wins snapshot; the UI never calls a part.
 
 Health: every source and output has a :class:`~ecu.health.Health` (ok / degraded / failed +
 reason); every change is recorded in :attr:`EcuRuntime.events` and logged.  Faults degrade the

@@ -315,7 +315,6 @@ class Simulation:
                               bus_clock=time.monotonic if self.realtime else None,
                               listeners=listeners, on_step=self._on_step,
                               rng=random.Random(s.seed))
-        self.ecu.ui = self.ui
         self._barrier = None
         if getattr(self, "_canopen_spy", None) is not None:
             ecu_net = getattr(getattr(self.ecu.hitch, "network", None), "notifier", None)
@@ -640,6 +639,7 @@ class Simulation:
         self._buses = []
         try:
             self._build()
+            self.ecu.ui = self.ui       # the operator UI's bridge (--ui), or None
             pace0 = time.perf_counter()      # --realtime: simulated t=0 is now
             for i in range(1, n + 1):
                 self.t = t = i * dt
