@@ -150,7 +150,7 @@ class HitchOutput(abc.ABC):
         return max(-100.0, min(100.0, u * self.percent_per_unit))
 
 
-STATUS_PERIOD_S = 1.0   # PWM board: $STA (duty, watchdog timeouts, bad lines) this often
+STATUS_PERIOD_S = 5.0   # PWM board: $STA (duty, watchdog timeouts, bad lines) this often
 
 
 class PwmSerialOutput(HitchOutput):
