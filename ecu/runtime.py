@@ -48,6 +48,7 @@ import numpy as np
 from ecu.config import EcuConfig
 from ecu.errors import SourceError
 from ecu.health import Health, State, worst
+from ecu.isobus.states import Direction
 
 log = logging.getLogger(__name__)
 
@@ -115,7 +116,21 @@ class StepRecord:
     latency_s: float | None
     hitch_neutral: bool
     kp: float | None = None       # proportional gain in use (after the gain schedule)
+    canopy_height_cm: float | None = None  # estimated crop-canopy height (ground.canopy_*)
     change: str = ""              # an operator change applied just before this step, and who
+
+
+def _orientation(cfg: EcuConfig, detector: Any) -> Any:
+    """The pivot-hitch orientation compensation of ``cfg.orientation``
+    (:mod:`ecu.vision.orientation`), hooked into ``detector`` before its fusion; None when
+    ``orientation.source`` is none or the detector has no hook (a truth model)."""
+    from ecu.vision.orientation import make_row_orientation
+
+    o = make_row_orientation(cfg.orientation, cfg.rows.left, cfg.rows.right, cfg.rows.travel_axis)
+    if o is not None and hasattr(detector, "correct"):
+        detector.correct = o.correct
+        return o
+    return None
 
 
 class ThreadedCamera:
@@ -349,6 +364,7 @@ class EcuRuntime:
         self.monitors = {k: CameraMonitor(k, getattr(s, "period_s", 0.04))
                          for k, s in self.sources.items() if s is not None}
         self.detector = detector or RowDetector(cfg.plants, cfg.rows)
+        self.orientation = _orientation(cfg, self.detector)   # pivot hitches; None = off
         self.pid = Pid(cfg.hitch.pid)
         self.period_s = 1.0 / cfg.hitch.pid.rate_hz
         self.hitch = hitch
@@ -385,6 +401,9 @@ class EcuRuntime:
         self._seen_rx_counts = (0, 0, 0)   # error frames, remote frames, dropped (runner)
         self._bus_warn_at: float | None = None
         self._bus_warn = ""
+        #: files the ECU writes (bus log, trial CSV): objects with ``error`` (None or the first
+        #: write failure); a failure is the health component "logging", never a bus error
+        self.log_sinks: list[Any] = [lst for lst in listeners if hasattr(lst, "error")]
         self.started = False
         self.stopped = False
         # the operator UI (ecu.ui.bridge.UiBridge): publishes snapshots and applies queued
@@ -399,6 +418,8 @@ class EcuRuntime:
         self.runner = None
         self.node = None
         self.speed_sender = None
+        self.canopy = None         # canopy-height part (ground.canopy_estimation, needs a bus)
+        self.canopy_sender = None
         self.wheel = None
         self.gnss = None
         if bus is not None:
@@ -418,6 +439,13 @@ class EcuRuntime:
                 stale_s=self.speed_stale_s,
                 machine_selected_speed=cfg.isobus.send_machine_selected_speed)
             self.node.add_app(self.speed_sender)
+            if cfg.ground.canopy_estimation:
+                from ecu.isobus.canopy import CanopyHeightSender
+                from ecu.vision.canopy import CanopyEstimator
+
+                self.canopy = CanopyEstimator.from_config(cfg.ground)
+                self.canopy_sender = CanopyHeightSender(self.node)
+                self.node.add_app(self.canopy_sender)
             self.wheel = WheelSpeedReceiver(stale_s=self.speed_stale_s)
             self.wheel.attach(self.node)
             self.gnss = GnssSpeedReceiver(stale_s=self.speed_stale_s)
@@ -520,6 +548,8 @@ class EcuRuntime:
             for fr in self._grab(key, now):
                 self.last_frames[key] = fr
                 self._latest[key] = fr if self.monitors[key].check(fr) else None
+                if self.orientation is not None and self._latest[key] is not None:
+                    self.orientation.observe(key.split("_")[0], fr.image, fr.t_s)
         if self.sources["ground_camera"] is not None:
             for fr in self._grab("ground_camera", now):
                 self.last_frames["ground_camera"] = fr
@@ -535,6 +565,9 @@ class EcuRuntime:
             return
         s = self.tracker.update(fr.image, fr.t_s)
         self._speed = s
+        if self.orientation is not None:
+            self.orientation.observe_heading(getattr(s, "heading_deg", math.nan),
+                                             bool(getattr(s, "valid", False)), fr.t_s)
         valid = bool(getattr(s, "valid", False)) and s.speed_mps is not None \
             and math.isfinite(s.speed_mps)
         fault = bool(getattr(s, "fault", False))
@@ -549,10 +582,24 @@ class EcuRuntime:
         else:
             self._speed_valid_at = fr.t_s
             self._ground_health = Health.good()
+        speed = s.speed_mps if valid else math.nan
+        if self.canopy is not None:
+            speed = self._canopy_step(speed if valid else None, fr.t_s)
         if self.speed_sender is not None:
-            self.speed_sender.update(s.speed_mps if valid else math.nan, valid=valid,
-                                     fault=fault, now=fr.t_s)
+            self.speed_sender.update(speed, valid=valid, fault=fault, now=fr.t_s,
+                                     direction=Direction.REVERSE if getattr(s, "reverse", False)
+                                     else Direction.FORWARD)
             self.speed_latency.add(max(0.0, self.clock() - fr.t_s))
+
+    def _canopy_step(self, optical_mps: float | None, now: float) -> float:
+        """Canopy height from the optical and the GNSS (else wheel) speed; returns the optical
+        speed corrected by it (NaN when not valid)."""
+        ref = self._reading(self.gnss, now)
+        if ref is None:
+            ref = self._reading(self.wheel, now)
+        est = self.canopy.update(now, optical_mps, ref)
+        self.canopy_sender.update(est)
+        return est.speed_mps if est.speed_mps is not None else math.nan
 
     # ------------------------------------------------------------------ control
     def optical_speed(self) -> float | None:
@@ -637,7 +684,8 @@ class EcuRuntime:
             gnss_speed_mps=self._reading(self.gnss, now),
             wheel_speed_mps=self._reading(self.wheel, now), latency_s=latency,
             hitch_neutral=self._hitch_neutral, kp=gains.kp if gains else None,
-            change=self._change_note)
+            change=self._change_note,
+            canopy_height_cm=self.canopy.height_cm if self.canopy is not None else None)
         self._change_note = ""
         self.last_record = rec
         if self.on_step is not None:
@@ -677,6 +725,7 @@ class EcuRuntime:
 
         if type(self.detector) is RowDetector:
             self.detector = RowDetector(cfg.plants, cfg.rows)
+            self.orientation = _orientation(cfg, self.detector)
         if self.hitch is not None and hasattr(self.hitch, "cfg"):
             self.hitch.cfg = cfg.hitch     # its mapping reads cfg on every command
         self._change_note = f"{note} by {who}"
@@ -762,12 +811,18 @@ class EcuRuntime:
             table[k] = m.health(now)
         if self.sources["left_camera"] is not None or self.sources["right_camera"] is not None:
             table["row"] = self._row_health
+        if self.orientation is not None:
+            table["orientation"] = self.orientation.health()
         if self.sources["ground_camera"] is not None:
             gh = self._ground_health
             table["ground_speed"] = worst(gh, table["ground_camera"])
         if self.runner is not None:
             table["bus"] = self._bus_health(now)
             table["network"] = self._network_health(now)
+        if self.log_sinks:
+            errs = [s.error for s in self.log_sinks if getattr(s, "error", None)]
+            table["logging"] = Health.failed(f"write failed: {errs[0]}") if errs \
+                else Health.good()
         if self.hitch is not None:
             hh = _health_of(self.hitch, now)
             if self._hitch_neutral and self._hitch_neutral_reason not in ("", "start") \
@@ -794,6 +849,8 @@ class EcuRuntime:
     def stats(self) -> dict[str, Any]:
         """Counters for summaries (JSON-able)."""
         out: dict[str, Any] = {"steps": self.steps, "errors": self.errors,
+                               "write_errors": [s.error for s in self.log_sinks
+                                                if getattr(s, "error", None)],
                                "latency_capture_to_command": self.latency.summary(),
                                "latency_capture_to_speed_update": self.speed_latency.summary()}
         if self.runner is not None:
