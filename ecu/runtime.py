@@ -373,6 +373,7 @@ class EcuRuntime:
         self.speed_stale_s = cfg.isobus.speed_stale_ms / 1000.0
         self._hitch_neutral = True
         self._hitch_neutral_reason = "start"
+        self._output_sent = True   # the last command / neutral went out
         self._claim_lost_since: float | None = None
         self._bus_error_at: float | None = None
         self._bus_error = ""
@@ -596,11 +597,18 @@ class EcuRuntime:
         latency = None
         dt = self.period_s if self._last_control is None else max(1e-3, now - self._last_control)
         self._last_control = now
+        # an output that must stay at neutral (transport down, no address, operator hold)
+        # freezes the PID too: no integral wind-up against an implement nobody steers, and the
+        # resume starts from the held output (bumpless)
+        must_neutral = self._neutral_reason(now) if self.hitch is not None else ""
         if valid:
             self._row_lost_since = None
             self._row_health = Health.good()
-            self.pid.unfreeze()
-            u = self.pid.update(float(est.offset_cm), dt, speed)
+            if must_neutral:
+                self.pid.freeze()
+            else:
+                self.pid.unfreeze()
+                u = self.pid.update(float(est.offset_cm), dt, speed)
         else:
             self.pid.freeze()
             if self._row_lost_since is None:
@@ -610,18 +618,22 @@ class EcuRuntime:
                 (f"row lost: {why}" if why else "row lost") if (lf or rf) else "no row frames")
         hitch_ok = self.hitch is not None
         if hitch_ok:
-            must_neutral = self._neutral_reason(now)
+            if not must_neutral:   # the row may have been lost just now
+                must_neutral = self._neutral_reason(now)
             if must_neutral:
                 if not self._hitch_neutral or self._hitch_neutral_reason != must_neutral:
                     log.info("hitch to neutral: %s", must_neutral)
-                self.hitch.neutral(now, must_neutral)
+                res = self.hitch.neutral(now, must_neutral)
+                self._output_sent = getattr(res, "sent", True) is not False
                 self._hitch_neutral = True
                 self._hitch_neutral_reason = must_neutral
             elif valid:
                 res = self.hitch.command(u, now)
+                self._output_sent = getattr(res, "sent", True) is not False
                 self._hitch_neutral = False
                 self._hitch_neutral_reason = ""
-                command = self._command_value(res, u)
+                # the trial log records what went out: nothing while the transport is down
+                command = self._command_value(res, u) if self._output_sent else None
                 used = [f.t_s for f in (lf, rf) if f is not None]
                 if used:
                     latency = max(0.0, self.clock() - min(used))
@@ -661,6 +673,23 @@ class EcuRuntime:
             return self._row_health.reason or "row lost"
         if self.cfg.hitch.output != "pwm" and self.node is not None and not self.node.claimed:
             return "no address claimed"
+        return self._transport_down(now)
+
+    def _transport_down(self, now: float) -> str:
+        """Why the hitch output's transport is down ('' = up): the CAN bus for the J1939 and
+        CANopen outputs (bus-off, send errors), the output's own health (serial link), or the
+        last command that did not go out."""
+        if self.hitch is None:
+            return ""
+        if self.cfg.hitch.output != "pwm":
+            bus = self._health.get("bus")
+            if bus is not None and bus.state is State.FAILED:
+                return f"output transport down ({bus.reason})"
+        hh = _health_of(self.hitch, now)
+        if hh.state is State.FAILED:
+            return f"output failed ({hh.reason})"
+        if not self._output_sent:
+            return "output transport down (last command not sent)"
         return ""
 
     # ------------------------------------------------------------------ operator changes

@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import argparse
+import logging
 import sys
 import time
 
 from ecu.cli import add_config_option, config_from_args
 from ecu.commands._ui import add_ui_options, start_ui, ui_wanted
+
+log = logging.getLogger(__name__)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -36,6 +39,77 @@ def open_camera(spec: str, fps: float, name: str, clock=time.monotonic,
 
     src = open_source(spec, clock, size)
     return ThreadedCamera(src, 1.0 / fps, name, pace_s=0.0 if _is_device(spec) else 1.0 / fps)
+
+
+class ReopeningCamera:
+    """A camera that may be missing: opened by ``opener()`` in a background thread, retried
+    every ``retry_s`` s while it cannot be opened or after it failed; :meth:`grab` raises
+    :class:`~ecu.errors.SourceError` meanwhile, so the runtime reports the camera as failed
+    (speed "not available", hitch neutral) and comes up without it."""
+
+    def __init__(self, opener, period_s: float, name: str, retry_s: float = 2.0) -> None:
+        import threading
+
+        self.opener = opener
+        self.period_s = period_s
+        self.name = name
+        self.retry_s = retry_s
+        self.attempts = 0
+        self._cam = None
+        self._error = "opening"
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._wake = threading.Event()
+        self._thread = threading.Thread(target=self._loop, name=f"{name}-open", daemon=True)
+        self._thread.start()
+
+    def _loop(self) -> None:
+        from ecu.errors import SourceError
+
+        while not self._stop.is_set():
+            with self._lock:
+                need = self._cam is None
+            if need:
+                self.attempts += 1
+                try:
+                    cam = self.opener()
+                except (SourceError, OSError) as e:
+                    with self._lock:
+                        self._error = f"cannot open: {e}"
+                    if self.attempts == 1 or self.attempts % 30 == 0:
+                        log.warning("%s: %s (retrying every %.0f s)", self.name, e, self.retry_s)
+                else:
+                    with self._lock:
+                        self._cam = cam
+                    log.info("%s: opened (attempt %d)", self.name, self.attempts)
+            self._wake.wait(self.retry_s)
+            self._wake.clear()
+
+    def grab(self, now: float):
+        from ecu.errors import SourceError
+
+        with self._lock:
+            cam, err = self._cam, self._error
+        if cam is None:
+            raise SourceError(f"{self.name}: {err} (retrying every {self.retry_s:g} s)")
+        try:
+            return cam.grab(now)
+        except SourceError:
+            with self._lock:
+                self._cam = None
+                self._error = "failed, reopening"
+            cam.close()
+            self._wake.set()
+            raise
+
+    def close(self) -> None:
+        self._stop.set()
+        self._wake.set()
+        self._thread.join(timeout=2.0)
+        with self._lock:
+            cam, self._cam = self._cam, None
+        if cam is not None:
+            cam.close()
 
 
 def _check(cfg) -> list[tuple[str, bool, str]]:
@@ -111,7 +185,11 @@ def run(args: argparse.Namespace) -> int:
             ("left", left.source, 25.0, (left.width_px, left.height_px)),
             ("right", right.source, 25.0, (right.width_px, right.height_px)),
             ("ground", cfg.ground.source, cfg.ground.fps, None)):
-        srcs[key] = open_camera(spec, fps, f"{key}_camera", size=size) if spec else None
+        # a camera missing at start does not stop the ECU: it is failed and retried
+        srcs[key] = ReopeningCamera(
+            lambda spec=spec, fps=fps, key=key, size=size: open_camera(
+                spec, fps, f"{key}_camera", size=size), 1.0 / fps, f"{key}_camera") \
+            if spec else None
     trial = trial_writer(args.trial_csv) if args.trial_csv else None
 
     def _row(r) -> None:   # streamed: line-complete, flushed every second, nothing kept
