@@ -235,6 +235,9 @@ class Section:
             raise ConfigError(f"{p}: config file not found") from None
         except tomllib.TOMLDecodeError as e:
             raise ConfigError(f"{p}: invalid TOML: {e}") from None
+        except UnicodeDecodeError as e:
+            raise ConfigError(f"{p}: not a UTF-8 text file (byte {e.start}: {e.reason}); "
+                              f"expected a TOML config") from None
         except OSError as e:
             raise ConfigError(f"{p}: cannot read config: {e}") from None
         return cls.from_dict(data)

@@ -22,10 +22,16 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_config_option(p)
     p.add_argument("--port", help="pyserial URL or device (default: hitch.serial.port)")
     p.add_argument("--wait", type=float, default=3.0, help="seconds to wait for the board")
+    # the README's form `ecu firmware ping --port X` works too: the options after the action
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("--port", default=argparse.SUPPRESS,
+                        help="pyserial URL or device (default: hitch.serial.port)")
+    common.add_argument("--wait", type=float, default=argparse.SUPPRESS,
+                        help="seconds to wait for the board (3)")
     fsub = p.add_subparsers(dest="fw_cmd", metavar="ACTION", required=True)
-    fsub.add_parser("ping", help="firmware version and uptime")
-    fsub.add_parser("status", help="duty, watchdog timeouts, bad lines")
-    sp = fsub.add_parser("set", help="set the PWM duty (0..255)")
+    fsub.add_parser("ping", help="firmware version and uptime", parents=[common])
+    fsub.add_parser("status", help="duty, watchdog timeouts, bad lines", parents=[common])
+    sp = fsub.add_parser("set", help="set the PWM duty (0..255)", parents=[common])
     sp.add_argument("duty", type=int)
     sp.add_argument("--hold", type=float, default=0.0, help="keep sending it for this many s")
     p.set_defaults(func=run)
@@ -44,7 +50,8 @@ def _pump(link: SerialLink, until, limit_s: float) -> bool:
 def run(args: argparse.Namespace) -> int:
     cfg = config_from_args(args).hitch
     url = args.port or cfg.serial.port
-    link = SerialLink(cfg.serial, serial_neutral_duty(cfg), url_opener(url, cfg.serial.baudrate))
+    serial_cfg = cfg.serial.replace(port=url)   # errors name the port actually opened
+    link = SerialLink(serial_cfg, serial_neutral_duty(cfg), url_opener(url, cfg.serial.baudrate))
     try:
         if not _pump(link, lambda: link.up, args.wait):
             raise LinkError(f"{url}: no answer from the firmware ({link.last_error})")

@@ -98,6 +98,9 @@ class CameraCalibration:
             data = tomllib.loads(p.read_text(encoding="utf-8"))
         except FileNotFoundError:
             raise CalibrationError(f"{p}: calibration file not found") from None
+        except UnicodeDecodeError as e:
+            raise CalibrationError(f"{p}: not a UTF-8 text file (byte {e.start}: {e.reason}); "
+                                   f"expected a calibration TOML from `ecu calibrate`") from None
         except (OSError, tomllib.TOMLDecodeError) as e:
             raise CalibrationError(f"{p}: cannot read calibration: {e}") from None
         cam = data.get("camera")

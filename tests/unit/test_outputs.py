@@ -154,3 +154,34 @@ def test_a_full_disk_under_the_bus_log_is_a_logging_fault_not_a_bus_fault(
     ecu.shutdown(clock.t)
     ecu.close()
     bus.shutdown()
+
+
+def test_a_config_or_calibration_that_is_not_utf8_is_a_clear_error(tmp_path):
+    from ecu.config import load_config
+    from ecu.errors import CalibrationError, ConfigError
+    from ecu.vision.calibration import CameraCalibration
+
+    p = tmp_path / "bad.toml"
+    p.write_bytes(b"[hitch]\noutput = \"\xff\xfe\"\n")
+    with pytest.raises(ConfigError, match="not a UTF-8 text file"):
+        load_config(p)
+    with pytest.raises(CalibrationError, match="not a UTF-8 text file"):
+        CameraCalibration.load(p)
+
+
+@pytest.mark.parametrize("argv", [["firmware", "--port", "/dev/x", "ping"],
+                                  ["firmware", "ping", "--port", "/dev/x"],
+                                  ["firmware", "set", "7", "--port", "/dev/x", "--wait", "1"]])
+def test_firmware_port_option_parses_before_and_after_the_action(argv):
+    from ecu.cli import build_parser
+
+    args = build_parser().parse_args(argv)
+    assert args.port == "/dev/x"
+
+
+def test_firmware_error_names_the_port_it_opened(capsys):
+    from ecu.cli import main
+
+    assert main(["firmware", "ping", "--port", "/dev/nonexistent-tty", "--wait", "0.2"]) == 2
+    err = capsys.readouterr().err
+    assert "cannot open /dev/nonexistent-tty" in err and "loop://" not in err
