@@ -305,7 +305,8 @@ class UiBridge:
         right = getattr(getattr(est, "right", None), "offset_cm", None)
         row = [r.t_s, r.est_offset_cm, left, right, r.u, r.command, r.optical_speed_mps,
                r.gnss_speed_mps, r.wheel_speed_mps,
-               None if r.latency_s is None else r.latency_s * 1000.0, int(r.hitch_neutral)]
+               None if r.latency_s is None else r.latency_s * 1000.0, int(r.hitch_neutral),
+               getattr(r, "canopy_height_cm", None)]
         with self._lock:
             self._hist_seq += 1
             self._history.append([self._hist_seq] + [_num(v) for v in row])
@@ -348,7 +349,9 @@ class UiBridge:
                  "heading_deg": _num(getattr(sp, "heading_deg", None)),
                  "inliers": int(getattr(sp, "inliers", 0) or 0),
                  "gnss_mps": None if rec is None else _num(rec.gnss_speed_mps),
-                 "wheel_mps": None if rec is None else _num(rec.wheel_speed_mps)}
+                 "wheel_mps": None if rec is None else _num(rec.wheel_speed_mps),
+                 "canopy_height_cm": None if rec is None
+                 else _num(getattr(rec, "canopy_height_cm", None))}
         lat = rt.latency.values
         recent = list(lat)[-200:]
         recent.sort()
@@ -438,7 +441,7 @@ class UiBridge:
 
     def history(self, after_seq: int = 0) -> list[list[Any]]:
         """Plot rows newer than ``after_seq``: ``[seq, t_s, est_offset_cm, left_cm, right_cm,
-        u, command, optical_mps, gnss_mps, wheel_mps, latency_ms, neutral]``."""
+        u, command, optical_mps, gnss_mps, wheel_mps, latency_ms, neutral, canopy_cm]``."""
         with self._lock:
             if after_seq <= 0:
                 return list(self._history)

@@ -148,9 +148,10 @@ async def _drive(devtools: str, url: str, token: str, out: Path) -> dict:
                             "document.getElementById('cam-' + c).naturalWidth > 0)", 40,
                             "live camera views")
             # plots: each drawn with data, and still updating
-            before = await cdp.js("Object.values(ecuUi.plots).map(p => p.frames)")
-            await cdp.until(f"Object.values(ecuUi.plots).map(p => p.frames).every((n, i) => "
-                            f"n > {json.dumps(before)}[i] + 1)", 20, "the plots to update")
+            plot_frames = "['offset', 'control', 'speed', 'latency'].map(k => ecuUi.plots[k].frames)"
+            before = await cdp.js(plot_frames)   # (canopy height: only when the ECU estimates it)
+            await cdp.until(f"{plot_frames}.every((n, i) => n > {json.dumps(before)}[i] + 1)", 20,
+                            "the plots to update")
             # three seconds of plot history before the screenshots
             rows_shown = await cdp.until("ecuUi.history.length >= 48 && ecuUi.history.length",
                                          30, "3 s of plot history")

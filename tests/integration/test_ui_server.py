@@ -118,7 +118,7 @@ def test_state_is_the_latest_snapshot(live):
     assert js["limits"]["hitch.pid.output_limit"] == {"kind": "max", "value": 100.0}
     st, _, js2, _ = get(live, "/api/state?history=1")
     rows = js2["history"]
-    assert rows and len(rows[0]) == 12 and rows == sorted(rows)
+    assert rows and len(rows[0]) == 13 and rows == sorted(rows)
     assert wait_for(lambda: get(live, "/api/state")[2]["seq"] > js["seq"])
 
 

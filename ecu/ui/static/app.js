@@ -5,7 +5,7 @@
 const CAMS = ["left_camera", "right_camera", "ground_camera"];
 // history row columns (see ecu.ui.bridge.UiBridge.history)
 const C = {seq: 0, t: 1, est: 2, left: 3, right: 4, u: 5, cmd: 6, opt: 7, gnss: 8, wheel: 9,
-           lat: 10, neutral: 11};
+           lat: 10, neutral: 11, canopy: 12};
 const KEEP_S = 600;                 // history kept in the page (s)
 const TUNE = [                      // the tuning form: dotted config paths
   ["hitch.pid.kp", "Kp"], ["hitch.pid.ki", "Ki"], ["hitch.pid.kd", "Kd"],
@@ -203,6 +203,7 @@ const plots = {
   speed: new Plot($("plot-speed"), [{label: "optical", color: "#4dd0e1", col: C.opt},
     {label: "GNSS", color: "#f48fb1", col: C.gnss}, {label: "wheel", color: "#bcaaa4", col: C.wheel}], C.t),
   latency: new Plot($("plot-latency"), [{label: "capture → command", color: "#ef9a9a", col: C.lat}], C.t),
+  canopy: new Plot($("plot-canopy"), [{label: "estimated", color: "#a5d6a7", col: C.canopy}], C.t),
 };
 ui.plots = plots;
 
@@ -212,7 +213,9 @@ function drawPlots() {
   const back = Number($("scroll").value);
   const tEnd = h[h.length - 1][C.t] - back;
   $("scroll-s").textContent = back ? `${back} s ago` : "live";
-  for (const p of Object.values(plots)) p.draw(h, tEnd, 60);
+  const canopy = h.some(r => r[C.canopy] !== null);     // only once the ECU estimates it
+  $("plot-canopy").style.display = canopy ? "" : "none";
+  for (const [k, p] of Object.entries(plots)) if (k !== "canopy" || canopy) p.draw(h, tEnd, 60);
 }
 
 function showView(index, data) {
