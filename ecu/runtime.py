@@ -17,7 +17,10 @@ node timers, camera periods, health).  One ``step(now)``:
 3. feeds each ground frame to the tracker and the speed sender;
 4. at the PID rate (16 Hz): row detector on the newest left/right frames -> PID -> hitch output;
    a lost row freezes the PID at once and sends the hitch to neutral after ``ROW_LOST_NEUTRAL_S``;
-5. ticks the hitch output and updates the health table.
+5. ticks the hitch output and updates the health table;
+6. with an operator UI attached (:attr:`EcuRuntime.ui`, an :class:`ecu.ui.bridge.UiBridge`),
+   after the command left: applies the changes the UI queued (:meth:`apply_config`,
+   :meth:`set_guidance`) and publishes a latest-wins snapshot; the UI never calls a part.
 
 Health: every source and output has a :class:`~ecu.health.Health` (ok / degraded / failed +
 reason); every change is recorded in :attr:`EcuRuntime.events` and logged.  Faults degrade the
@@ -400,6 +403,7 @@ class EcuRuntime:
                                       else None)
         self._hitch_neutral = True
         self._hitch_neutral_reason = "start"
+        self._output_sent = True   # the last command / neutral went out
         #: files the ECU writes (bus log, trial CSV): objects with ``error`` (None or the first
         #: write failure); a failure is the health component "logging", never a bus error
         self.log_sinks: list[Any] = [lst for lst in (self.runner.listeners if self.runner
@@ -583,46 +587,55 @@ class EcuRuntime:
                 self._used_seq[key] = fr.seq
         return fresh[0], fresh[1]
 
-    def _guide(self, est: Any, any_frame: bool, now: float, dt: float,
-               speed: float | None) -> float | None:
-        """PID on a valid estimate (returns u); else freeze it and flag the row lost."""
+    def _guide(self, est: Any, any_frame: bool, now: float, dt: float, speed: float | None,
+               hold: bool) -> tuple[bool, float | None]:
+        """(estimate valid, u): the PID on a valid estimate, frozen while ``hold`` (an output
+        that must stay at neutral: no wind-up against an implement nobody steers, and a
+        bumpless resume); without one the PID is frozen and the row flagged lost."""
         if est is not None and est.valid and est.offset_cm is not None:
             self._row_lost_since = None
             self._row_health = Health.good()
+            if hold:
+                self.pid.freeze()
+                return True, None
             self.pid.unfreeze()
-            return self.pid.update(float(est.offset_cm), dt, speed)
+            return True, self.pid.update(float(est.offset_cm), dt, speed)
         self.pid.freeze()
         if self._row_lost_since is None:
             self._row_lost_since = now
         why = getattr(est, "reason", "") if est is not None else ""
         self._row_health = Health.degraded(
             (f"row lost: {why}" if why else "row lost") if any_frame else "no row frames")
-        return None
+        return False, None
 
-    def _drive_hitch(self, u: float | None, used_t: list[float],
-                     now: float) -> tuple[float | None, float | None]:
+    def _drive_hitch(self, u: float | None, used_t: list[float], now: float,
+                     must_neutral: str) -> tuple[float | None, float | None]:
         """Neutral when it must be, else the command ``u`` (None: hold, the PID is frozen and
-        the output keeps its own keep-alive).  Returns (command as sent, latency s)."""
+        the output keeps its own keep-alive).  Returns (command as sent, or None when it did
+        not go out; latency s)."""
         if self.hitch is None:
             return None, None
-        must_neutral = self._neutral_reason(now)
+        must_neutral = must_neutral or self._neutral_reason(now)   # the row may be lost now
         if must_neutral:
             if not self._hitch_neutral or self._hitch_neutral_reason != must_neutral:
                 log.info("hitch to neutral: %s", must_neutral)
-            self.hitch.neutral(now, must_neutral)
+            res = self.hitch.neutral(now, must_neutral)
+            self._output_sent = getattr(res, "sent", True) is not False
             self._hitch_neutral = True
             self._hitch_neutral_reason = must_neutral
             return None, None
         if u is None:
             return None, None
         res = self.hitch.command(u, now)
+        self._output_sent = getattr(res, "sent", True) is not False
         self._hitch_neutral = False
         self._hitch_neutral_reason = ""
         latency = None
         if used_t:
             latency = max(0.0, self.clock() - min(used_t))
             self.latency.add(latency)
-        return self._command_value(res, u), latency
+        # the trial log records what went out: nothing while the transport is down
+        return (self._command_value(res, u) if self._output_sent else None), latency
 
     def _control(self, now: float) -> None:
         lf, rf = self._fresh_row_frames(now)
@@ -632,9 +645,10 @@ class EcuRuntime:
         speed = self.optical_speed()
         dt = self.period_s if self._last_control is None else max(1e-3, now - self._last_control)
         self._last_control = now
-        u = self._guide(est, bool(lf or rf), now, dt, speed)
-        valid = u is not None
-        command, latency = self._drive_hitch(u, [f.t_s for f in (lf, rf) if f is not None], now)
+        must_neutral = self._neutral_reason(now) if self.hitch is not None else ""
+        valid, u = self._guide(est, bool(lf or rf), now, dt, speed, bool(must_neutral))
+        command, latency = self._drive_hitch(u, [f.t_s for f in (lf, rf) if f is not None],
+                                             now, must_neutral)
         self.steps += 1
         gains = self.pid.last.gains if self.pid.last is not None else None
         rec = StepRecord(
@@ -670,6 +684,23 @@ class EcuRuntime:
         if getattr(self.hitch, "needs_address", False) and self.node is not None \
                 and not self.node.claimed:
             return "no address claimed"
+        return self._transport_down(now)
+
+    def _transport_down(self, now: float) -> str:
+        """Why the hitch output's transport is down ('' = up): the CAN bus for the J1939 and
+        CANopen outputs (bus-off, send errors), the output's own health (serial link), or the
+        last command that did not go out."""
+        if self.hitch is None:
+            return ""
+        if self.cfg.hitch.output != "pwm":
+            bus = self._health.get("bus")
+            if bus is not None and bus.state is State.FAILED:
+                return f"output transport down ({bus.reason})"
+        hh = _health_of(self.hitch, now)
+        if hh.state is State.FAILED:
+            return f"output failed ({hh.reason})"
+        if not self._output_sent:
+            return "output transport down (last command not sent)"
         return ""
 
     # ------------------------------------------------------------------ operator changes

@@ -15,7 +15,7 @@ from ecu.control.serial_link import SerialLink, url_opener
 from ecu.health import Health
 
 
-STATUS_PERIOD_S = 1.0   # PWM board: $STA (duty, watchdog timeouts, bad lines) this often
+STATUS_PERIOD_S = 5.0   # PWM board: $STA (duty, watchdog timeouts, bad lines) this often
 
 
 class PwmSerialOutput(HitchOutput):
