@@ -1,0 +1,68 @@
+"""Pivot hitch in the simulator: the row frames turn with the tool-bar about the pin, the trial
+log carries the true and estimated yaw, and stabilizer runs are not touched."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from ecu.config import EcuConfig
+from ecu.sim.config import SimConfig
+from ecu.sim.simulator import Simulation
+from ecu.vision.config import OrientationConfig
+from ecu.vision.orientation import MotionOrientation, false_lateral_cm
+
+pytestmark = pytest.mark.filterwarnings("ignore::ResourceWarning")
+
+
+def _sim(hitch: str, source: str = "none", duration: float = 3.0) -> Simulation:
+    sim = SimConfig(duration_s=duration, seed=2)
+    sim = sim.replace(implement=sim.implement.replace(hitch=hitch))
+    cfg = EcuConfig()
+    cfg = cfg.replace(orientation=cfg.orientation.replace(source=source))
+    return Simulation(sim, cfg)
+
+
+def test_pivot_row_frames_turn_with_the_tool_bar_about_the_pin():
+    s = _sim("pivot")
+    s._build()
+    try:
+        imp = s.rig.implement.state
+        imp.yaw_rad = math.radians(7.0)
+        cam = s.ecu_cfg.rows.left
+        want = s.rig.implement.y_m * 100.0 + false_lateral_cm(
+            imp.yaw_rad, cam.pivot_lateral_cm, cam.pivot_forward_cm,
+            -100.0 * s.sim.implement.pivot_distance_m)
+        assert s._camera_lateral_cm("left") == pytest.approx(want)
+        assert abs(want - s.rig.implement.y_m * 100.0) > 5.0     # 50 cm arm x sin 7 deg
+        est = MotionOrientation(OrientationConfig())
+        for i in range(6):                      # the camera moves straight along the rows
+            imp.x_m = 1.0 + 0.07 * i
+            s._render_rows(0.04 * i, 1.75)
+            for fr in s.cams["left"].grab(0.0):
+                out = est.update(fr.image, fr.t_s)
+        assert out.valid and out.theta_deg == pytest.approx(7.0, abs=0.3)
+    finally:
+        s._teardown()
+
+
+def test_pivot_trial_logs_true_and_estimated_yaw():
+    r = _sim("pivot", "row_cameras", duration=4.0).run()
+    rows = [x for x in r.trial if x["t_s"] >= 1.0]
+    true = np.array([x["true_yaw_deg"] for x in rows])
+    est = np.array([np.nan if x["est_yaw_deg"] is None else x["est_yaw_deg"] for x in rows])
+    assert np.max(np.abs(true)) > 0.3                      # the pivot tool-bar does turn
+    assert np.isfinite(est).mean() > 0.9
+    ok = np.isfinite(est)
+    assert np.median(np.abs(est[ok] - true[ok])) < 1.0
+    assert any(x["yaw_correction_cm"] for x in rows)
+    assert "orientation" in {e["component"] for e in r.health_events}
+
+
+def test_stabilizer_runs_have_no_orientation():
+    s = _sim("stabilizer", duration=2.0)
+    r = s.run()
+    assert s.ecu.orientation is None and s.ecu.detector.correct is None
+    assert all(x["true_yaw_deg"] == 0.0 and x["est_yaw_deg"] is None for x in r.trial)
