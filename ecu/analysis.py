@@ -261,8 +261,15 @@ def group_stats(trials: Sequence[Trial]) -> list[GroupStats]:
     return out
 
 
-def _stage_order(stage: str) -> int:
-    return {"<10": 0, "10-15": 1, ">15": 2}.get(stage, 3)
+def _stage_order(stage: str) -> tuple[float, str]:
+    """Sort key of a crop stage label by its height (cm), not as text: "<10" (0 cm), "5-10",
+    "10-15", ">15" (15 cm); a label without a number last."""
+    import re
+
+    m = re.match(r"\s*([<>]?)\s*(\d+(?:\.\d+)?)", stage or "")
+    if m is None:
+        return (math.inf, stage)
+    return (0.0 if m.group(1) == "<" else float(m.group(2)), stage)
 
 
 @dataclass

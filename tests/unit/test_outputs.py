@@ -185,3 +185,11 @@ def test_firmware_error_names_the_port_it_opened(capsys):
     assert main(["firmware", "ping", "--port", "/dev/nonexistent-tty", "--wait", "0.2"]) == 2
     err = capsys.readouterr().err
     assert "cannot open /dev/nonexistent-tty" in err and "loop://" not in err
+
+
+def test_crop_stages_sort_by_height_not_as_text():
+    from ecu.analysis import _stage_order
+
+    stages = ["10-15", ">15", "5-10", "<10", "unknown", "20-30"]
+    assert sorted(stages, key=_stage_order) == ["<10", "5-10", "10-15", ">15", "20-30",
+                                                 "unknown"]
