@@ -32,6 +32,9 @@ ECU_SECONDS = 15.0
 KILL_ECU_AT = 13.0      # j1939 phase: the ECU dies, the controller must go neutral alone
 
 
+OUR_NAME_HEX = "0100E0AF0081"  # first bytes of the ECU's default NAME, as candump shows them
+
+
 def phase(L: Launcher, kind: str) -> None:
     dev = ["emulate", "valve", "-i", "socketcan", "-c", CHANNEL, "--node-id", "16"] \
         if kind == "canopen" else \
@@ -45,6 +48,15 @@ def phase(L: Launcher, kind: str) -> None:
     ecu_kind = hitch_kind(kind)
     L.mark("ecu-kind", phase=kind, kind=ecu_kind)
     ecu = L.ecu(f"{kind}-ecu", ecu_argv(ECU_SECONDS, hitch=kind, kind=ecu_kind))
+    # the schedule starts when the ECU is on the bus (its address claim in candump's log), not
+    # when it was launched: a loaded guest may take seconds to import it
+    log = L.out / f"{kind}-candump.out"
+    deadline = time.monotonic() + 60.0
+    while time.monotonic() < deadline and ecu.poll() is None and not any(
+            "18EEFF" in ln and "#" + OUR_NAME_HEX in ln
+            for ln in (log.read_text().splitlines() if log.exists() else [])):
+        time.sleep(0.05)
+    L.mark("ecu_claimed", phase=kind)
     t0 = time.monotonic()
     time.sleep(max(0.0, t0 + KILL_AT - time.monotonic()))
     L.stop(d1, signal.SIGKILL)
