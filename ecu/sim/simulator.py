@@ -175,14 +175,21 @@ class _BusStats(can.Listener):
         self.last = msg.timestamp
 
     def summary(self, duration_s: float) -> dict:
-        from ecu.dbc import load
+        from ecu.isobus.stats import all_dbs
 
-        db = load("isobus")
-        names = {}
-        for m in db.db.messages if hasattr(db, "db") else []:
-            names[(m.frame_id >> 8) & 0x3FFFF if ((m.frame_id >> 16) & 0xFF) >= 240
-                  else (m.frame_id >> 8) & 0x3FF00] = m.name
-        per = {names.get(p, str(p)): n for p, n in sorted(self.per_pgn.items())}
+        def name(pgn: int) -> str:
+            """What the DBCs call ``pgn`` (11-bit frames: the CANopen valve network)."""
+            if pgn < 0:
+                return "CANopen (11-bit)"
+            for db in all_dbs():
+                msg = db.by_pgn(pgn)
+                if msg is not None:
+                    return msg.name
+            return f"PGN {pgn} (0x{pgn:04X})"
+
+        per: dict[str, int] = {}
+        for p, n in sorted(self.per_pgn.items()):
+            per[name(p)] = per.get(name(p), 0) + n
         load_pct = self.count * 128 / 250_000 / max(duration_s, 1e-9) * 100.0
         return {"frames": self.count, "frames_per_s": self.count / max(duration_s, 1e-9),
                 "load_pct_250k": load_pct, "per_message": per}
