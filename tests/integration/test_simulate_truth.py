@@ -41,12 +41,14 @@ def test_j1939_loop_is_stable_across_seeds(seed):
     assert max(late) < 4.0                    # no oscillation building up late in the run
 
 
-def test_j1939_at_one_percent_per_unit_oscillates():
-    """The failure the default gain avoids (shows the test above can fail)."""
+def test_j1939_at_two_percent_per_unit_oscillates():
+    """The failure the default gain avoids (shows the test above can fail).  Since the PID is
+    frozen while the output is held at neutral (no wind-up before the address claim, issue 13)
+    1 %/unit no longer gets the start-up kick that made seed 2 oscillate; 2 %/unit does."""
     from ecu.config import EcuConfig
 
     cfg = EcuConfig()
-    cfg = cfg.replace(hitch=cfg.hitch.replace(output="j1939", j1939_percent_per_unit=1.0))
+    cfg = cfg.replace(hitch=cfg.hitch.replace(output="j1939", j1939_percent_per_unit=2.0))
     r = Simulation(SimConfig().replace(duration_s=30.0, seed=2), cfg, vision="truth").run()
     assert r.lateral_p95_cm > 5.0
 
@@ -66,13 +68,14 @@ def test_canopen_loop_is_stable_across_seeds(seed):
     assert max(late) < 4.0                    # no oscillation building up late in the run
 
 
-def test_canopen_at_one_percent_per_unit_oscillates():
+def test_canopen_at_two_percent_per_unit_oscillates():
     """The failure the default gain avoids with the rate-limited cylinder (the test above can
-    fail)."""
+    fail).  2 %/unit: with the PID frozen while the output is at neutral (no start-up wind-up,
+    issue 13) 1 %/unit no longer oscillates on seed 2."""
     from ecu.config import EcuConfig
 
     cfg = EcuConfig()
-    cfg = cfg.replace(hitch=cfg.hitch.replace(output="canopen", canopen_percent_per_unit=1.0))
+    cfg = cfg.replace(hitch=cfg.hitch.replace(output="canopen", canopen_percent_per_unit=2.0))
     r = Simulation(SimConfig().replace(duration_s=30.0, seed=2), cfg, vision="truth").run()
     assert r.lateral_p95_cm > 5.0
 
