@@ -1,11 +1,14 @@
 """The ECU application: cameras in, hitch command and ground-based speed out, with health.
 
-:class:`EcuRuntime` wires the parts and owns no transport and no clock: the CAN bus (a
-``can.BusABC``), the frame sources and the hitch output are passed in, and time is the ``now``
-argument of :meth:`EcuRuntime.step` (``time.monotonic`` in ``ecu run``, the simulated clock in
-``ecu simulate``).  One ``step(now)``:
+:class:`EcuRuntime` is the schedule of the parts :func:`ecu.build.build_ecu` built from the
+config; it owns no transport and no clock: the CAN bus (a ``can.BusABC``), the frame sources
+and the hitch output's transport are passed to the build, and time is the ``now`` argument of
+:meth:`EcuRuntime.step` (``time.monotonic`` in ``ecu run``, the simulated clock in ``ecu
+simulate``).  The parts with their own ``step`` / health live in :mod:`ecu.parts` (ISOBUS,
+ground speed); ``ecu run`` sleeps in the bus until :meth:`EcuRuntime.next_due` (control slot,
+node timers, camera periods, health).  One ``step(now)``:
 
-1. pumps the bus (:class:`ecu.isobus.runner.BusRunner`): received frames go to the ISOBUS node
+1. steps the ISOBUS part (:class:`ecu.parts.IsobusPart`): received frames go to the node
    (address claim, requests, heartbeat) and the wheel / GNSS speed receivers; the node ticks the
    ground-based speed sender (every ``isobus.speed_period_ms``, "not available" while the
    optical speed is not valid, never older than ``isobus.speed_stale_ms``);
@@ -32,10 +35,10 @@ the trial log.
 
 from __future__ import annotations
 
+import functools
 import logging
-import re
 import math
-import random
+import re
 import threading
 import time
 from collections import deque
@@ -48,7 +51,8 @@ import numpy as np
 from ecu.config import EcuConfig
 from ecu.errors import SourceError
 from ecu.health import Health, State, worst
-from ecu.isobus.states import Direction
+from ecu.parts import BUS_ERROR_HOLD_S, CLAIM_RETRY_S  # noqa: F401 (re-exported for callers)
+from ecu.parts import GroundSpeedPart
 
 log = logging.getLogger(__name__)
 
@@ -58,10 +62,11 @@ FROZEN_AFTER_FRAMES = 3      # identical consecutive frames -> camera degraded (
 BLACK_MEAN = 12.0            # mean grey level below -> "black frame"
 SATURATED_FRACTION = 0.85    # share of pixels at >= 250 -> "saturated frame"
 ROW_LOST_NEUTRAL_S = 0.5     # row lost this long -> hitch to neutral
-BUS_ERROR_HOLD_S = 1.0       # a bus error keeps the bus FAILED/DEGRADED this long
-CLAIM_RETRY_S = 5.0          # without an address for this long -> claim again
+HEALTH_PERIOD_S = 0.05       # the health table is due at least this often (ecu run)
+MIN_WAIT_S = 0.001           # a due time in the past waits this long (no busy loop)
 
 
+@functools.lru_cache(maxsize=512)
 def _reason_kind(reason: str) -> str:
     """A health reason without its numbers ("black frame (mean 7)" and "(mean 8)" are one
     event, not one per frame)."""
@@ -301,13 +306,22 @@ class _Stat:
 
 
 def make_ground_tracker(cfg: Any) -> Any:
-    """The tracker ``ground.method`` names, with the camera calibration ``ground.calibration``
-    (a TOML file written by ``ecu calibrate``; '' = none) undistorting its frames."""
-    from ecu.vision.calibration import CameraCalibration
-    from ecu.vision.tracking import make_tracker
+    """See :func:`ecu.build.make_ground_tracker`."""
+    from ecu.build import make_ground_tracker as make
 
-    cal = CameraCalibration.load(cfg.calibration) if cfg.calibration else None
-    return make_tracker(cfg.method, cfg, cal)
+    return make(cfg)
+
+
+def _build_compat(cfg: EcuConfig, bus: can.BusABC | None, kw: dict[str, Any]) -> Any:
+    """``EcuRuntime(cfg, bus, left=, right=, ground=, hitch=, hitch_port=, hitch_bus=, ...)``
+    -> :func:`ecu.build.build_ecu` (``hitch`` "auto"/"pwm" = the configured output)."""
+    from ecu.build import build_ecu
+
+    cams = {k: kw.pop(k, None) for k in ("left", "right", "ground")}
+    hitch, port, hbus = kw.pop("hitch", None), kw.pop("hitch_port", None), kw.pop("hitch_bus", None)
+    configured = isinstance(hitch, str)
+    return build_ecu(cfg, bus, cameras=cams, output=True if configured else hitch,
+                     hitch=(hbus if hbus is not None else port) if configured else None, **kw)
 
 
 def _health_of(obj: Any, now: float) -> Health:
@@ -324,57 +338,53 @@ def _health_of(obj: Any, now: float) -> Health:
 
 
 class EcuRuntime:
-    """The ECU (see the module docstring).
+    """The ECU (see the module docstring): runs the parts :func:`ecu.build.build_ecu` built.
 
-    :param cfg: the whole configuration.
-    :param bus: an open python-can bus (the caller owns it), or None for no CAN at all.
-    :param left, right, ground: frame sources (None = not fitted).
-    :param hitch: a hitch output with ``command(u, now)``, ``neutral(now, reason)``,
-        ``tick(now)``, ``health``; ``"auto"`` or ``"pwm"`` = build the one ``cfg.hitch.output``
-        names with :func:`ecu.control.hitch.make_hitch_output` (on this runtime's node / bus,
-        and ``hitch_port`` for PWM: a pyserial URL, an opener or a port object;
-        ``hitch_bus``: a separate bus object for the CANopen network); None = no hitch.
-    :param tracker: ground tracker with ``update(frame, t_s) -> SpeedSample``; None = built from
-        ``cfg.ground`` when a ground source is given.
-    :param clock: the runtime clock (for latency and bus timestamps); default ``time.monotonic``.
-    :param bus_clock: the clock the bus sees (the address claim's 250 ms quiet time is measured
-        on it); default ``clock``.  The simulator paced to a real bus passes wall time.
-    :param listeners: python-can listeners that see every frame (e.g. a ``can.Logger``).
+    ``EcuRuntime(parts, on_step=...)`` runs built parts (``ecu run`` and ``ecu simulate`` do);
+    ``EcuRuntime(cfg, bus, **build_ecu_options)`` builds them first (a shortcut for tests and
+    tools), where ``left`` / ``right`` / ``ground`` are the cameras and ``hitch`` is an output
+    object, None (no hitch) or ``"auto"`` (the configured one on ``hitch_port`` /
+    ``hitch_bus``), as before :func:`~ecu.build.build_ecu` existed.
+
     :param on_step: called with every :class:`StepRecord` (the trial log).
-    :param rng: source of the address-claim delay.
     """
 
-    def __init__(self, cfg: EcuConfig, bus: can.BusABC | None, *, left: FrameSource | None = None,
-                 right: FrameSource | None = None, ground: FrameSource | None = None,
-                 hitch: Any = None, hitch_port: Any = None, hitch_bus: Any = None,
-                 tracker: Any = None,
-                 detector: Any = None,
-                 clock: Callable[[], float] = time.monotonic,
-                 bus_clock: Callable[[], float] | None = None,
-                 listeners: Iterable[can.Listener] = (),
-                 on_step: Callable[[StepRecord], None] | None = None,
-                 rng: random.Random | None = None) -> None:
-        from ecu.control.pid import Pid
-        from ecu.vision.rows import RowDetector
+    def __init__(self, parts: Any, bus: can.BusABC | None = None, *,
+                 on_step: Callable[[StepRecord], None] | None = None, **build: Any) -> None:
+        from ecu.build import EcuParts
 
-        self.cfg = cfg
-        self.bus = bus
-        self.clock = clock
-        self.sources = {"left_camera": left, "right_camera": right, "ground_camera": ground}
+        if not isinstance(parts, EcuParts):
+            parts = _build_compat(parts, bus, build)
+        elif build or bus is not None:
+            raise TypeError("EcuRuntime(parts): the parts are built; pass no build options")
+        self.parts = parts
+        cfg = self.cfg = parts.cfg
+        self.bus = parts.bus
+        self.clock = parts.clock
+        self.sources = {f"{k}_camera": parts.cameras.get(k) for k in ("left", "right", "ground")}
         self.monitors = {k: CameraMonitor(k, getattr(s, "period_s", 0.04))
                          for k, s in self.sources.items() if s is not None}
-        self.detector = detector or RowDetector(cfg.plants, cfg.rows)
+        self.detector = parts.detector
         self.orientation = _orientation(cfg, self.detector)   # pivot hitches; None = off
-        self.pid = Pid(cfg.hitch.pid)
+        self.pid = parts.pid
         self.period_s = 1.0 / cfg.hitch.pid.rate_hz
-        self.hitch = hitch
-        self.tracker = tracker
-        if self.tracker is None and ground is not None:
-            self.tracker = make_ground_tracker(cfg.ground)
+        self.hitch = parts.hitch
+        self.tracker = parts.tracker
+        self.isobus = parts.isobus
+        self.runner = parts.runner
+        self.node = parts.node
+        self.speed_sender = parts.speed_sender
+        self.canopy = parts.canopy                 # canopy-height part (ground.canopy_estimation)
+        self.canopy_sender = parts.canopy_sender
+        self.wheel = parts.wheel
+        self.gnss = parts.gnss
         self.on_step = on_step
+        self._init_state()
+
+    def _init_state(self) -> None:
+        """Counters, health bookkeeping and the state of the control step."""
         self.events: list[HealthEvent] = []
         self.errors = 0
-        self.claim_retries = 0
         self.steps = 0
         self.latency = _Stat()
         self.speed_latency = _Stat()
@@ -386,25 +396,18 @@ class EcuRuntime:
         self._last_control: float | None = None
         self._row_lost_since: float | None = None
         self._row_health = Health.good()
-        self._ground_health = Health.good()
-        self._speed: Any = None
-        self._speed_valid_at: float | None = None
-        self.speed_stale_s = cfg.isobus.speed_stale_ms / 1000.0
+        self.speed_stale_s = self.cfg.isobus.speed_stale_ms / 1000.0
+        self.ground = GroundSpeedPart(self.tracker, self.speed_sender, self.speed_stale_s,
+                                      self.clock, self.speed_latency.add,
+                                      correct=self._canopy_step if self.canopy is not None
+                                      else None)
         self._hitch_neutral = True
         self._hitch_neutral_reason = "start"
         self._output_sent = True   # the last command / neutral went out
-        self._claim_lost_since: float | None = None
-        self._bus_error_at: float | None = None
-        self._bus_error = ""
-        self._seen_tx_errors = 0
-        self._seen_rx_errors = 0
-        self._seen_send_failed = 0
-        self._seen_rx_counts = (0, 0, 0)   # error frames, remote frames, dropped (runner)
-        self._bus_warn_at: float | None = None
-        self._bus_warn = ""
         #: files the ECU writes (bus log, trial CSV): objects with ``error`` (None or the first
         #: write failure); a failure is the health component "logging", never a bus error
-        self.log_sinks: list[Any] = [lst for lst in listeners if hasattr(lst, "error")]
+        self.log_sinks: list[Any] = [lst for lst in (self.runner.listeners if self.runner
+                                                     is not None else ()) if hasattr(lst, "error")]
         self.started = False
         self.stopped = False
         # the operator UI (ecu.ui.bridge.UiBridge): publishes snapshots and applies queued
@@ -416,58 +419,14 @@ class EcuRuntime:
         self.last_frames: dict[str, CapturedFrame] = {}   # newest frame per camera, good or bad
         self._change_note = ""
 
-        self.runner = None
-        self.node = None
-        self.speed_sender = None
-        self.canopy = None         # canopy-height part (ground.canopy_estimation, needs a bus)
-        self.canopy_sender = None
-        self.wheel = None
-        self.gnss = None
-        if bus is not None:
-            from ecu.isobus.name import Name
-            from ecu.isobus.node import Node
-            from ecu.isobus.runner import BusRunner
-            from ecu.isobus.speed import GnssSpeedReceiver, GroundSpeedSender, WheelSpeedReceiver
-
-            self.runner = BusRunner(bus, clock=clock, listeners=listeners)
-            self.node = Node(Name.from_config(cfg.isobus.name), cfg.isobus.preferred_address,
-                             self.runner.send, rng=rng or random.Random(),
-                             address_range=(cfg.isobus.address_min, cfg.isobus.address_max),
-                             heartbeat=cfg.isobus.heartbeat, label="ecu",
-                             bus_clock=bus_clock)
-            self.speed_sender = GroundSpeedSender(
-                self.node, period_s=cfg.isobus.speed_period_ms / 1000.0,
-                stale_s=self.speed_stale_s,
-                machine_selected_speed=cfg.isobus.send_machine_selected_speed)
-            self.node.add_app(self.speed_sender)
-            if cfg.ground.canopy_estimation:
-                from ecu.isobus.canopy import CanopyHeightSender
-                from ecu.vision.canopy import CanopyEstimator
-
-                self.canopy = CanopyEstimator.from_config(cfg.ground)
-                self.canopy_sender = CanopyHeightSender(self.node)
-                self.node.add_app(self.canopy_sender)
-            self.wheel = WheelSpeedReceiver(stale_s=self.speed_stale_s)
-            self.wheel.attach(self.node)
-            self.gnss = GnssSpeedReceiver(stale_s=self.speed_stale_s)
-            self.gnss.attach(self.node)
-            self.runner.add(self.node)
-        if isinstance(hitch, str):
-            from ecu.control.hitch import make_hitch_output
-
-            # the CANopen network reads its bus in its own notifier thread: give it its own
-            # bus object on the same channel (``hitch_bus``) so the ISOBUS runner keeps ours
-            self.hitch = make_hitch_output(cfg.hitch, bus=hitch_bus if hitch_bus is not None
-                                           else bus, port=hitch_port, node=self.node)
-
     # ------------------------------------------------------------------ lifecycle
     def start(self, now: float) -> None:
         """Begin address claim, mark the cameras as started and the hitch at neutral."""
         self.started = True
         for m in self.monitors.values():
             m.started = now
-        if self.node is not None:
-            self.node.start(now)
+        if self.isobus is not None:
+            self.isobus.start(now)
         if self.hitch is not None:
             self._safe(lambda: self.hitch.neutral(now, "start"), "hitch neutral")
         self._next_control = now
@@ -480,10 +439,8 @@ class EcuRuntime:
         if self.hitch is not None:
             self._safe(lambda: self.hitch.neutral(now, "shutdown"), "hitch neutral")
             self._safe(lambda: self.hitch.tick(now), "hitch tick")
-        if self.node is not None:
-            self._safe(lambda: self.node.shutdown(now), "node shutdown")
-        if self.runner is not None:
-            self._safe(self.runner.pump, "bus pump")
+        if self.isobus is not None:
+            self._safe(lambda: self.isobus.shutdown(now), "isobus shutdown")
         log.info("ECU shut down at %.3f s", now)
 
     def close(self) -> None:
@@ -504,8 +461,8 @@ class EcuRuntime:
             self.start(now)
         if self.stopped:
             return
-        if self.runner is not None:
-            self._safe(self.runner.pump, "bus pump")
+        if self.isobus is not None:
+            self._safe(lambda: self.isobus.step(now), "bus pump")
         self._safe(lambda: self._pull_frames(now), "frames")
         if self._next_control is not None and now + 1e-9 >= self._next_control:
             self._safe(lambda: self._control(now), "control")
@@ -517,6 +474,33 @@ class EcuRuntime:
         self._safe(lambda: self._update_health(now), "health")
         if self.ui is not None:     # after the command left: publishing never delays it
             self._safe(lambda: self.ui.between_steps(self, now), "ui")
+
+    def next_due(self, now: float) -> float:
+        """When the next step has something to do (s, this runtime's clock): the control
+        slot, the ISOBUS node's timers (claim, heartbeat, speed broadcast), the next frame of
+        each camera (its period after the last one) and the health table
+        (``HEALTH_PERIOD_S``); at least ``MIN_WAIT_S`` after ``now``.  ``ecu run`` waits on
+        the bus until then (a received frame wakes it at once)."""
+        due = [now + HEALTH_PERIOD_S]
+        if self._next_control is not None:
+            due.append(self._next_control)
+        if self.node is not None:
+            d = self.node.next_due()
+            if d is not None:
+                due.append(d)
+        for key, mon in self.monitors.items():
+            period = self.sources[key].period_s
+            t = (mon.last_t if mon.last_t is not None else now) + period
+            due.append(t if t > now else now + period / 4)   # a late camera: look again soon
+        return max(min(due), now + MIN_WAIT_S)
+
+    def wait(self, now: float) -> None:
+        """Block until :meth:`next_due` (in the bus when there is one: a frame ends the wait)."""
+        timeout = self.next_due(now) - now
+        if self.runner is not None:
+            self.runner.wait(timeout)
+        else:
+            time.sleep(timeout)
 
     def _safe(self, fn: Callable[[], Any], what: str) -> Any:
         try:
@@ -558,39 +542,16 @@ class EcuRuntime:
                 self._ground(fr, ok, now)
 
     def _ground(self, fr: CapturedFrame, ok: bool, now: float) -> None:
-        if not ok:
-            if self.speed_sender is not None:
-                self.speed_sender.update(math.nan, valid=False, fault=False, now=fr.t_s)
-            self._ground_health = self.monitors["ground_camera"].frame_health
-            self._speed = None
-            return
-        s = self.tracker.update(fr.image, fr.t_s)
-        self._speed = s
-        if self.orientation is not None:
+        self.ground.on_frame(fr.image, fr.t_s, ok, self.monitors["ground_camera"].frame_health)
+        s = self.ground.sample
+        if ok and s is not None and self.orientation is not None:
             self.orientation.observe_heading(getattr(s, "heading_deg", math.nan),
                                              bool(getattr(s, "valid", False)), fr.t_s)
-        valid = bool(getattr(s, "valid", False)) and s.speed_mps is not None \
-            and math.isfinite(s.speed_mps)
-        fault = bool(getattr(s, "fault", False))
-        if fault:
-            self._ground_health = Health.degraded(f"tracker fault: {s.fault}"
-                                                  if isinstance(s.fault, str) else "tracker fault")
-        elif not valid:
-            # one invalid frame is not a fault (the sender holds the last speed until stale)
-            if self._speed_valid_at is None or \
-                    fr.t_s - self._speed_valid_at > self.speed_stale_s:
-                self._ground_health = Health.degraded("optical speed not valid")
-        else:
-            self._speed_valid_at = fr.t_s
-            self._ground_health = Health.good()
-        speed = s.speed_mps if valid else math.nan
-        if self.canopy is not None:
-            speed = self._canopy_step(speed if valid else None, fr.t_s)
-        if self.speed_sender is not None:
-            self.speed_sender.update(speed, valid=valid, fault=fault, now=fr.t_s,
-                                     direction=Direction.REVERSE if getattr(s, "reverse", False)
-                                     else Direction.FORWARD)
-            self.speed_latency.add(max(0.0, self.clock() - fr.t_s))
+
+    @property
+    def _speed(self) -> Any:
+        """The tracker's last speed sample (None after a bad frame)."""
+        return self.ground.sample
 
     def _canopy_step(self, optical_mps: float | None, now: float) -> float:
         """Canopy height from the optical and the GNSS (else wheel) speed; returns the optical
@@ -605,11 +566,7 @@ class EcuRuntime:
     # ------------------------------------------------------------------ control
     def optical_speed(self) -> float | None:
         """Latest valid optical speed (m/s) or None."""
-        s = self._speed
-        if s is None or not getattr(s, "valid", False) or s.speed_mps is None \
-                or not math.isfinite(s.speed_mps):
-            return None
-        return float(s.speed_mps)
+        return self.ground.speed_mps()
 
     def _reading(self, rx: Any, now: float) -> float | None:
         if rx is None:
@@ -617,83 +574,88 @@ class EcuRuntime:
         r = rx.reading(now)
         return r.speed_mps if r.valid else None
 
-    def _control(self, now: float) -> None:
-        left = self._latest["left_camera"]
-        right = self._latest["right_camera"]
-        # a frame is used once; an old frame is not a new estimate
+    def _fresh_row_frames(self, now: float) -> tuple[CapturedFrame | None, CapturedFrame | None]:
+        """The newest left / right frames not used yet and not too old (each is used once; an
+        old frame is not a new estimate)."""
         fresh = []
-        for key, fr in (("left_camera", left), ("right_camera", right)):
-            if fr is not None and self._used_seq.get(key) != fr.seq and \
-                    now - fr.t_s <= 2 * self.period_s + 0.1:
-                fresh.append(fr)
-            else:
-                fresh.append(None)
-        lf, rf = fresh
-        if left is not None:
-            self._used_seq["left_camera"] = left.seq
-        if right is not None:
-            self._used_seq["right_camera"] = right.seq
+        for key in ("left_camera", "right_camera"):
+            fr = self._latest[key]
+            ok = fr is not None and self._used_seq.get(key) != fr.seq and \
+                now - fr.t_s <= 2 * self.period_s + 0.1
+            fresh.append(fr if ok else None)
+            if fr is not None:
+                self._used_seq[key] = fr.seq
+        return fresh[0], fresh[1]
+
+    def _guide(self, est: Any, any_frame: bool, now: float, dt: float, speed: float | None,
+               hold: bool) -> tuple[bool, float | None]:
+        """(estimate valid, u): the PID on a valid estimate, frozen while ``hold`` (an output
+        that must stay at neutral: no wind-up against an implement nobody steers, and a
+        bumpless resume); without one the PID is frozen and the row flagged lost."""
+        if est is not None and est.valid and est.offset_cm is not None:
+            self._row_lost_since = None
+            self._row_health = Health.good()
+            if hold:
+                self.pid.freeze()
+                return True, None
+            self.pid.unfreeze()
+            return True, self.pid.update(float(est.offset_cm), dt, speed)
+        self.pid.freeze()
+        if self._row_lost_since is None:
+            self._row_lost_since = now
+        why = getattr(est, "reason", "") if est is not None else ""
+        self._row_health = Health.degraded(
+            (f"row lost: {why}" if why else "row lost") if any_frame else "no row frames")
+        return False, None
+
+    def _drive_hitch(self, u: float | None, used_t: list[float], now: float,
+                     must_neutral: str) -> tuple[float | None, float | None]:
+        """Neutral when it must be, else the command ``u`` (None: hold, the PID is frozen and
+        the output keeps its own keep-alive).  Returns (command as sent, or None when it did
+        not go out; latency s)."""
+        if self.hitch is None:
+            return None, None
+        must_neutral = must_neutral or self._neutral_reason(now)   # the row may be lost now
+        if must_neutral:
+            if not self._hitch_neutral or self._hitch_neutral_reason != must_neutral:
+                log.info("hitch to neutral: %s", must_neutral)
+            res = self.hitch.neutral(now, must_neutral)
+            self._output_sent = getattr(res, "sent", True) is not False
+            self._hitch_neutral = True
+            self._hitch_neutral_reason = must_neutral
+            return None, None
+        if u is None:
+            return None, None
+        res = self.hitch.command(u, now)
+        self._output_sent = getattr(res, "sent", True) is not False
+        self._hitch_neutral = False
+        self._hitch_neutral_reason = ""
+        latency = None
+        if used_t:
+            latency = max(0.0, self.clock() - min(used_t))
+            self.latency.add(latency)
+        # the trial log records what went out: nothing while the transport is down
+        return (self._command_value(res, u) if self._output_sent else None), latency
+
+    def _control(self, now: float) -> None:
+        lf, rf = self._fresh_row_frames(now)
         est = self.detector.estimate(lf.image if lf else None, rf.image if rf else None) \
             if (lf or rf) else None
         self.last_estimate = est
-        valid = bool(est is not None and est.valid and est.offset_cm is not None)
         speed = self.optical_speed()
-        u = None
-        command = None
-        unit = "V" if self.cfg.hitch.output == "pwm" else "%"
-        latency = None
         dt = self.period_s if self._last_control is None else max(1e-3, now - self._last_control)
         self._last_control = now
-        # an output that must stay at neutral (transport down, no address, operator hold)
-        # freezes the PID too: no integral wind-up against an implement nobody steers, and the
-        # resume starts from the held output (bumpless)
         must_neutral = self._neutral_reason(now) if self.hitch is not None else ""
-        if valid:
-            self._row_lost_since = None
-            self._row_health = Health.good()
-            if must_neutral:
-                self.pid.freeze()
-            else:
-                self.pid.unfreeze()
-                u = self.pid.update(float(est.offset_cm), dt, speed)
-        else:
-            self.pid.freeze()
-            if self._row_lost_since is None:
-                self._row_lost_since = now
-            why = getattr(est, "reason", "") if est is not None else ""
-            self._row_health = Health.degraded(
-                (f"row lost: {why}" if why else "row lost") if (lf or rf) else "no row frames")
-        hitch_ok = self.hitch is not None
-        if hitch_ok:
-            if not must_neutral:   # the row may have been lost just now
-                must_neutral = self._neutral_reason(now)
-            if must_neutral:
-                if not self._hitch_neutral or self._hitch_neutral_reason != must_neutral:
-                    log.info("hitch to neutral: %s", must_neutral)
-                res = self.hitch.neutral(now, must_neutral)
-                self._output_sent = getattr(res, "sent", True) is not False
-                self._hitch_neutral = True
-                self._hitch_neutral_reason = must_neutral
-            elif valid:
-                res = self.hitch.command(u, now)
-                self._output_sent = getattr(res, "sent", True) is not False
-                self._hitch_neutral = False
-                self._hitch_neutral_reason = ""
-                # the trial log records what went out: nothing while the transport is down
-                command = self._command_value(res, u) if self._output_sent else None
-                used = [f.t_s for f in (lf, rf) if f is not None]
-                if used:
-                    latency = max(0.0, self.clock() - min(used))
-                    self.latency.add(latency)
-            # valid == False but within ROW_LOST_NEUTRAL_S: hold (the PID is frozen; the last
-            # command stays on the output, which keeps its own keep-alive)
+        valid, u = self._guide(est, bool(lf or rf), now, dt, speed, bool(must_neutral))
+        command, latency = self._drive_hitch(u, [f.t_s for f in (lf, rf) if f is not None],
+                                             now, must_neutral)
         self.steps += 1
         gains = self.pid.last.gains if self.pid.last is not None else None
         rec = StepRecord(
             t_s=now, est_offset_cm=float(est.offset_cm) if valid else None, est_valid=valid,
             fusion=getattr(getattr(est, "case", None), "value", "") if est else "none",
-            u=u, command=command, command_unit=unit, optical_speed_mps=speed,
-            gnss_speed_mps=self._reading(self.gnss, now),
+            u=u, command=command, command_unit=getattr(self.hitch, "unit", "%"),
+            optical_speed_mps=speed, gnss_speed_mps=self._reading(self.gnss, now),
             wheel_speed_mps=self._reading(self.wheel, now), latency_s=latency,
             hitch_neutral=self._hitch_neutral, kp=gains.kp if gains else None,
             change=self._change_note,
@@ -719,7 +681,8 @@ class EcuRuntime:
             return self.operator_hold
         if self._row_lost_since is not None and now - self._row_lost_since >= ROW_LOST_NEUTRAL_S:
             return self._row_health.reason or "row lost"
-        if self.cfg.hitch.output != "pwm" and self.node is not None and not self.node.claimed:
+        if getattr(self.hitch, "needs_address", False) and self.node is not None \
+                and not self.node.claimed:
             return "no address claimed"
         return self._transport_down(now)
 
@@ -771,65 +734,6 @@ class EcuRuntime:
         log.warning("guidance %s by %s", what, who)
 
     # ------------------------------------------------------------------ health
-    def _bus_health(self, now: float) -> Health:
-        if self.runner is None:
-            return Health.good()
-        r = self.runner
-        failed = self.node.stats.send_failed if self.node is not None else 0
-        if r.tx_errors > self._seen_tx_errors or r.rx_errors > self._seen_rx_errors or \
-                failed > self._seen_send_failed:
-            self._bus_error_at = now
-            self._bus_error = r.last_error or "send failed"
-        self._seen_tx_errors, self._seen_rx_errors = r.tx_errors, r.rx_errors
-        self._seen_send_failed = failed
-        state = getattr(self.bus, "state", None)
-        if state is can.BusState.ERROR:
-            self._bus_error_at = now
-            self._bus_error = "bus-off"
-        if self._bus_error_at is not None and now - self._bus_error_at < BUS_ERROR_HOLD_S:
-            return Health.failed(f"bus error: {self._bus_error}")
-        counts = (r.rx_error_frames, r.rx_remote_frames, r.rx_dropped)
-        if counts != self._seen_rx_counts:
-            new = [b - a for a, b in zip(self._seen_rx_counts, counts)]
-            self._seen_rx_counts = counts
-            self._bus_warn_at = now
-            self._bus_warn = ", ".join(f"{n} {what}" for n, what in zip(
-                new, ("error frames", "remote frames", "frames dropped (bus overload)")) if n)
-        if self._bus_warn_at is not None and now - self._bus_warn_at < BUS_ERROR_HOLD_S:
-            return Health.degraded(f"bus: {self._bus_warn}")
-        return Health.good()
-
-    def _network_health(self, now: float) -> Health:
-        if self.node is None:
-            return Health.good()
-        from ecu.isobus.node import ClaimState
-
-        st = self.node.state
-        if st is ClaimState.CLAIMED:
-            self._claim_lost_since = None
-            return Health.good()
-        if self._claim_lost_since is None:
-            self._claim_lost_since = now
-        if st is ClaimState.CANNOT_CLAIM:
-            if now - self._claim_lost_since >= CLAIM_RETRY_S:
-                # forget who held which address (a holder may have left the bus without a
-                # word) and claim again: the Request for Address Claimed makes every node
-                # that is still there answer, which refills the table
-                log.warning("no address for %.1f s: clearing the address table and claiming "
-                            "again", now - self._claim_lost_since)
-                self._claim_lost_since = now
-                self.node.address_table.clear()
-                self.node.start(now)
-                self.claim_retries += 1
-            return Health.failed("address claim lost (cannot claim)")
-        if st is ClaimState.STOPPED:
-            return Health.failed("stopped")
-        refused = self.node.stats.claim_send_failed
-        if refused:
-            return Health.degraded(f"claiming address ({st.value}; {refused} claim frames "
-                                   "refused by the bus)")
-        return Health.degraded(f"claiming address ({st.value})")
-
     def health(self, now: float | None = None) -> dict[str, Health]:
         """The health table (component -> Health) as of the last step."""
         return dict(self._health)
@@ -843,11 +747,9 @@ class EcuRuntime:
         if self.orientation is not None:
             table["orientation"] = self.orientation.health()
         if self.sources["ground_camera"] is not None:
-            gh = self._ground_health
-            table["ground_speed"] = worst(gh, table["ground_camera"])
-        if self.runner is not None:
-            table["bus"] = self._bus_health(now)
-            table["network"] = self._network_health(now)
+            table["ground_speed"] = worst(self.ground.health, table["ground_camera"])
+        if self.isobus is not None:
+            table.update(self.isobus.health(now))
         if self.log_sinks:
             errs = [s.error for s in self.log_sinks if getattr(s, "error", None)]
             table["logging"] = Health.failed(f"write failed: {errs[0]}") if errs \
@@ -860,9 +762,10 @@ class EcuRuntime:
             table["hitch"] = hh
         for k, h in table.items():
             old = self._health.get(k)
-            if old is None or old.state != h.state or (h.state != State.OK and
-                                                       _reason_kind(old.reason)
-                                                       != _reason_kind(h.reason)):
+            # the reason's kind is computed only when the reason text changed (and cached)
+            if old is None or old.state != h.state or (
+                    h.state != State.OK and old.reason != h.reason
+                    and _reason_kind(old.reason) != _reason_kind(h.reason)):
                 if old is not None or h.state != State.OK:
                     self.events.append(HealthEvent(now, k, h.state.name.lower(), h.reason))
                     # a component that has not been ok yet is starting up: not a warning
@@ -882,17 +785,14 @@ class EcuRuntime:
                                                 if getattr(s, "error", None)],
                                "latency_capture_to_command": self.latency.summary(),
                                "latency_capture_to_speed_update": self.speed_latency.summary()}
-        if self.runner is not None:
-            out["bus"] = {"rx": self.runner.rx, "tx": self.runner.tx,
-                          "tx_errors": self.runner.tx_errors, "rx_errors": self.runner.rx_errors,
-                          "rx_error_frames": self.runner.rx_error_frames,
-                          "rx_remote_frames": self.runner.rx_remote_frames,
-                          "rx_dropped": self.runner.rx_dropped}
-            if self.node is not None:
-                out["address"] = self.node.address
-                out["claim_send_failed"] = self.node.stats.claim_send_failed
-                out["ground_speed_sent"] = self.speed_sender.sent
+        if self.isobus is not None:
+            out.update(self.isobus.stats())
         return out
+
+    @property
+    def claim_retries(self) -> int:
+        """How often the address claim was started again after CLAIM_RETRY_S without one."""
+        return self.isobus.claim_retries if self.isobus is not None else 0
 
 
 class ErrorInjectingBus:

@@ -165,6 +165,8 @@ def run(args: argparse.Namespace) -> int:
     import can
 
     from ecu.analysis import trial_writer
+    from ecu.build import build_ecu
+    from ecu.control.hitch import output_class
     from ecu.outputs import check_output_file
     from ecu.runtime import EcuRuntime
     from ecu.signals import StopOnSignal
@@ -200,9 +202,12 @@ def run(args: argparse.Namespace) -> int:
                      "kp": r.kp, "canopy_height_cm": r.canopy_height_cm,
                      "change": r.change})
 
-    ecu = EcuRuntime(cfg, bus, left=srcs["left"], right=srcs["right"], ground=srcs["ground"],
-                     hitch="auto", listeners=listeners,
-                     on_step=_row if trial is not None else None)
+    hitch_bus = None
+    if output_class(cfg.hitch.output).own_bus:
+        # its own bus object on the channel: one reader per socket, or the two split the frames
+        hitch_bus = can.Bus(interface=b.interface, channel=b.channel, bitrate=b.bitrate)
+    parts = build_ecu(cfg, bus, cameras=srcs, hitch=hitch_bus, listeners=listeners)
+    ecu = EcuRuntime(parts, on_step=_row if trial is not None else None)
     if trial is not None:
         ecu.log_sinks.append(trial)
     server = None
@@ -216,13 +221,15 @@ def run(args: argparse.Namespace) -> int:
                 if args.duration is not None and now - t0 >= args.duration:
                     break
                 ecu.step(now)
-                time.sleep(0.002)
+                ecu.wait(time.monotonic())   # until the next due time or a received frame
         finally:
             if server is not None:
                 server.stop()
             ecu.shutdown(time.monotonic())
             ecu.close()
             bus.shutdown()
+            if hitch_bus is not None:
+                hitch_bus.shutdown()
             if trial is not None:
                 trial.close()
     print(f"stopped{' by ' + stop.name if stop.signum else ''}: {ecu.steps} control steps, "

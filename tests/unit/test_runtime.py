@@ -12,6 +12,7 @@ import random
 import threading
 from dataclasses import dataclass
 
+import can
 import numpy as np
 import pytest
 
@@ -96,7 +97,11 @@ class FakeTracker:
 
 
 class FakeHitch:
-    """Records what the runtime asks for (neutral / command)."""
+    """Records what the runtime asks for (neutral / command); a digital output that needs
+    our claimed address (as the J1939 hitch)."""
+
+    unit = "%"
+    needs_address = True
 
     def __init__(self) -> None:
         self.neutral_reasons: list[str] = []
@@ -623,6 +628,84 @@ def test_no_address_and_no_commands_while_the_bus_refuses_every_frame(bus_factor
         assert r.ecu.node.claimed and r.hitch.commands
     finally:
         r.close()
+
+
+def test_next_due_is_the_earliest_of_control_node_timers_cameras_and_health(rig):
+    from ecu.runtime import HEALTH_PERIOD_S, MIN_WAIT_S
+
+    ecu, now = rig.ecu, rig.t
+    due = ecu.next_due(now)
+    node_due = ecu.node.next_due()
+    assert node_due is not None and node_due > now - 1e-9      # heartbeat / speed slot
+    cams = [m.last_t + ecu.sources[k].period_s for k, m in ecu.monitors.items()]
+    expect = min([ecu._next_control, node_due, now + HEALTH_PERIOD_S] + cams)
+    assert due == pytest.approx(max(expect, now + MIN_WAIT_S))
+    assert now < due <= now + HEALTH_PERIOD_S
+
+
+def test_runner_wait_returns_when_a_frame_arrives_and_it_is_handled_next_pump(bus_factory):
+    from ecu.isobus.runner import BusRunner
+
+    a, b = bus_factory(), bus_factory()
+    seen = []
+
+    class H:
+        def on_frame(self, frame, now):
+            seen.append(frame.arbitration_id)
+
+        def tick(self, now):
+            pass
+
+    runner = BusRunner(a, clock=lambda: 0.0)
+    runner.add(H())
+    assert runner.wait(0.01) is False
+    b.send(can.Message(arbitration_id=0x18FEF100, data=b"\x01", is_extended_id=True))
+    assert runner.wait(5.0) is True          # returns at once with the frame, not after 5 s
+    assert seen == []
+    runner.pump()
+    assert seen == [0x18FEF100]
+    a.shutdown()
+    b.shutdown()
+
+
+def test_isobus_part_steps_and_reports_bus_and_network_health(rig):
+    part = rig.ecu.isobus
+    assert part is not None and part.node is rig.ecu.node and part.runner is rig.ecu.runner
+    h = part.health(rig.t)
+    assert set(h) == {"bus", "network"} and all(x.state is State.OK for x in h.values())
+    rig.bus.fail_sends = True
+    rig.run(0.3)
+    assert part.health(rig.t)["bus"].state is State.FAILED
+    assert rig.ecu.stats()["bus"]["tx_errors"] > 0
+
+
+def test_ground_speed_part_holds_one_invalid_estimate_then_degrades_after_stale_s():
+    from ecu.health import Health
+    from ecu.parts import GroundSpeedPart
+
+    samples = iter([_Sample(1.5), _Sample(float("nan"), valid=False),
+                    _Sample(float("nan"), valid=False)])
+
+    class Tracker:
+        def update(self, image, t_s):
+            return next(samples)
+
+    sent, lat = [], []
+
+    class Sender:
+        def update(self, speed, valid, fault, now, direction=None):
+            sent.append((round(speed, 3) if valid else None, now))
+
+    part = GroundSpeedPart(Tracker(), Sender(), 0.3, lambda: 1.0, lat.append)
+    part.on_frame(None, 0.0, True, Health.good())
+    assert part.speed_mps() == 1.5 and part.health.state is State.OK
+    part.on_frame(None, 0.2, True, Health.good())          # one invalid estimate: held
+    assert part.health.state is State.OK and part.speed_mps() is None
+    part.on_frame(None, 0.4, True, Health.good())          # invalid for > stale_s
+    assert part.health.state is State.DEGRADED and "not valid" in part.health.reason
+    part.on_frame(None, 0.5, False, Health.degraded("black frame (mean 3)"))
+    assert part.sample is None and "black" in part.health.reason
+    assert sent == [(1.5, 0.0), (None, 0.2), (None, 0.4), (None, 0.5)] and len(lat) == 3
 
 
 # ---------------------------------------------------------------------------- issue 11
