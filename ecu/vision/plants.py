@@ -82,6 +82,7 @@ INDEX_FLOOR = {"g": 0.10, "n": 0.35}
 NOISE_K = 4.0
 
 
+@lru_cache(maxsize=32)
 def index_bands(channels: str) -> tuple[str, tuple[int, ...], tuple[int, ...]]:
     """(target letter, target channel indices, reference channel indices) of the index.
 

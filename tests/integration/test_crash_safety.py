@@ -5,7 +5,6 @@ and unwritable outputs fail at once with one line."""
 
 from __future__ import annotations
 
-import os
 import signal
 import subprocess
 import sys
