@@ -11,7 +11,7 @@ import can
 
 from ecu import dbc as dbcmod
 from ecu.dbc import J1939Db
-from ecu.isobus.node import Node, Periodic
+from ecu.isobus.node import Node, PeriodicSender
 from ecu.vision.canopy import CanopyEstimate, CanopyState
 
 PGN_CANOPY_HEIGHT = 65360
@@ -34,15 +34,13 @@ def build_canopy_height(db: J1939Db, height_cm: float | None, factor: float | No
         "CanopyHeightState": int(CanopyState(state))}, source=source)
 
 
-class CanopyHeightSender:
+class CanopyHeightSender(PeriodicSender):
     """Broadcasts the latest :class:`~ecu.vision.canopy.CanopyEstimate` every ``period_s``."""
 
     def __init__(self, node: Node, db: J1939Db | None = None, period_s: float = PERIOD_S) -> None:
-        self.node = node
+        super().__init__(node, period_s)
         self.db = db if db is not None else dbcmod.load("canopy")
-        self._sched = Periodic(period_s)
         self._est: CanopyEstimate | None = None
-        self.sent = 0
         node.produce(PGN_CANOPY_HEIGHT, self.frame)
 
     def update(self, est: CanopyEstimate) -> None:
@@ -58,12 +56,3 @@ class CanopyHeightSender:
         if e is None:
             return build_canopy_height(self.db, None, None, None, CanopyState.NOT_AVAILABLE, addr)
         return build_canopy_height(self.db, e.height_cm, e.factor, e.distance_m, e.state, addr)
-
-    def tick(self, now: float) -> None:
-        if not self.node.claimed:
-            self._sched.reset()
-            return
-        if self._sched.due(now):
-            frame = self.frame(now)
-            if frame is not None and self.node.transmit(frame, now):
-                self.sent += 1

@@ -131,6 +131,33 @@ class Periodic:
         return True
 
 
+class PeriodicSender:
+    """A node application that broadcasts :meth:`frame` every ``period_s`` while ``node`` holds a
+    claimed address (the schedule restarts after a loss); ``sent`` counts the frames the bus
+    accepted.  Subclasses give :meth:`frame` and may add :meth:`after_slot`."""
+
+    def __init__(self, node: "Node", period_s: float) -> None:
+        self.node = node
+        self._sched = Periodic(period_s)
+        self.sent = 0
+
+    def frame(self, now: float) -> can.Message | None:
+        raise NotImplementedError
+
+    def after_slot(self, now: float) -> None:
+        """Called once per broadcast slot, after the frame."""
+
+    def tick(self, now: float) -> None:
+        if not self.node.claimed:
+            self._sched.reset()
+            return
+        if self._sched.due(now):
+            frame = self.frame(now)
+            if frame is not None and self.node.transmit(frame, now):
+                self.sent += 1
+            self.after_slot(now)
+
+
 class TokenBucket:
     """``burst`` tokens refilled at ``rate_hz``; :meth:`take` spends one if there is one."""
 

@@ -17,7 +17,7 @@ import can
 from ecu import dbc as dbcmod
 from ecu.dbc import J1939Db, pgn_of
 from ecu.errors import InputError, ProtocolError
-from ecu.isobus.node import Node, Periodic
+from ecu.isobus.node import Node, PeriodicSender
 from ecu.isobus.states import Direction, LimitStatus, Range, SpeedSource, classify_raw
 
 log = logging.getLogger(__name__)
@@ -107,7 +107,7 @@ class DistanceCounter:
         return self._mm / 1000.0
 
 
-class GroundSpeedSender:
+class GroundSpeedSender(PeriodicSender):
     """Broadcasts our optical ground speed every 100 ms while ``node`` holds an address.
 
     Call :meth:`update` with every new speed estimate and attach the sender with
@@ -117,18 +117,16 @@ class GroundSpeedSender:
 
     def __init__(self, node: Node, db: J1939Db | None = None, period_s: float = PERIOD_S,
                  stale_s: float = STALE_S, machine_selected_speed: bool = False) -> None:
-        self.node = node
+        super().__init__(node, period_s)
         self.db = db if db is not None else dbcmod.load("isobus")
         self.stale_s = stale_s
         self.machine_selected_speed = machine_selected_speed
         self.distance = DistanceCounter()
-        self._sched = Periodic(period_s)
         self._speed: float | None = None
         self._direction = Direction.NOT_AVAILABLE
         self._valid = False
         self._fault = False
         self._t: float | None = None
-        self.sent = 0
         node.produce(PGN_GROUND_SPEED, self.frame)
         if machine_selected_speed:
             node.produce(PGN_MACHINE_SELECTED_SPEED, self.mss_frame)
@@ -184,18 +182,11 @@ class GroundSpeedSender:
         """The next broadcast slot (s; None before the first one)."""
         return self._sched.next_s
 
-    def tick(self, now: float) -> None:
-        if not self.node.claimed:
-            self._sched.reset()
-            return
-        if self._sched.due(now):
-            frame = self.frame(now)
-            if frame is not None and self.node.transmit(frame, now):
-                self.sent += 1
-            if self.machine_selected_speed:
-                mss = self.mss_frame(now)
-                if mss is not None:
-                    self.node.transmit(mss, now)
+    def after_slot(self, now: float) -> None:
+        if self.machine_selected_speed:
+            mss = self.mss_frame(now)
+            if mss is not None:
+                self.node.transmit(mss, now)
 
 
 @dataclass(frozen=True)
