@@ -426,3 +426,77 @@ def plot(trials: Sequence[Trial], rep: Report, out_dir: str | Path) -> list[Path
         plt.close(fig)
     log.info("wrote %s", ", ".join(str(p) for p in paths))
     return paths
+
+
+# ------------------------------------------------------------------ thesis Table 3.2
+#: Thesis Table 3.2: lateral error per crop stage, pooled over 6-12 km/h, as the thesis's own
+#: vision system estimated it (cm): (crop, stage) -> {row sensor: (RMSE, p95)}
+THESIS_TABLE_3_2: dict[tuple[str, str], dict[str, tuple[float, float]]] = {
+    ("soy", "<10"): {"vision": (1.36, 2.43), "rods": (3.61, 6.80)},
+    ("soy", "10-15"): {"vision": (1.87, 3.37), "rods": (3.98, 7.40)},
+    ("soy", ">15"): {"vision": (2.22, 3.63), "rods": (1.70, 3.30)},
+    ("corn", ">15"): {"vision": (2.15, 3.60), "rods": (2.22, 4.13)},
+}
+#: the start of each trial not scored (address claim, first estimates), as the simulator's
+#: summary skips it
+WARMUP_S = 2.0
+
+
+@dataclass
+class StageComparison:
+    """One crop stage of a matrix beside thesis Table 3.2 (cm): the estimated lateral error
+    (|est_offset_cm|, the thesis's metric) and the true one, pooled over speeds and seeds."""
+
+    crop: str
+    crop_stage: str
+    row_sensor: str
+    trials: int
+    est_rmse_cm: float
+    est_p95_cm: float
+    true_rmse_cm: float
+    true_p95_cm: float
+    thesis_rmse_cm: float
+    thesis_p95_cm: float
+
+
+def thesis_comparison(trials: Sequence[Trial], row_sensor: str = "vision") -> list[StageComparison]:
+    """Pool the trials per (crop, stage) after :data:`WARMUP_S` and set each beside Table 3.2's
+    values for ``row_sensor`` (vision or rods; NaN for a stage the thesis did not run)."""
+    groups: dict[tuple[str, str], list[Trial]] = {}
+    for t in trials:
+        groups.setdefault((t.crop, t.crop_stage), []).append(t)
+    out = []
+    for (crop, stage), ts in sorted(groups.items(), key=lambda kv: (
+            kv[0][0] != "soy", _stage_order(kv[0][1]))):
+        keep = [t.t_s >= WARMUP_S for t in ts]
+        est = np.concatenate([t.est_offset_cm[k] for t, k in zip(ts, keep)])
+        tru = np.concatenate([t.true_error_cm[k] for t, k in zip(ts, keep)])
+        ref = THESIS_TABLE_3_2.get((crop, stage), {}).get(row_sensor, (math.nan, math.nan))
+        out.append(StageComparison(crop, stage, row_sensor, len(ts), rmse(est), p95_abs(est),
+                                   rmse(tru), p95_abs(tru), ref[0], ref[1]))
+    return out
+
+
+def _pct(sim: float, ref: float) -> str:
+    if not (math.isfinite(sim) and math.isfinite(ref)) or ref == 0:
+        return "-"
+    return f"{100.0 * (sim / ref - 1.0):+.0f}%"
+
+
+def format_thesis_comparison(rows: Sequence[StageComparison]) -> str:
+    """The comparison as a plain-text table."""
+    sensor = rows[0].row_sensor if rows else "vision"
+    lines = [f"Lateral error by crop stage beside thesis Table 3.2 ({sensor}; cm, after "
+             f"{WARMUP_S:g} s, pooled over speeds and seeds)",
+             "  est = |row offset the vision estimated| (the thesis's metric); true = the "
+             "tool-bar's true error",
+             f"{'crop':<5} {'stage':<6} {'runs':>4} {'estRMSE':>8} {'thesis':>7} {'diff':>5} "
+             f"{'estP95':>7} {'thesis':>7} {'diff':>5} {'trueRMSE':>8} {'trueP95':>7}"]
+    for r in rows:
+        lines.append(
+            f"{r.crop:<5} {r.crop_stage:<6} {r.trials:>4} {_f(r.est_rmse_cm):>8} "
+            f"{_f(r.thesis_rmse_cm):>7} {_pct(r.est_rmse_cm, r.thesis_rmse_cm):>5} "
+            f"{_f(r.est_p95_cm):>7} {_f(r.thesis_p95_cm):>7} "
+            f"{_pct(r.est_p95_cm, r.thesis_p95_cm):>5} {_f(r.true_rmse_cm):>8} "
+            f"{_f(r.true_p95_cm):>7}")
+    return "\n".join(lines)

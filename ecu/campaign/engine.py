@@ -39,8 +39,10 @@ log = logging.getLogger(__name__)
 
 #: Columns every results table has (the spec's axis columns come after ``status``).
 SETTING_COLUMNS = ("seed", "speed_kmh", "crop", "crop_height_cm", "crop_stage", "weeds", "hitch",
-                   "implement", "duration_s", "vision", "kp", "ki", "kd")
-METRIC_COLUMNS = ("lateral_rmse_cm", "lateral_p95_cm", "lateral_max_cm", "row_valid_pct",
+                   "implement", "duration_s", "vision", "row_sensor", "field_difficulty",
+                   "kp", "ki", "kd")
+METRIC_COLUMNS = ("lateral_rmse_cm", "lateral_p95_cm", "lateral_max_cm", "est_rmse_cm",
+                  "est_p95_cm", "row_valid_pct",
                   "speed_rmse_mps", "speed_p95_mps", "speed_valid_pct", "gnss_speed_p95_mps",
                   "health_events", "health_not_ok", "steps", "wall_s", "error")
 TABLE_COLUMNS = ("run_id", "status", *SETTING_COLUMNS, *METRIC_COLUMNS)
@@ -135,9 +137,12 @@ def table_rows(spec: CampaignSpec, runs: Sequence[RunSpec], store: Store) -> lis
                    crop_stage=crop_stage(sim["field"]["crop_height_cm"]),
                    weeds=sim["field"]["weeds"], hitch=ecu["hitch"]["output"],
                    implement=sim["implement"]["hitch"], duration_s=sim["duration_s"],
-                   vision=r.config["run"]["vision"], kp=pid["kp"], ki=pid["ki"], kd=pid["kd"])
+                   vision=r.config["run"]["vision"], row_sensor=sim.get("row_sensor"),
+                   field_difficulty=sim.get("disturbance", {}).get("difficulty"),
+                   kp=pid["kp"], ki=pid["ki"], kd=pid["kd"])
         if s is not None:
-            for k in ("lateral_rmse_cm", "lateral_p95_cm", "lateral_max_cm", "row_valid_pct",
+            for k in ("lateral_rmse_cm", "lateral_p95_cm", "lateral_max_cm", "est_rmse_cm",
+                      "est_p95_cm", "row_valid_pct",
                       "speed_rmse_mps", "speed_p95_mps", "speed_valid_pct",
                       "gnss_speed_p95_mps", "steps", "wall_s"):
                 row[k] = s.get(k)

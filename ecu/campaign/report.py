@@ -27,7 +27,8 @@ import numpy as np
 
 from ecu.errors import InputError
 
-METRICS = ("lateral_p95_cm", "lateral_rmse_cm", "lateral_max_cm", "speed_rmse_mps")
+METRICS = ("lateral_p95_cm", "lateral_rmse_cm", "lateral_max_cm", "speed_rmse_mps",
+           "est_p95_cm", "est_rmse_cm")
 GAINS = ("kp", "ki", "kd")
 CRITERIA = {
     "p95": ("lateral_p95_cm", "mean over seeds and conditions of the run's 95th percentile of "
@@ -189,17 +190,19 @@ def _g(v: Any) -> str:
 def format_campaign(a: CampaignAnalysis) -> str:
     """Plain-text tables."""
     lines = [f"Campaign {a.name}: {a.runs} runs, {a.failed} failed or not run",
-             "", "Per condition, mean +- std over seeds (lateral cm, speed m/s)"]
+             "", "Per condition, mean +- std over seeds (lateral cm, speed m/s; estP95: "
+             "|estimated offset|)"]
     head = " ".join(f"{c[:14]:>14}" for c in a.by)
     lines.append(f"{head} {'runs':>4} {'fail':>4} {'P95':>12} {'RMSE':>12} {'max':>6} "
-                 f"{'spdRMSE':>7}")
+                 f"{'spdRMSE':>7} {'estP95':>6}")
     for g in sorted(a.groups, key=lambda g: tuple(_sortable(g.key[c]) for c in a.by)):
         m, s = g.mean, g.std
         vals = " ".join(f"{_g(g.key[c])[:14]:>14}" for c in a.by)
         lines.append(f"{vals} {g.n:>4} {g.failed:>4} "
                      f"{_f(m['lateral_p95_cm']):>5} +-{_f(s['lateral_p95_cm']):>4} "
                      f"{_f(m['lateral_rmse_cm']):>5} +-{_f(s['lateral_rmse_cm']):>4} "
-                     f"{_f(m['lateral_max_cm']):>6} {_f(m['speed_rmse_mps'], 3):>7}")
+                     f"{_f(m['lateral_max_cm']):>6} {_f(m['speed_rmse_mps'], 3):>7} "
+                     f"{_f(m['est_p95_cm']):>6}")
     if "speed_kmh" in a.by and len(a.by) > 1:
         lines += ["", "Lateral 95th percentile (cm, mean +- std over seeds) by set speed"]
         rest = [c for c in a.by if c != "speed_kmh"]
@@ -331,3 +334,25 @@ def _split(rows: Sequence[dict], cols: Sequence[str]) -> dict[tuple, list[dict]]
     for r in rows:
         out.setdefault(tuple(r.get(c) for c in cols), []).append(r)
     return out
+
+
+def thesis_matrix_comparison(out: str | Path) -> list:
+    """For a thesis-matrix campaign (``ecu simulate --matrix``): every row sensor's runs pooled
+    per crop stage beside thesis Table 3.2 (:func:`ecu.analysis.thesis_comparison`); [] for
+    another campaign or one with no finished run."""
+    from ecu.analysis import load_trial, thesis_comparison
+    from ecu.campaign.spec import builtin_spec
+
+    d = Path(out)
+    meta = json.loads((d / "campaign.json").read_text(encoding="utf-8"))
+    if meta.get("name") != builtin_spec("matrix").name:
+        return []
+    by_sensor: dict[str, list] = {}
+    for r in meta.get("runs", []):
+        rd = d / "runs" / r["run_id"]
+        if not (rd / "summary.json").is_file():
+            continue
+        cfg = json.loads((rd / "config.json").read_text(encoding="utf-8"))
+        sensor = cfg["ecu"]["sim"].get("row_sensor", "vision")
+        by_sensor.setdefault(sensor, []).append(load_trial(rd / "trial.csv"))
+    return [thesis_comparison(ts, s) for s, ts in sorted(by_sensor.items(), reverse=True)]

@@ -56,6 +56,8 @@ SIM_OPTIONS: dict[str, str] = {
     "implement": "sim.implement.hitch",
     "duration": "sim.duration_s",
     "seed": "sim.seed",
+    "row_sensor": "sim.row_sensor",
+    "field_difficulty": "sim.disturbance.difficulty",
 }
 #: `ecu simulate` options that choose how a run is simulated (not config keys), with their
 #: allowed values (None: any string).

@@ -53,11 +53,19 @@ def run(args: argparse.Namespace) -> int:
 def _campaign(args: argparse.Namespace, out) -> int:
     from ecu.campaign.report import analyze_campaign, format_campaign
 
+    from ecu.analysis import format_thesis_comparison
+    from ecu.campaign.report import thesis_matrix_comparison
+
     a = analyze_campaign(out, args.plot or out / "plots", args.criterion)
     text = format_campaign(a)
+    thesis = thesis_matrix_comparison(out)      # a thesis matrix: beside Table 3.2
+    for rows in thesis:
+        text += "\n\n" + format_thesis_comparison(rows)
     (out / "analysis.txt").write_text(text + "\n", encoding="utf-8")
     if args.json:
-        print(json.dumps(_clean(dataclasses.asdict(a)), indent=2, default=str))
+        d = dataclasses.asdict(a)
+        d["thesis_table_3_2"] = [[dataclasses.asdict(r) for r in rows] for rows in thesis]
+        print(json.dumps(_clean(d), indent=2, default=str))
     else:
         print(text)
     return 0

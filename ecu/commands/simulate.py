@@ -24,6 +24,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--orientation", choices=("none", "row_cameras", "ground_camera"),
                    default=None, help="pivot hitch orientation compensation (orientation.source"
                    "; default: row_cameras with --implement pivot, else the config's)")
+    p.add_argument("--row-sensor", choices=("vision", "rods"), default=None,
+                   help="what steers the hitch (sim.row_sensor): the ECU's vision (default) or "
+                        "guiding rods on the analog controller (pwm; the vision still logs)")
+    p.add_argument("--field-difficulty", choices=("gentle", "typical", "hard"), default=None,
+                   help="field disturbances preset (sim.disturbance.difficulty, default "
+                        "typical): soil force, row wander, plant scatter and bounce x0.5/1/1.8")
     p.add_argument("--duration", type=float, default=None, help="field time in s (default 20)")
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("-i", "--interface", default="virtual", help="python-can interface")
@@ -106,6 +112,10 @@ def _configs(args: argparse.Namespace):
     if args.implement:
         imp = imp.replace(hitch=args.implement)
     changes = {"field": field, "driver": driver, "implement": imp}
+    if args.row_sensor:
+        changes["row_sensor"] = args.row_sensor
+    if args.field_difficulty:
+        changes["disturbance"] = sim.disturbance.replace(difficulty=args.field_difficulty)
     changes["duration_s"] = args.duration if args.duration is not None else \
         (sim.duration_s if getattr(args, "config", None) else 20.0)
     if args.seed is not None:
@@ -133,6 +143,9 @@ def summary_text(r) -> str:
         f"  lateral error of the tool-bar: RMSE {_fmt(r.lateral_rmse_cm)} cm, "
         f"95th pct {_fmt(r.lateral_p95_cm)} cm, max {_fmt(r.lateral_max_cm)} cm, "
         f"row seen {r.row_valid_pct:.0f} % of steps",
+        f"  as the vision estimated it (|est offset|, the thesis's metric): RMSE "
+        f"{_fmt(r.est_rmse_cm)} cm, 95th pct {_fmt(r.est_p95_cm)} cm; field "
+        f"{s.get('field_difficulty')}, row sensor {s.get('row_sensor')}",
         f"  optical ground speed vs truth: RMSE {_fmt(r.speed_rmse_mps, 3)} m/s, "
         f"95th pct {_fmt(r.speed_p95_mps, 3)} m/s, valid {r.speed_valid_pct:.0f} %; "
         f"tractor GNSS 95th pct {_fmt(r.gnss_speed_p95_mps, 3)} m/s",
@@ -228,7 +241,8 @@ def _matrix(args, cfg) -> int:
     spec = builtin_spec("matrix")
     if getattr(args, "config", None):
         spec.base_config = Path(args.config).resolve()
-    spec.fixed.update({k: getattr(args, k) for k in ("weeds", "hitch", "implement")
+    spec.fixed.update({k: getattr(args, k) for k in ("weeds", "hitch", "implement",
+                                                     "row_sensor", "field_difficulty")
                        if getattr(args, k)})
     spec.fixed.update(vision=args.vision, firmware=args.firmware, interface=args.interface,
                       duration=args.duration if args.duration is not None else
@@ -247,9 +261,14 @@ def _matrix(args, cfg) -> int:
     if not trials:
         print(rep.text())
         return 1
+    from ecu.analysis import format_thesis_comparison
+    from ecu.campaign.report import thesis_matrix_comparison
+
     out = Path(args.out)
     areport = analyze(trials)
     text = format_report(areport)
+    for rows in thesis_matrix_comparison(out):      # both metrics beside thesis Table 3.2
+        text += "\n\n" + format_thesis_comparison(rows)
     (out / "tables.txt").write_text(text + "\n", encoding="utf-8")
     plots = plot(trials, areport, out)
     if args.json:

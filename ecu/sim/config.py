@@ -46,6 +46,9 @@ class AnalogControllerConfig(Section):
     max_voltage: float = bounded(8.0, 0.0, 30.0, "V", "above this the signal is lost: hold")
     hysteresis_on_deg: float = bounded(0.6, 0.0, 20.0, "deg", "valve opens beyond this error")
     hysteresis_off_deg: float = bounded(0.2, 0.0, 20.0, "deg", "valve closes within this error")
+    valve_lag_s: float = bounded(0.03, 0.0, 2.0, "s",
+                                 "first-order lag of the cylinder's flow after the solenoid "
+                                 "switches (spool travel and hose compliance); 0 = instant")
 
     def cross_check(self) -> list[str]:
         out = []
@@ -85,6 +88,64 @@ class FieldConfig(Section):
 
 
 @dataclass(frozen=True)
+class DisturbanceConfig(Section):
+    """What a field adds to straight rows and a smooth ride (see :mod:`ecu.sim.disturbance`
+    for the physical basis of each).  The amplitudes are those of a typical field (fitted on the
+    thesis soy trials); ``difficulty`` scales all of them."""
+
+    difficulty: str = choice("typical", ("gentle", "typical", "hard"),
+                             "scales every amplitude below: gentle 0.5, typical 1, hard 1.8 "
+                             "(the spread of the thesis's per-trial 95th percentiles)")
+    soil_force_cm: float = bounded(1.2, 0.0, 50.0, "cm",
+                                   "lateral soil force on the tool-bar as the displacement it "
+                                   "causes through the linkage's compliance (rms)")
+    soil_wavelength_m: float = bounded(3.0, 0.2, 100.0, "m",
+                                       "dominant length of soil patches along the row (texture: "
+                                       "~1 m sand, ~3 m loam, ~6 m clay); peak at v / length")
+    row_wander_cm: float = bounded(0.3, 0.0, 50.0, "cm",
+                                   "seed-drill wander of the row line about straight (rms)")
+    plant_offset_cm: float = bounded(0.6, 0.0, 10.0, "cm",
+                                     "scatter of the stems about the row line (1 sigma)")
+    plant_lean_deg: float = bounded(2.5, 0.0, 45.0, "deg",
+                                    "lean of the plants from vertical (1 sigma): the canopy seen "
+                                    "from above sits height x tan(lean) beside its stem")
+    roll_deg: float = bounded(0.35, 0.0, 10.0, "deg",
+                              "tool-bar roll from bounce on rough ground (rms): the row cameras' "
+                              "view moves sideways by camera height x roll / cos^2(tilt)")
+
+    def scale(self) -> float:
+        """The amplitude factor of :attr:`difficulty`."""
+        return DIFFICULTY_SCALE[self.difficulty]
+
+
+#: amplitude factor of each field-difficulty preset (thesis Table 3.1: per-trial 95th
+#: percentiles of 0.6-1.2 cm to 5.4-7.0 cm around stage means of 2.4-3.6 cm)
+DIFFICULTY_SCALE = {"gentle": 0.5, "typical": 1.0, "hard": 1.8}
+
+
+@dataclass(frozen=True)
+class RodsConfig(Section):
+    """Guiding rods (``row_sensor = "rods"``): a mechanical feeler riding the row, whose
+    potentiometer drives the analog hitch controller directly (see :mod:`ecu.sim.rods`)."""
+
+    contact_height_cm: float = bounded(6.0, 0.0, 100.0, "cm",
+                                       "height of the rods above the ground: shorter plants pass "
+                                       "under them unfelt")
+    stiff_height_cm: float = bounded(18.0, 1.0, 200.0, "cm",
+                                     "plant height from which a stem deflects the rods without "
+                                     "bending (between the two, it bends partly)")
+    span_cm: float = bounded(12.0, 1.0, 50.0, "cm",
+                             "reach of the rods each side of their centre; full reach = the "
+                             "controller's full voltage swing")
+
+    def cross_check(self) -> list[str]:
+        if self.stiff_height_cm <= self.contact_height_cm:
+            return [f"stiff_height_cm: expected > contact_height_cm "
+                    f"{self.contact_height_cm:g} cm, got {self.stiff_height_cm:g}"]
+        return []
+
+
+@dataclass(frozen=True)
 class SimConfig(Section):
     """The closed-loop simulator."""
 
@@ -99,3 +160,9 @@ class SimConfig(Section):
     driver: DriverConfig = section(DriverConfig)
     implement: ImplementConfig = section(ImplementConfig)
     analog: AnalogControllerConfig = section(AnalogControllerConfig)
+    row_sensor: str = choice("vision", ("vision", "rods"),
+                             "what steers the hitch: the ECU's row vision, or guiding rods "
+                             "wired to the analog controller (pwm hitch; the ECU still logs "
+                             "its vision estimate)")
+    disturbance: DisturbanceConfig = section(DisturbanceConfig)
+    rods: RodsConfig = section(RodsConfig)

@@ -68,14 +68,21 @@ class Cylinder:
     """
 
     def __init__(self, travel_deg: float = 75.0, rate_deg_s: float = 22.0,
-                 angle_deg: float = 0.0) -> None:
+                 angle_deg: float = 0.0, lag_s: float = 0.0) -> None:
         self.travel_deg = float(travel_deg)
         self.rate_deg_s = float(rate_deg_s)
         self.angle_deg = max(-self.travel_deg, min(self.travel_deg, float(angle_deg)))
+        self.lag_s = float(lag_s)
+        self.flow = 0.0      # the flow actually reaching the cylinder, fraction of full
 
     def step(self, valve: float, dt_s: float) -> float:
-        """Move for ``dt_s`` seconds at ``valve`` (-1..1) of full speed; return the angle (deg)."""
+        """Move for ``dt_s`` seconds at ``valve`` (-1..1) of full speed; return the angle (deg).
+
+        With ``lag_s`` > 0 the flow follows the valve command with that first-order lag (spool
+        travel and hose compliance): it keeps flowing a little after the valve closes."""
         v = max(-1.0, min(1.0, float(valve)))
+        if self.lag_s > 0.0:
+            v = self.flow = self.flow + (v - self.flow) * (1.0 - math.exp(-dt_s / self.lag_s))
         self.angle_deg += v * self.rate_deg_s * dt_s
         self.angle_deg = max(-self.travel_deg, min(self.travel_deg, self.angle_deg))
         return self.angle_deg
@@ -151,15 +158,22 @@ class Implement:
     def y_m(self) -> float:
         return self.state.y_m
 
-    def step(self, dt_s: float, tractor_y_m: float, speed_mps: float, actuator_deg: float) -> float:
-        """Advance ``dt_s`` s; return the tool-bar's lateral position (m, field frame)."""
+    def step(self, dt_s: float, tractor_y_m: float, speed_mps: float, actuator_deg: float,
+             side_m: float = 0.0) -> float:
+        """Advance ``dt_s`` s; return the tool-bar's lateral position (m, field frame).
+
+        ``side_m``: the soil's side force on the tool-bar as the lateral displacement (m) it
+        causes through the linkage's compliance (:mod:`ecu.sim.disturbance`): the point the
+        linkage pulls a floating (stabilizer) tool-bar back to moves by it; a pin (pivot) or a
+        cylinder (sideshift) holds the tool-bar, so there it is ignored."""
         c = self.cfg
         s = self.state
         v = max(0.0, float(speed_mps))
         s.x_m += v * dt_s
         d = math.radians(max(-c.travel_deg, min(c.travel_deg, actuator_deg)))
         if c.hitch == "stabilizer":
-            vy = c.steer_gain * v * math.sin(d) + (tractor_y_m - s.y_m) * v / c.relaxation_m
+            vy = c.steer_gain * v * math.sin(d) + \
+                (tractor_y_m + side_m - s.y_m) * v / c.relaxation_m
             y = s.y_m + vy * dt_s
             lim = c.sway_limit_cm / 100.0
             s.y_m = max(tractor_y_m - lim, min(tractor_y_m + lim, y))
@@ -202,24 +216,29 @@ class HitchRig:
                  analog: AnalogControllerConfig | None = None) -> None:
         self.implement = Implement(implement)
         ic = self.implement.cfg
-        self.cylinder = Cylinder(ic.travel_deg, ic.rate_deg_s)
         self.controller = AnalogController(analog)
+        self.cylinder = Cylinder(ic.travel_deg, ic.rate_deg_s, lag_s=self.controller.cfg.valve_lag_s)
+        #: the soil's side push (m, see :meth:`Implement.step`), set by the simulator each step
+        self.side_m = 0.0
 
     def step(self, dt_s: float, voltage: float, tractor_y_m: float, speed_mps: float) -> float:
         """One physics step on the analog path; returns the tool-bar lateral position (m)."""
         valve = self.controller.valve(voltage, self.cylinder.angle_deg)
         self.cylinder.step(valve, dt_s)
-        return self.implement.step(dt_s, tractor_y_m, speed_mps, self.cylinder.angle_deg)
+        return self.implement.step(dt_s, tractor_y_m, speed_mps, self.cylinder.angle_deg,
+                                   self.side_m)
 
     def step_target(self, dt_s: float, target_deg: float, tractor_y_m: float,
                     speed_mps: float) -> float:
         """One physics step with a digital controller servoing the cylinder to ``target_deg``."""
         self.cylinder.servo(target_deg, dt_s)
-        return self.implement.step(dt_s, tractor_y_m, speed_mps, self.cylinder.angle_deg)
+        return self.implement.step(dt_s, tractor_y_m, speed_mps, self.cylinder.angle_deg,
+                                   self.side_m)
 
     def step_angle(self, dt_s: float, angle_deg: float, tractor_y_m: float,
                    speed_mps: float) -> float:
         """One physics step with the angle given directly (an emulator moved the cylinder)."""
         self.cylinder.angle_deg = max(-self.cylinder.travel_deg,
                                       min(self.cylinder.travel_deg, float(angle_deg)))
-        return self.implement.step(dt_s, tractor_y_m, speed_mps, self.cylinder.angle_deg)
+        return self.implement.step(dt_s, tractor_y_m, speed_mps, self.cylinder.angle_deg,
+                                   self.side_m)

@@ -249,10 +249,13 @@ class RowField:
                 xs.append(x)
             x += spacing * rng.uniform(0.6, 1.4) if self.crop == "soy" else spacing * rng.uniform(0.85, 1.15)
         self.plant_x_cm = np.array(xs)
+        plant_y: list[float] = []
         for rows_off in (-self.row_spacing_cm, 0.0, self.row_spacing_cm):
             for xc in xs:
                 kx = int(xc / px)
                 yc_cm = rows_off + self.row_line_cm[min(kx, W - 1)] + rng.normal(0, jitter_cm)
+                if rows_off == 0.0:
+                    plant_y.append(yc_cm)
                 yi = self.row_index0 + yc_cm / px
                 if yi < -60 / px or yi > H + 60 / px:
                     continue
@@ -263,13 +266,19 @@ class RowField:
                         rng.bit_generator.state = state
                 self._plant(np.zeros((1, 1, 3), np.float32), np.zeros((1, 1), np.float32), -1e6, -1e6, rng)
         # weeds: uniform between the rows (and in them)
+        #: the centre row's plants: lateral position (cm, strip frame, lateral 0 = nominal row
+        #: line) of each plant at ``plant_x_cm``; weeds: along-track and lateral cm (same frame)
+        self.plant_y_cm = np.array(plant_y)
         n_weeds = rng.poisson(WEED_DENSITY_PER_M2[self.weeds] * (P * px / 100.0) * (H * px / 100.0))
+        weed_xy: list[tuple[float, float]] = []
         for _ in range(n_weeds):
             x, y = rng.uniform(0, P), rng.uniform(0, H)
+            weed_xy.append((x * px, (y - self.row_index0) * px))
             state = rng.bit_generator.state
             for xx in (x, x + P, x - P):
                 rng.bit_generator.state = state
                 self._weed(plants, alpha, xx, y, rng)
+        self.weed_xy_cm = np.array(weed_xy).reshape(-1, 2)
         # leaf shadows on the soil (sun from one side), then composite
         sh = cv2.GaussianBlur(alpha, (0, 0), 0.8 / px)
         M = np.float32([[1, 0, 0.9 / px], [0, 1, 0.6 / px]])

@@ -38,6 +38,7 @@ from ecu.errors import SourceError
 from ecu.build import build_ecu, make_ground_tracker
 from ecu.runtime import CapturedFrame, EcuRuntime, ErrorInjectingBus, StepRecord
 from ecu.sim.config import SimConfig
+from ecu.sim.disturbance import FieldDisturbances, plant_scatter_cm
 from ecu.sim.dynamics import HitchRig
 from ecu.sim.field import Field, TractorPath, crop_stage
 
@@ -47,7 +48,7 @@ ROW_CAMERA_LATERAL_RANGE_CM = 30.0
 EXPOSURE_S = 0.003
 #: per-step values kept (compactly) for the summary
 _SCORED = ("t_s", "true_error_cm", "optical_speed_mps", "true_speed_mps", "gnss_speed_mps",
-           "est_valid")
+           "est_valid", "est_offset_cm")
 REALTIME_SLIP_S = 0.02       # --realtime: further behind wall time than this -> resynchronise
 FAULT_KINDS = ("camera_dead", "camera_frozen", "black_frame", "saturated_frame", "row_lost",
                "bus_off", "send_fail", "serial_unplug", "claim_lost")
@@ -105,16 +106,16 @@ def _ground_scene(surface: str, seed: int, mm_per_px: float, size: tuple[int, in
 
 
 def _row_field(crop: str, height_cm: float, weeds: str, seed: int, spacing_cm: float,
-               cm_per_px: float):
+               cm_per_px: float, plant_scatter_cm: float):
     from ecu.sim.rowscene import RowField
 
-    key = (crop, height_cm, weeds, seed, spacing_cm, cm_per_px)
+    key = (crop, height_cm, weeds, seed, spacing_cm, cm_per_px, plant_scatter_cm)
     if key not in _ROW_CACHE:
         if len(_ROW_CACHE) > 16:
             _ROW_CACHE.clear()
         _ROW_CACHE[key] = RowField(crop, height_cm, weeds, seed=seed, row_spacing_cm=spacing_cm,
                                    cm_per_px=cm_per_px, lateral_range_cm=ROW_CAMERA_LATERAL_RANGE_CM,
-                                   meander_phase=0.7)
+                                   meander_phase=0.7, plant_jitter_cm=plant_scatter_cm)
     return _ROW_CACHE[key]
 
 
@@ -129,6 +130,9 @@ class SimResult:
     lateral_rmse_cm: float
     lateral_p95_cm: float
     lateral_max_cm: float
+    #: the thesis's metric: |row offset the vision estimated| (valid steps), same warm-up
+    est_rmse_cm: float
+    est_p95_cm: float
     row_valid_pct: float
     speed_rmse_mps: float | None
     speed_p95_mps: float | None
@@ -263,6 +267,14 @@ class Simulation:
         s = self.sim
         self.field = Field(s.field)
         self.path = TractorPath(s.driver, s.duration_s + 1.0, s.seed)
+        self.disturb = FieldDisturbances(s.disturbance, self.path.distance_m(s.duration_s + 1.0)
+                                         + 1.0, s.duration_s + 1.0, s.seed)
+        if s.row_sensor == "rods" and self.ecu_cfg.hitch.output != "pwm":
+            from ecu.errors import InputError
+
+            raise InputError(f"sim.row_sensor: rods drive the analog controller: expected hitch "
+                             f"output pwm, got {self.ecu_cfg.hitch.output!r}")
+        self.rods = None
         self.rig = HitchRig(s.implement, s.analog)
         self.rig.implement.state.y_m = self.path.lateral_m(0.0)
         #: every trial row while ``keep_trial`` (else []); ``trial_sink`` sees each row as it
@@ -299,12 +311,13 @@ class Simulation:
         fc = s.field
         self._rng = np.random.default_rng([s.seed, 5])
         detector = tracker = None
+        scatter = plant_scatter_cm(s.disturbance, fc.crop_height_cm)
         if self.vision == "render":
             cpp_l, cpp_r = cfg.rows.left.cm_per_px, cfg.rows.right.cm_per_px
             self.row_left = _row_field(fc.crop, fc.crop_height_cm, fc.weeds, s.seed * 2 + 11,
-                                       fc.row_spacing_cm, cpp_l)
+                                       fc.row_spacing_cm, cpp_l, scatter)
             self.row_right = _row_field(fc.crop, fc.crop_height_cm, fc.weeds, s.seed * 2 + 12,
-                                        fc.row_spacing_cm, cpp_r)
+                                        fc.row_spacing_cm, cpp_r, scatter)
             size = (s.ground_width_px, s.ground_height_px)
             self.ground_scene = _ground_scene(fc.surface, s.seed, cfg.ground.mm_per_px, size)
             tracker = make_ground_tracker(cfg.ground)
@@ -314,10 +327,17 @@ class Simulation:
             self.row_left = self.row_right = self.ground_scene = None
             # the row offset from the cameras (row - camera, cm) is minus the tool-bar's
             # lateral position: the row is at y = 0
-            detector = TruthRowDetector(lambda t: -self.rig.implement.y_m * 100.0, self.clock,
-                                        noise_cm=0.3, rng=random.Random(s.seed))
+            detector = TruthRowDetector(
+                lambda t: -self._true_error_cm() - self.disturb.view_cm(t), self.clock,
+                noise_cm=0.3, rng=random.Random(s.seed))
             tracker = TruthGroundTracker(self.path.speed_mps, noise_mps=0.005,
                                          rng=random.Random(s.seed + 1))
+        if s.row_sensor == "rods":
+            from ecu.sim.rods import GuidingRods
+
+            rf = self.row_left or _row_field(fc.crop, fc.crop_height_cm, fc.weeds, s.seed * 2 + 11,
+                                             fc.row_spacing_cm, cfg.rows.left.cm_per_px, scatter)
+            self.rods = GuidingRods(s.rods, s.analog, rf, fc.crop_height_cm, s.seed)
         hitch_transport, self._hitch_sim = self._make_hitch()
         self.bus_stats = _BusStats()
         listeners: list[can.Listener] = [self.bus_stats]
@@ -396,6 +416,8 @@ class Simulation:
         def step_pwm(dt: float, ty: float, v: float) -> float:
             self.firmware.tick(self.t)
             volts = self.firmware.duty * supply / 255.0
+            if self.rods is not None:     # the rods' potentiometer is wired to the controller
+                volts = self.rods.step(dt, rig.implement.state.x_m * 100.0, self._row_lateral_cm())
             return rig.step(dt, volts, ty, v)
 
         return opener, step_pwm
@@ -537,8 +559,14 @@ class Simulation:
         return tractor, runner
 
     # ------------------------------------------------------------------ per-step hooks
+    def _row_lateral_cm(self) -> float:
+        """The tool-bar's lateral position (cm) from the straight row line the renderer draws:
+        its field position less the row's wander (:meth:`FieldDisturbances.row_m`) there."""
+        imp = self.rig.implement.state
+        return (imp.y_m - self.disturb.row_m(imp.x_m)) * 100.0
+
     def _true_error_cm(self) -> float:
-        y_cm = self.rig.implement.y_m * 100.0
+        y_cm = self._row_lateral_cm()
         if self.vision == "truth":
             return y_cm
         x = self.rig.implement.state.x_m
@@ -591,7 +619,7 @@ class Simulation:
         tool-bar ``implement.pivot_distance_m`` behind the pin); clamped to the render range."""
         from ecu.vision.orientation import false_lateral_cm
 
-        c = self.rig.implement.y_m * 100.0
+        c = self._row_lateral_cm() + self.disturb.view_cm(self.t)
         yaw = self.rig.implement.state.yaw_rad
         if yaw:
             cam = getattr(self.ecu_cfg.rows, name)
@@ -710,6 +738,7 @@ class Simulation:
                 self.t = t = i * dt
                 ty = self.path.lateral_m(t)
                 v = self.path.speed_mps(t)
+                self.rig.side_m = self.disturb.soil_m(self.rig.implement.state.x_m)
                 self._apply_bus_faults()
                 self._hitch_sim(dt, ty, v)
                 if t + 1e-9 >= next_row:
@@ -787,9 +816,9 @@ class Simulation:
         cols = {k: np.frombuffer(v, dtype=float) if len(v) else np.zeros(0)
                 for k, v in self._scored.items()}
         keep = cols["t_s"] >= min(2.0, 0.3 * self.sim.duration_s)
-        e, opt, tru, gn, est = (cols[k][keep] for k in (
+        e, opt, tru, gn, est, off = (cols[k][keep] for k in (
             "true_error_cm", "optical_speed_mps", "true_speed_mps", "gnss_speed_mps",
-            "est_valid"))
+            "est_valid", "est_offset_cm"))
         fc = self.sim.field
         settings = {"speed_kmh": self.sim.driver.speed_kmh, "crop": fc.crop,
                     "crop_height_cm": fc.crop_height_cm, "crop_stage": crop_stage(fc.crop_height_cm),
@@ -801,7 +830,9 @@ class Simulation:
                     "tractor": "external" if self.external_tractor else "emulated",
                     "hitch_device": "external" if self.external_hitch else "emulated",
                     "realtime": self.realtime, "firmware": self.firmware_kind
-                    if self.ecu_cfg.hitch.output == "pwm" else None}
+                    if self.ecu_cfg.hitch.output == "pwm" else None,
+                    "row_sensor": self.sim.row_sensor,
+                    "field_difficulty": self.sim.disturbance.difficulty}
         ran_s = self.stopped_at_s if self.stopped_at_s is not None else self.sim.duration_s
         bus = self.bus_stats.summary(ran_s)
         bus.update(self.ecu.stats().get("bus", {}))
@@ -810,6 +841,7 @@ class Simulation:
             settings=settings, duration_s=ran_s, wall_s=wall, steps=self.steps,
             lateral_rmse_cm=rmse(e), lateral_p95_cm=p95_abs(e),
             lateral_max_cm=float(np.max(np.abs(e))) if e.size else math.nan,
+            est_rmse_cm=rmse(off), est_p95_cm=p95_abs(off),
             row_valid_pct=100.0 * float(est.mean()) if est.size else 0.0,
             speed_rmse_mps=rmse(opt - tru) if finite.any() else None,
             speed_p95_mps=p95_abs(opt - tru) if finite.any() else None,

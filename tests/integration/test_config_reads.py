@@ -41,7 +41,6 @@ NOT_REACHED: dict[str, str] = {
     "orientation.crab_gain": "orientation estimator on a pivot run with rows (issue 15)",
     "orientation.filter_gain": "orientation estimator on a pivot run with rows (issue 15)",
     "orientation.max_deg": "orientation estimator on a pivot run with rows (issue 15)",
-    "orientation.min_response": "orientation estimator on a pivot run with rows (issue 15)",
     "orientation.tool_forward_cm": "orientation estimator on a pivot run with rows (issue 15)",
 }
 
@@ -112,6 +111,8 @@ def _simulate(output: str, implement: str, faults: tuple = ()) -> Callable[[EcuC
 
         cfg = cfg.replace(hitch=cfg.hitch.replace(output=output))
         sim = cfg.sim.replace(implement=cfg.sim.implement.replace(hitch=implement))
+        if output != "pwm":     # guiding rods drive the analog (pwm) controller only
+            sim = sim.replace(row_sensor="vision")
         Simulation(sim, cfg, vision="render", faults=faults).run()
     return run
 

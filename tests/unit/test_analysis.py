@@ -113,3 +113,29 @@ def test_analyze_command(tmp_path, capsys):
     d = json.loads(capsys.readouterr().out)
     assert d["trials"][0]["crop"] == "soy"
     assert main(["analyze", str(tmp_path / "nope.csv")]) == 2
+
+
+def test_thesis_comparison_pools_stages_after_the_warm_up_beside_table_3_2():
+    from ecu.analysis import (THESIS_TABLE_3_2, Trial, format_thesis_comparison, p95_abs, rmse,
+                              thesis_comparison)
+
+    def trial(crop, stage, speed, est, true):
+        t = np.arange(len(est)) * 0.5
+        z = np.zeros(len(est))
+        return Trial(f"{crop}{stage}{speed}", t, np.array(true, float), np.array(est, float),
+                     z, z, z, z, crop=crop, crop_stage=stage, set_speed_kmh=speed)
+
+    # the first 4 samples (t < 2 s) are the warm-up: huge values there must not count
+    a = trial("soy", "<10", 6, [50, 50, 50, 50, 1, -2, np.nan, 3], [9, 9, 9, 9, 1, 1, -1, 1])
+    b = trial("soy", "<10", 12, [50, 50, 50, 50, 4, -1, 2, 2], [9, 9, 9, 9, 2, 2, 2, -2])
+    c = trial("corn", ">15", 6, [0, 0, 0, 0, 1, 1, 1, 1], [0, 0, 0, 0, 1, 1, 1, 1])
+    rows = thesis_comparison([c, a, b], "rods")
+    assert [(r.crop, r.crop_stage, r.trials) for r in rows] == [("soy", "<10", 2),
+                                                               ("corn", ">15", 1)]
+    est = np.array([1, -2, np.nan, 3, 4, -1, 2, 2])
+    assert rows[0].est_p95_cm == pytest.approx(p95_abs(est))
+    assert rows[0].est_rmse_cm == pytest.approx(rmse(est))
+    assert rows[0].true_rmse_cm == pytest.approx(rmse(np.array([1, 1, -1, 1, 2, 2, 2, -2])))
+    assert (rows[0].thesis_rmse_cm, rows[0].thesis_p95_cm) == THESIS_TABLE_3_2[("soy", "<10")]["rods"]
+    text = format_thesis_comparison(rows)
+    assert "Table 3.2 (rods" in text and "6.80" in text and "4.13" in text
