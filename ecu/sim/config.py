@@ -128,10 +128,10 @@ class RodsConfig(Section):
     """Guiding rods (``row_sensor = "rods"``): a mechanical feeler riding the row, whose
     potentiometer drives the analog hitch controller directly (see :mod:`ecu.sim.rods`)."""
 
-    contact_height_cm: float = bounded(6.0, 0.0, 100.0, "cm",
+    contact_height_cm: float = bounded(15.0, 0.0, 100.0, "cm",
                                        "height of the rods above the ground: shorter plants pass "
                                        "under them unfelt")
-    stiff_height_cm: float = bounded(18.0, 1.0, 200.0, "cm",
+    stiff_height_cm: float = bounded(25.0, 1.0, 200.0, "cm",
                                      "plant height from which a stem deflects the rods without "
                                      "bending (between the two, it bends partly)")
     span_cm: float = bounded(12.0, 1.0, 50.0, "cm",
