@@ -613,9 +613,10 @@ class Simulation:
                    for f in self.faults)
 
     def _camera_lateral_cm(self, name: str) -> float:
-        """The lateral position (cm, from its row) of row camera ``name``: the tool-bar's, plus,
-        when the pivot model has turned the tool-bar, the camera's sideways move about the
-        pin relative to the tool-bar (C.1, the cameras where ``rows.<name>.pivot_*`` says, the
+        """The lateral position (cm, from its row) that row camera ``name`` looks at: the
+        tool-bar's from the (wandering) row line, plus the bounce's move of the view
+        (:meth:`FieldDisturbances.view_cm`), plus, when the pivot model has turned the tool-bar,
+        the camera's sideways move about the pin relative to the tool-bar (C.1, the cameras where ``rows.<name>.pivot_*`` says, the
         tool-bar ``implement.pivot_distance_m`` behind the pin); clamped to the render range."""
         from ecu.vision.orientation import false_lateral_cm
 

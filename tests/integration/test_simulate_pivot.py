@@ -32,11 +32,14 @@ def test_pivot_row_frames_turn_with_the_tool_bar_about_the_pin():
         imp = s.rig.implement.state
         imp.yaw_rad = math.radians(7.0)
         cam = s.ecu_cfg.rows.left
-        want = s.rig.implement.y_m * 100.0 + false_lateral_cm(
+        # the tool-bar from the (wandering) row line, the view moved by the bounce, and the
+        # camera's sideways move about the pin
+        base = s._row_lateral_cm() + s.disturb.view_cm(s.t)
+        want = base + false_lateral_cm(
             imp.yaw_rad, cam.pivot_lateral_cm, cam.pivot_forward_cm,
             -100.0 * s.sim.implement.pivot_distance_m)
         assert s._camera_lateral_cm("left") == pytest.approx(want)
-        assert abs(want - s.rig.implement.y_m * 100.0) > 5.0     # 50 cm arm x sin 7 deg
+        assert abs(want - base) > 5.0     # 50 cm arm x sin 7 deg
         est = MotionOrientation(OrientationConfig())
         for i in range(6):                      # the camera moves straight along the rows
             imp.x_m = 1.0 + 0.07 * i
