@@ -338,8 +338,9 @@ class Simulation:
             ecu_net = getattr(getattr(self.ecu.hitch, "network", None), "notifier", None)
             emu_net = getattr(getattr(self.hitch_emu, "network", None), "notifier", None)
             if ecu_net is not None and emu_net is not None:
-                self._barrier = CanopenBarrier(self._canopen_spy, ecu_net, emu_net,
-                                               self.ecu_cfg.hitch.canopen_node_id)
+                self._barrier = CanopenBarrier(
+                    self._canopen_spy, ecu_net, emu_net, self.ecu_cfg.hitch.canopen_node_id,
+                    settle=getattr(self.ecu.hitch, "wait_setup", None))
         self.tractor = None
         self._tractor_runner = None
         if not self.external_tractor:
@@ -845,13 +846,16 @@ class CanopenBarrier:
     11-bit frame each side has sent so far and waits until the other side's notifier has
     dispatched as many (counting listeners are added after the canopen listeners, so a count
     means "handled").  The wait is on a condition with a generous timeout, never a fixed sleep.
+    ``settle(timeout_s)`` (the valve output's ``wait_setup``) is waited for first: the output's
+    SDO set-up runs in a thread of its own, and in the simulation it takes no simulated time.
     """
 
     TIMEOUT_S = 5.0
 
     def __init__(self, spy: can.BusABC, ecu_notifier: can.Notifier, emu_notifier: can.Notifier,
-                 node_id: int) -> None:
+                 node_id: int, settle: Callable[[float], bool] | None = None) -> None:
         self.spy = spy
+        self.settle = settle
         self.node_id = node_id
         self.cond = threading.Condition()
         self.at_ecu = _Counter(self.cond)
@@ -868,6 +872,10 @@ class CanopenBarrier:
 
     def sync(self) -> None:
         """Wait until both notifiers have handled every CANopen frame sent so far."""
+        if self.settle is not None and not self.settle(self.TIMEOUT_S):
+            self.timeouts += 1
+            log.warning("CANopen barrier: the valve set-up did not end within %.0f s",
+                        self.TIMEOUT_S)
         while (m := self.spy.recv(0)) is not None:
             if m.is_extended_id:
                 continue

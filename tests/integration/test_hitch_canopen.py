@@ -1,11 +1,11 @@
 """CANopen valve output against the emulated CiA 408 valve on the virtual bus.
 
 Both sides run their timeouts on one fake clock; canopen delivers frames in notifier threads,
-so each step waits briefly (a few ms) for frames to cross -- no timing is asserted."""
+so after each side's turn the simulator's CANopen barrier waits until the other side's notifier
+has handled every frame sent so far and the output's SDO set-up thread has ended (no fixed
+sleep: a loaded machine only makes the test slower, never different) -- no timing is asserted."""
 
 from __future__ import annotations
-
-import time
 
 import pytest
 
@@ -13,6 +13,7 @@ from ecu.control.canopen_valve import SW_FAULT, percent_for_raw, raw_for_percent
 from ecu.control.config import HitchConfig
 from ecu.control.hitch import make_hitch_output
 from ecu.health import State
+from ecu.sim.simulator import CanopenBarrier
 from ecu.sim.valve_canopen import ValveEmu
 
 DT = 1 / 16
@@ -20,7 +21,7 @@ DT = 1 / 16
 
 @pytest.fixture
 def rig(bus_factory):
-    ecu_bus, valve_bus = bus_factory(), bus_factory()
+    ecu_bus, valve_bus, spy = bus_factory(), bus_factory(), bus_factory()
     # transport tests: u = % (canopen_percent_per_unit 1.0) and a fast cylinder (400 %/s) so a
     # set-point is reached within a few control steps; the rig's dynamics are tested in
     # tests/unit/test_valve_canopen.py and tests/integration/test_simulate_truth.py
@@ -28,22 +29,26 @@ def rig(bus_factory):
     out = make_hitch_output(HitchConfig(output="canopen", canopen_node_id=16,
                                         canopen_percent_per_unit=1.0), bus=ecu_bus)
     clock = {"t": 50.0}
+    barrier = CanopenBarrier(spy, out.network.notifier, emu.network.notifier, 16,
+                             settle=out.wait_setup)
 
     def step(u, n=1, ecu_alive=True):
         for _ in range(n):
             clock["t"] += DT
             emu.tick(clock["t"])
-            time.sleep(0.002)
+            barrier.sync()
             if ecu_alive:
                 if u is not None:
                     out.command(u, clock["t"])
                 out.tick(clock["t"])
-                time.sleep(0.002)
+                barrier.sync()
+            assert barrier.timeouts == 0, "CANopen frames did not cross within 5 s"
 
-    # warm-up: boot-up, heartbeat, SDO setup and NMT start; bounded real time (threads may be
-    # slow on a loaded machine, and a failed setup is retried after 1 s of fake time)
-    end = time.monotonic() + 5.0
-    while not (out.health.ok and emu.active) and time.monotonic() < end:
+    # warm-up: boot-up, heartbeat, SDO setup and NMT start, then the first TPDO status (a
+    # failed setup would be retried after 1 s of fake time: 16 steps)
+    for _ in range(40):
+        if out.health.ok and emu.active:
+            break
         step(0.0)
     assert out.health.ok and emu.active, out.health
     yield clock, out, emu, step
@@ -51,6 +56,7 @@ def rig(bus_factory):
     emu.close()
     ecu_bus.shutdown()
     valve_bus.shutdown()
+    spy.shutdown()
 
 
 @pytest.mark.parametrize("pct,raw", [(0, 0), (100, 16384), (-100, -16384), (50, 8192),
