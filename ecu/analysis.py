@@ -50,6 +50,14 @@ TRIAL_COLUMNS = (
 
 SAVGOL_WINDOW = 25   # samples (about 1.6 s at 16 Hz)
 SAVGOL_ORDER = 2
+WARMUP_S = 2.0
+"""The start of every trial left out of its scores (s after its first control step): the
+address claim, the first row estimates and the speed tracker's first frames.  ``ecu simulate``'s
+summary and ``ecu analyze`` both score through :func:`scored`, so one trial gives one set of
+numbers."""
+WARMUP_FRACTION = 0.3
+"""A trial shorter than ``WARMUP_S / WARMUP_FRACTION`` (6.7 s) skips this fraction of its length
+instead, so a short run keeps most of its steps."""
 
 
 @dataclass
@@ -72,6 +80,7 @@ class Trial:
     true_yaw_deg: np.ndarray = field(default_factory=lambda: np.zeros(0))
     est_yaw_deg: np.ndarray = field(default_factory=lambda: np.zeros(0))
     yaw_correction_cm: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    est_valid: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
 
 def _num(s: str) -> float:
@@ -98,7 +107,7 @@ def load_trial(path: str | Path) -> Trial:
                                                         "command", "true_speed_mps",
                                                         "optical_speed_mps", "gnss_speed_mps",
                                                         "true_yaw_deg", "est_yaw_deg",
-                                                        "yaw_correction_cm")}
+                                                        "yaw_correction_cm", "est_valid")}
         labels: dict[str, str] = {}
         for lineno, row in enumerate(reader, start=2):
             for c, out in cols.items():
@@ -160,6 +169,49 @@ def p95_abs(x: np.ndarray) -> float:
     return float(np.percentile(x, 95.0)) if x.size else math.nan
 
 
+def warmup_s(t_s: np.ndarray) -> float:
+    """The warm-up of a trial with control-step times ``t_s`` (s): :data:`WARMUP_S`, or
+    :data:`WARMUP_FRACTION` of a shorter trial's length."""
+    if len(t_s) < 2:
+        return 0.0
+    return min(WARMUP_S, WARMUP_FRACTION * float(t_s[-1] - t_s[0]))
+
+
+def scored(t_s: np.ndarray) -> np.ndarray:
+    """The steps of a trial that are scored (bool mask): those after its warm-up."""
+    t_s = np.asarray(t_s, dtype=float)
+    if not t_s.size:
+        return np.zeros(0, dtype=bool)
+    return t_s - t_s[0] >= warmup_s(t_s) - 1e-9
+
+
+def scores(t_s: np.ndarray, true_error_cm: np.ndarray, est_valid: np.ndarray,
+           optical_speed_mps: np.ndarray, true_speed_mps: np.ndarray) -> dict:
+    """The headline scores of one trial over its :func:`scored` steps, the one definition
+    behind ``ecu simulate``'s summary and ``ecu analyze``: lateral error RMSE / 95th percentile
+    / max (cm), the share of steps with a valid row estimate and with a valid optical speed (%),
+    the optical speed's RMSE / 95th percentile against the true speed (m/s; NaN without a
+    true speed), the warm-up (s) and the number of scored steps."""
+    keep = scored(t_s)
+    e, ok = np.asarray(true_error_cm, float)[keep], np.asarray(est_valid, float)[keep]
+    opt, tru = np.asarray(optical_speed_mps, float)[keep], np.asarray(true_speed_mps, float)[keep]
+    fin = np.abs(e[np.isfinite(e)])
+    return {"warmup_s": warmup_s(np.asarray(t_s, float)), "scored_steps": int(keep.sum()),
+            "lateral_rmse_cm": rmse(e), "lateral_p95_cm": p95_abs(e),
+            "lateral_max_cm": float(fin.max()) if fin.size else math.nan,
+            "row_valid_pct": 100.0 * float(np.mean(ok > 0)) if ok.size else 0.0,
+            "speed_rmse_mps": rmse(opt - tru), "speed_p95_mps": p95_abs(opt - tru),
+            "speed_valid_pct": 100.0 * float(np.mean(np.isfinite(opt))) if opt.size else 0.0}
+
+
+def _est_valid(trial: Trial) -> np.ndarray:
+    """1 where the row estimate was valid: the ``est_valid`` column, else a finite offset."""
+    v = trial.est_valid
+    if v.size == trial.t_s.size and np.isfinite(v).all():
+        return v
+    return np.isfinite(trial.est_offset_cm).astype(float)
+
+
 def reference_speed(trial: Trial) -> np.ndarray:
     """Reference speed (m/s): Savitzky-Golay smoothed GNSS speed, or the true speed.
 
@@ -178,7 +230,7 @@ def reference_speed(trial: Trial) -> np.ndarray:
 
 @dataclass
 class TrialStats:
-    """Lateral and speed metrics of one trial (cm, m/s)."""
+    """Lateral and speed metrics of one trial (cm, m/s), after its warm-up."""
 
     name: str
     crop: str
@@ -191,10 +243,13 @@ class TrialStats:
     p95_cm: float
     max_cm: float
     row_valid_pct: float
-    speed_rmse_mps: float
+    speed_rmse_mps: float                 # optical vs the Savitzky-Golay GNSS reference
     speed_p95_mps: float
+    speed_vs_true_rmse_mps: float         # optical vs the true speed (simulated trials)
     speed_vs_true_p95_mps: float
     speed_valid_pct: float
+    warmup_s: float                       # the start left out of every score (s)
+    scored_steps: int
     yaw_max_deg: float = math.nan         # largest |true yaw| (pivot hitch)
     yaw_err_p95_deg: float = math.nan     # 95th pct |estimated - true yaw| where estimated
     yaw_valid_pct: float = math.nan       # steps with a valid orientation estimate
@@ -214,24 +269,22 @@ def _yaw_stats(trial: Trial) -> dict:
 
 
 def trial_stats(trial: Trial) -> TrialStats:
-    """Every metric of one trial."""
-    e = trial.true_error_cm
-    fin = e[np.isfinite(e)]
-    ref = reference_speed(trial)
-    serr = trial.optical_speed_mps - ref
-    strue = trial.optical_speed_mps - trial.true_speed_mps
+    """Every metric of one trial, over the steps after its warm-up (:func:`scores`)."""
+    keep = scored(trial.t_s)
+    sc = scores(trial.t_s, trial.true_error_cm, _est_valid(trial), trial.optical_speed_mps,
+                trial.true_speed_mps)
+    serr = (trial.optical_speed_mps - reference_speed(trial))[keep]
     n = len(trial.t_s)
     return TrialStats(
         name=trial.name, crop=trial.crop, crop_stage=trial.crop_stage,
         set_speed_kmh=trial.set_speed_kmh, hitch=trial.hitch, n=n,
         duration_s=float(trial.t_s[-1] - trial.t_s[0]) if n > 1 else 0.0,
-        rmse_cm=rmse(e), p95_cm=p95_abs(e),
-        max_cm=float(np.max(np.abs(fin))) if fin.size else math.nan,
-        row_valid_pct=100.0 * float(np.mean(np.isfinite(trial.est_offset_cm))),
+        rmse_cm=sc["lateral_rmse_cm"], p95_cm=sc["lateral_p95_cm"], max_cm=sc["lateral_max_cm"],
+        row_valid_pct=sc["row_valid_pct"],
         speed_rmse_mps=rmse(serr), speed_p95_mps=p95_abs(serr),
-        speed_vs_true_p95_mps=p95_abs(strue),
-        speed_valid_pct=100.0 * float(np.mean(np.isfinite(trial.optical_speed_mps))),
-        **_yaw_stats(trial))
+        speed_vs_true_rmse_mps=sc["speed_rmse_mps"], speed_vs_true_p95_mps=sc["speed_p95_mps"],
+        speed_valid_pct=sc["speed_valid_pct"], warmup_s=sc["warmup_s"],
+        scored_steps=sc["scored_steps"], **_yaw_stats(trial))
 
 
 @dataclass
@@ -248,14 +301,15 @@ class GroupStats:
 
 
 def group_stats(trials: Sequence[Trial]) -> list[GroupStats]:
-    """Pool the lateral errors by (crop, crop stage, set speed), like thesis Tables 3.1/3.2."""
+    """Pool the lateral errors after each trial's warm-up by (crop, crop stage, set speed),
+    like thesis Tables 3.1/3.2."""
     groups: dict[tuple, list[Trial]] = {}
     for t in trials:
         groups.setdefault((t.crop, t.crop_stage, t.set_speed_kmh), []).append(t)
     out = []
     for (crop, stage, speed), ts in sorted(groups.items(), key=lambda kv: (
             kv[0][0], _stage_order(kv[0][1]), kv[0][2] if math.isfinite(kv[0][2]) else 0.0)):
-        e = np.concatenate([t.true_error_cm for t in ts])
+        e = np.concatenate([t.true_error_cm[scored(t.t_s)] for t in ts])
         out.append(GroupStats(crop, stage, speed, len(ts), int(np.isfinite(e).sum()),
                               rmse(e), p95_abs(e)))
     return out
@@ -285,12 +339,13 @@ class SpeedBin:
 
 
 def speed_bins(trials: Sequence[Trial], width_mps: float = 1.0) -> list[SpeedBin]:
-    """Pool optical-speed errors of all trials into bins of the reference speed."""
+    """Pool optical-speed errors of all trials (after each one's warm-up) into bins of the
+    reference speed."""
     refs, errs = [], []
     for t in trials:
         ref = reference_speed(t)
         err = t.optical_speed_mps - ref
-        ok = np.isfinite(ref) & np.isfinite(err)
+        ok = np.isfinite(ref) & np.isfinite(err) & scored(t.t_s)
         refs.append(ref[ok])
         errs.append(err[ok])
     if not refs:
@@ -329,15 +384,28 @@ def _f(v: float, nd: int = 2) -> str:
     return "-" if v is None or not math.isfinite(v) else f"{v:.{nd}f}"
 
 
+def warmup_text(warmups: Iterable[float]) -> str:
+    """"scored after a 2.0 s warm-up" (the same words in ``ecu simulate`` and ``ecu analyze``)."""
+    w = sorted({round(x, 1) for x in warmups})
+    if not w:
+        return f"scored after a {WARMUP_S:.1f} s warm-up"
+    if len(w) == 1:
+        return f"scored after a {w[0]:.1f} s warm-up"
+    return f"scored after a {w[0]:.1f}-{w[-1]:.1f} s warm-up"
+
+
 def format_report(rep: Report) -> str:
     """Plain-text tables."""
-    lines = ["Lateral error per trial (cm)",
+    lines = [f"Lateral error per trial (cm), {warmup_text(s.warmup_s for s in rep.trials)}",
              f"{'trial':<28} {'crop':<5} {'stage':<6} {'km/h':>5} {'hitch':<8} "
-             f"{'RMSE':>6} {'P95':>6} {'max':>6} {'row%':>5} {'spdP95':>7}"]
+             f"{'RMSE':>6} {'P95':>6} {'max':>6} {'row%':>5} {'spdP95':>7} {'vsTrue':>7}"]
     for s in rep.trials:
         lines.append(f"{s.name[:28]:<28} {s.crop:<5} {s.crop_stage:<6} {_f(s.set_speed_kmh, 0):>5} "
                      f"{s.hitch:<8} {_f(s.rmse_cm):>6} {_f(s.p95_cm):>6} {_f(s.max_cm):>6} "
-                     f"{_f(s.row_valid_pct, 0):>5} {_f(s.speed_p95_mps, 3):>7}")
+                     f"{_f(s.row_valid_pct, 0):>5} {_f(s.speed_p95_mps, 3):>7} "
+                     f"{_f(s.speed_vs_true_p95_mps, 3):>7}")
+    lines.append("(spdP95: optical speed vs the Savitzky-Golay GNSS reference, m/s; vsTrue: vs "
+                 "the true speed of a simulated trial)")
     lines += ["", "Lateral error by crop stage and speed (cm; thesis Tables 3.1/3.2)",
               f"{'crop':<5} {'stage':<6} {'km/h':>5} {'trials':>6} {'RMSE':>6} {'P95':>6}"]
     for g in rep.groups:

@@ -125,11 +125,15 @@ def _fmt(v, nd=2, unit=""):
 
 
 def summary_text(r) -> str:
+    from ecu.analysis import warmup_text
+
     s = r.settings
     lines = [
         f"Simulated trial: {s['crop']} {s['crop_stage']} cm ({s['crop_height_cm']:g} cm), "
         f"weeds {s['weeds']}, {s['speed_kmh']:g} km/h, hitch {s['hitch']} ({s['implement']}), "
         f"{r.duration_s:g} s field time in {r.wall_s:.1f} s wall",
+        f"  {warmup_text([r.warmup_s])} ({r.scored_steps} of {r.steps} control steps; "
+        f"`ecu analyze` scores its trial CSV the same way)",
         f"  lateral error of the tool-bar: RMSE {_fmt(r.lateral_rmse_cm)} cm, "
         f"95th pct {_fmt(r.lateral_p95_cm)} cm, max {_fmt(r.lateral_max_cm)} cm, "
         f"row seen {r.row_valid_pct:.0f} % of steps",

@@ -126,6 +126,8 @@ class SimResult:
     duration_s: float
     wall_s: float
     steps: int
+    warmup_s: float          # the start not scored (ecu.analysis.warmup_s), s
+    scored_steps: int        # control steps after it, the ones every score is over
     lateral_rmse_cm: float
     lateral_p95_cm: float
     lateral_max_cm: float
@@ -780,16 +782,17 @@ class Simulation:
             b.shutdown()
 
     def _result(self, wall: float) -> SimResult:
-        from ecu.analysis import p95_abs, rmse
+        from ecu.analysis import p95_abs, scored, scores
 
         rows = self.records
-        # skip the start (address claim, first estimates): the first 2 s are not scored
+        # the warm-up (address claim, first estimates) is not scored: the same definition
+        # (ecu.analysis.scores) as `ecu analyze` on this trial's CSV
         cols = {k: np.frombuffer(v, dtype=float) if len(v) else np.zeros(0)
                 for k, v in self._scored.items()}
-        keep = cols["t_s"] >= min(2.0, 0.3 * self.sim.duration_s)
-        e, opt, tru, gn, est = (cols[k][keep] for k in (
-            "true_error_cm", "optical_speed_mps", "true_speed_mps", "gnss_speed_mps",
-            "est_valid"))
+        sc = scores(cols["t_s"], cols["true_error_cm"], cols["est_valid"],
+                    cols["optical_speed_mps"], cols["true_speed_mps"])
+        keep = scored(cols["t_s"])
+        gn, tru = cols["gnss_speed_mps"][keep], cols["true_speed_mps"][keep]
         fc = self.sim.field
         settings = {"speed_kmh": self.sim.driver.speed_kmh, "crop": fc.crop,
                     "crop_height_cm": fc.crop_height_cm, "crop_stage": crop_stage(fc.crop_height_cm),
@@ -805,15 +808,16 @@ class Simulation:
         ran_s = self.stopped_at_s if self.stopped_at_s is not None else self.sim.duration_s
         bus = self.bus_stats.summary(ran_s)
         bus.update(self.ecu.stats().get("bus", {}))
-        finite = np.isfinite(opt)
+        def opt_(v: float) -> float | None:
+            return v if math.isfinite(v) else None
+
         return SimResult(
             settings=settings, duration_s=ran_s, wall_s=wall, steps=self.steps,
-            lateral_rmse_cm=rmse(e), lateral_p95_cm=p95_abs(e),
-            lateral_max_cm=float(np.max(np.abs(e))) if e.size else math.nan,
-            row_valid_pct=100.0 * float(est.mean()) if est.size else 0.0,
-            speed_rmse_mps=rmse(opt - tru) if finite.any() else None,
-            speed_p95_mps=p95_abs(opt - tru) if finite.any() else None,
-            speed_valid_pct=100.0 * float(finite.mean()) if finite.size else 0.0,
+            warmup_s=sc["warmup_s"], scored_steps=sc["scored_steps"],
+            lateral_rmse_cm=sc["lateral_rmse_cm"], lateral_p95_cm=sc["lateral_p95_cm"],
+            lateral_max_cm=sc["lateral_max_cm"], row_valid_pct=sc["row_valid_pct"],
+            speed_rmse_mps=opt_(sc["speed_rmse_mps"]), speed_p95_mps=opt_(sc["speed_p95_mps"]),
+            speed_valid_pct=sc["speed_valid_pct"],
             gnss_speed_p95_mps=p95_abs(gn - tru) if np.isfinite(gn).any() else None,
             bus=bus,
             health_events=[{"t_s": round(ev.t_s, 3), "component": ev.component,

@@ -42,8 +42,10 @@ def test_csv_round_trip_and_stats(tmp_path):
     assert np.isnan(t.est_offset_cm[0]) and t.est_offset_cm[1] == 1.0
     rep = analyze([t])
     s = rep.trials[0]
-    assert s.rmse_cm == pytest.approx(rmse(t.true_error_cm))
-    assert s.row_valid_pct == pytest.approx(90.0)
+    after = t.t_s >= 2.0            # 10 s at 16 Hz: scored after the 2 s warm-up (row 32 on)
+    assert s.warmup_s == 2.0 and s.scored_steps == 128 == after.sum()
+    assert s.rmse_cm == pytest.approx(rmse(t.true_error_cm[after]))
+    assert s.row_valid_pct == pytest.approx(100.0 * 116 / 128)   # rows 40, 50 .. 150 invalid
     assert s.speed_p95_mps == pytest.approx(0.01, abs=1e-3)
     assert "soy" in format_report(rep)
 
@@ -58,7 +60,7 @@ def test_grouping_pools_trials_by_crop_stage_and_speed(tmp_path):
     g = group_stats(trials)
     keys = [(x.crop, x.crop_stage, x.set_speed_kmh, x.trials) for x in g]
     assert keys == [("corn", ">15", 6.0, 1), ("soy", "<10", 6.0, 2), ("soy", "<10", 12.0, 1)]
-    pooled = np.concatenate([trials[0].true_error_cm, trials[1].true_error_cm])
+    pooled = np.concatenate([trials[0].true_error_cm[32:], trials[1].true_error_cm[32:]])
     assert g[1].p95_cm == pytest.approx(p95_abs(pooled))
 
 
@@ -77,7 +79,7 @@ def test_speed_bins_are_one_mps_wide(tmp_path):
         write_trial(p, _rows(speed=v))
         trials.append(load_trial(p))
     bins = speed_bins(trials)
-    assert [(b.lo_mps, b.n) for b in bins] == [(1.0, 160), (2.0, 320)]
+    assert [(b.lo_mps, b.n) for b in bins] == [(1.0, 128), (2.0, 256)]   # after the warm-up
     assert bins[1].bias_mps == pytest.approx(0.01, abs=1e-3)
 
 
