@@ -24,7 +24,7 @@ from typing import Any, Callable
 
 import can
 
-from ecu.errors import BusError, InputError, check_range
+from ecu.errors import InputError, check_range
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -117,10 +117,9 @@ def main(args: argparse.Namespace) -> int:
     check_range("--address", args.address, 0, 253)
     poll = check_range("--poll-ms", args.poll_ms, 0.1, 100.0, "ms") / 1000.0
     kw = {"bitrate": args.bitrate} if args.bitrate else {}
-    try:
-        bus = can.Bus(interface=args.interface, channel=args.channel, **kw)
-    except (can.CanError, OSError, ValueError, ImportError) as e:
-        raise BusError(f"emulate: cannot open {args.interface} {args.channel}: {e}") from None
+    from ecu.isobus.runner import open_bus
+
+    bus = open_bus(args.interface, args.channel, **kw)
     stop = {"flag": False, "why": "duration"}
 
     def _sig(signum: int, frame: Any) -> None:

@@ -13,7 +13,7 @@ from typing import Iterable, TextIO
 
 import can
 
-from ecu.errors import BusError, InputError, ProtocolError
+from ecu.errors import InputError, ProtocolError
 from ecu.isobus.stats import BusStatistics, Decoder
 
 
@@ -103,10 +103,9 @@ def main(args: argparse.Namespace) -> int:
             reader.stop()
     else:
         kw = {"bitrate": args.bitrate} if args.bitrate else {}
-        try:
-            bus = can.Bus(interface=args.interface, channel=args.channel, **kw)
-        except (can.CanError, OSError, ValueError, ImportError) as e:
-            raise BusError(f"monitor: cannot open {args.interface} {args.channel}: {e}") from None
+        from ecu.isobus.runner import open_bus
+
+        bus = open_bus(args.interface, args.channel, **kw)
         try:
             stats = monitor(_live(bus, args.duration), out, args.summary_only)
         except KeyboardInterrupt:

@@ -162,12 +162,11 @@ def run(args: argparse.Namespace) -> int:
         bad = sum(1 for _, ok, _ in lines if not ok)
         print("check passed" if not bad else f"check failed: {bad} problem(s)")
         return 0 if not bad else 1
-    import can
-
     from ecu.analysis import trial_writer
     from ecu.build import build_ecu
     from ecu.control.hitch import output_class
     from ecu.outputs import check_output_file
+    from ecu.isobus.runner import open_bus
     from ecu.runtime import EcuRuntime
     from ecu.signals import StopOnSignal
 
@@ -175,7 +174,7 @@ def run(args: argparse.Namespace) -> int:
     for opt, path in (("--trial-csv", args.trial_csv), ("isobus.bus.log_file", b.log_file)):
         if path:
             check_output_file(path, opt)
-    bus = can.Bus(interface=b.interface, channel=b.channel, bitrate=b.bitrate)
+    bus = open_bus(b.interface, b.channel, bitrate=b.bitrate)
     listeners = []
     if b.log_file:
         from ecu.isobus.runner import open_log
@@ -205,7 +204,7 @@ def run(args: argparse.Namespace) -> int:
     hitch_bus = None
     if output_class(cfg.hitch.output).own_bus:
         # its own bus object on the channel: one reader per socket, or the two split the frames
-        hitch_bus = can.Bus(interface=b.interface, channel=b.channel, bitrate=b.bitrate)
+        hitch_bus = open_bus(b.interface, b.channel, bitrate=b.bitrate)
     parts = build_ecu(cfg, bus, cameras=srcs, hitch=hitch_bus, listeners=listeners)
     ecu = EcuRuntime(parts, on_step=_row if trial is not None else None)
     if trial is not None:

@@ -166,6 +166,13 @@ def run(args: argparse.Namespace) -> int:
                          f"{cfg.hitch.output!r} (the PWM path has no bus device to command)")
     if args.matrix:
         return _matrix(args, cfg)
+    for opt in ("external_tractor", "external_hitch"):
+        if getattr(args, opt) and args.interface == "virtual":
+            # python-can's virtual bus lives inside one process: no other one can join it
+            raise InputError(
+                f"--{opt.replace('_', '-')}: expected a bus other processes share (e.g. -i "
+                f"socketcan -c vcan0), got -i virtual, which lives inside this process, so "
+                f"no {opt.split('_')[1]} in another process could ever be on it")
     from ecu.analysis import trial_writer
     from ecu.outputs import check_output_file
     from ecu.signals import StopOnSignal
@@ -199,6 +206,11 @@ def run(args: argparse.Namespace) -> int:
         print(summary_text(r))
         if stop.signum is not None:
             print(f"  stopped by {stop.name} at {r.duration_s:.3f} s")
+    if args.external_tractor and r.gnss_speed_p95_mps is None:
+        print(f"ecu simulate: warning: --external-tractor: no tractor was heard on "
+              f"{args.interface} {simulation.channel} (no GNSS speed reached the ECU); start "
+              f"one first, e.g. `ecu tractor -i {args.interface} -c {simulation.channel}`",
+              file=sys.stderr)
     errors = list(r.runtime.get("write_errors", []))
     if sink is not None and sink.error:
         errors.append(f"{sink.error} ({sink.lost} trial rows not written)")

@@ -11,9 +11,8 @@ import random
 import sys
 import time
 
-import can
 
-from ecu.errors import BusError, InputError, check_range
+from ecu.errors import InputError, check_range
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -37,10 +36,9 @@ def main(args: argparse.Namespace) -> int:
     if args.duration is not None and not args.duration > 0:
         raise InputError(f"--duration: expected > 0 s, got {args.duration!r}")
     kw = {"bitrate": args.bitrate} if args.bitrate else {}
-    try:
-        bus = can.Bus(interface=args.interface, channel=args.channel, **kw)
-    except (can.CanError, OSError, ValueError, ImportError) as e:
-        raise BusError(f"tractor: cannot open {args.interface} {args.channel}: {e}") from None
+    from ecu.isobus.runner import open_bus
+
+    bus = open_bus(args.interface, args.channel, **kw)
     listeners = [open_log(args.log)] if args.log else []
     runner = BusRunner(bus, listeners=listeners, loopback=True)
     tractor = runner.add(Tractor(runner.send, lambda now: speed, random.Random(args.seed)))

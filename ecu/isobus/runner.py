@@ -203,3 +203,27 @@ def open_log(path: str) -> can.Listener:
         return can.Logger(path)
     except (OSError, ValueError, InputError) as e:
         raise BusError(f"bus log {path!r}: cannot open: {e}") from e
+
+
+VCAN_HINT = ("this kernel has no SocketCAN (Errno 97, address family not supported): use the "
+             "virtual interface (-i virtual, or isobus.bus.interface = \"virtual\") or run the "
+             "command inside tools/vcan-vm, a small VM where vcan0 is up")
+
+
+def open_bus(interface: str, channel: str | None, **kw: Any) -> can.BusABC:
+    """``can.Bus(interface=..., channel=..., **kw)``, or a :class:`BusError` of one line that
+    names the interface and the channel, with a hint where the cause is known: no SocketCAN in
+    the kernel (:data:`VCAN_HINT`), no such network interface."""
+    import errno
+
+    try:
+        return can.Bus(interface=interface, channel=channel, **kw)
+    except (can.CanError, OSError, ValueError, ImportError) as e:
+        why = str(e)
+        code = getattr(e, "errno", None)
+        if code == errno.EAFNOSUPPORT:
+            why = VCAN_HINT
+        elif code == errno.ENODEV:
+            why = (f"no network interface {channel!r} (for a virtual one: ip link add dev "
+                   f"{channel} type vcan && ip link set up {channel})")
+        raise BusError(f"cannot open CAN bus {interface} {channel}: {why}") from None

@@ -285,7 +285,9 @@ class Simulation:
         kw: dict[str, Any] = {}
         if self.interface == "virtual":
             kw["receive_own_messages"] = False
-        return can.Bus(interface=self.interface, channel=self.channel, **kw)
+        from ecu.isobus.runner import open_bus
+
+        return open_bus(self.interface, self.channel, **kw)
 
     def clock(self) -> float:
         return self.t
