@@ -61,12 +61,12 @@ def build_isobus(cfg: EcuConfig, bus: can.BusABC, clock: Callable[[], float], *,
     from ecu.isobus.speed import GnssSpeedReceiver, GroundSpeedSender, WheelSpeedReceiver
 
     ic = cfg.isobus
-    stale_s = ic.speed_stale_ms / 1000.0
+    stale_s = ic.speed_stale_s
     runner = BusRunner(bus, clock=clock, listeners=listeners)
     node = Node(Name.from_config(ic.name), ic.preferred_address, runner.send,
                 rng=rng or random.Random(), address_range=(ic.address_min, ic.address_max),
                 heartbeat=ic.heartbeat, label="ecu", bus_clock=bus_clock)
-    sender = GroundSpeedSender(node, period_s=ic.speed_period_ms / 1000.0, stale_s=stale_s,
+    sender = GroundSpeedSender(node, period_s=ic.speed_period_s, stale_s=stale_s,
                                machine_selected_speed=ic.send_machine_selected_speed)
     node.add_app(sender)
     wheel = WheelSpeedReceiver(stale_s=stale_s)

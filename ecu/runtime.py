@@ -396,8 +396,8 @@ class EcuRuntime:
         self._last_control: float | None = None
         self._row_lost_since: float | None = None
         self._row_health = Health.good()
-        self.speed_stale_s = self.cfg.isobus.speed_stale_ms / 1000.0
-        self.ground = GroundSpeedPart(self.tracker, self.speed_sender, self.speed_stale_s,
+        self.ground = GroundSpeedPart(self.tracker, self.speed_sender,
+                                      self.cfg.isobus.speed_stale_s,
                                       self.clock, self.speed_latency.add,
                                       correct=self._canopy_step if self.canopy is not None
                                       else None)

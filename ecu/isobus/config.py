@@ -47,6 +47,17 @@ class IsobusConfig(Section):
     speed_stale_ms: int = bounded(300, 50, 2000, "ms",
                                   "received speeds (and our own input) older than this are invalid")
 
+    @property
+    def speed_period_s(self) -> float:
+        """``speed_period_ms`` in s."""
+        return self.speed_period_ms / 1000.0
+
+    @property
+    def speed_stale_s(self) -> float:
+        """``speed_stale_ms`` in s: the one age limit of speeds, ours (the optical speed we
+        broadcast, the ground-speed health) and received (wheel-based speed, GNSS SOG)."""
+        return self.speed_stale_ms / 1000.0
+
     def cross_check(self) -> list[str]:
         if self.address_min > self.address_max:
             return [f"isobus.address_min: expected <= address_max ({self.address_max}), "

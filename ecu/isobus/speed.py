@@ -17,6 +17,7 @@ import can
 from ecu import dbc as dbcmod
 from ecu.dbc import J1939Db, pgn_of
 from ecu.errors import InputError, ProtocolError
+from ecu.isobus.config import IsobusConfig
 from ecu.isobus.node import Node, PeriodicSender
 from ecu.isobus.states import Direction, LimitStatus, Range, SpeedSource, classify_raw
 
@@ -30,8 +31,9 @@ PGN_COG_SOG = 129026
 SPEED_MAX_MPS = 64.255            # 0xFAFF x 0.001 m/s
 DISTANCE_WRAP_MM = 0xFAFFFFFF + 1  # distance counts 0..0xFAFFFFFF mm, then wraps to 0
 DISTANCE_MAX_M = 0xFAFFFFFF / 1000.0
-PERIOD_S = 0.1
-STALE_S = 0.3
+# the defaults of the config keys isobus.speed_period_ms / speed_stale_ms (their one home)
+PERIOD_S = IsobusConfig().speed_period_s
+STALE_S = IsobusConfig().speed_stale_s
 
 NOT_AVAILABLE = "NotAvailable"
 ERROR = "Error"

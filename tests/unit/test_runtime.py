@@ -679,6 +679,28 @@ def test_isobus_part_steps_and_reports_bus_and_network_health(rig):
     assert rig.ecu.stats()["bus"]["tx_errors"] > 0
 
 
+
+def test_speed_stale_ms_is_the_one_age_limit_of_every_speed(bus_factory):
+    """One staleness constant (issue 12): the wheel-based speed and GNSS SOG we receive go
+    invalid at isobus.speed_stale_ms like our own optical speed (the sender and the
+    ground-speed health); the code's default is that key's default."""
+    from ecu.isobus import speed
+
+    assert speed.STALE_S == EcuConfig().isobus.speed_stale_ms / 1000.0
+    r = Rig(bus_factory, speed_stale_ms=600)
+    try:
+        assert r.ecu.ground.stale_s == r.ecu.speed_sender.stale_s == 0.6
+        for rx in (r.ecu.wheel, r.ecu.gnss):
+            msg = DB.message(rx.message)
+            signals = {sig.name: 0 for sig in msg.signals}
+            signals[rx.speed_signal] = 2.0
+            rx.known_source = lambda sa: True
+            rx.on_frame(DB.encode(rx.message, signals, source=0x20), 10.0)
+            assert rx.reading(10.55).valid, rx.message            # younger than 600 ms
+            assert not rx.reading(10.65).valid, rx.message        # older (default: 300 ms)
+    finally:
+        r.close()
+
 def test_ground_speed_part_holds_one_invalid_estimate_then_degrades_after_stale_s():
     from ecu.health import Health
     from ecu.parts import GroundSpeedPart
