@@ -1,7 +1,9 @@
 """A J1939 / ISO 11783 node: address claim (ISO 11783-5), requests, NACK, heartbeat.
 
 Time is an argument everywhere: :meth:`Node.on_frame` and :meth:`Node.tick` take ``now``
-(seconds, any monotonic origin) and frames go out through the injected ``send`` callable, so
+(seconds, any monotonic origin) and frames go out through the injected ``send(frame, now)``
+callable with the ``now`` of the call that sent them (one timestamp per send, never a second
+clock read), so
 tests and the simulator drive a node on a fake clock and the real runtime drives it from
 ``time.monotonic`` through :class:`ecu.isobus.runner.BusRunner`.
 
@@ -242,7 +244,8 @@ class Node:
 
     :param name: our NAME.
     :param preferred_address: the address to claim first (0..253).
-    :param send: called with every frame to transmit (e.g. ``BusRunner.send``); may raise
+    :param send: ``send(frame, now)`` with every frame to transmit and the ``now`` it was sent
+        at (e.g. ``BusRunner.send``, which stamps the frame with it); may raise
         :class:`can.CanError` or :class:`BusError`, which are counted, never propagated.
     :param rng: source of the random claim delay (inject a seeded ``random.Random`` in tests).
     :param address_range: inclusive range of addresses to move to when self-configurable.
@@ -253,7 +256,8 @@ class Node:
         bus).
     """
 
-    def __init__(self, name: Name, preferred_address: int, send: Callable[[can.Message], Any],
+    def __init__(self, name: Name, preferred_address: int,
+                 send: Callable[[can.Message, float], Any],
                  rng: random.Random | None = None, *, address_range: tuple[int, int] = (128, 247),
                  heartbeat: bool = True, db: J1939Db | None = None, label: str = "node",
                  bus_clock: Callable[[], float] | None = None) -> None:
@@ -326,9 +330,9 @@ class Node:
 
     # ------------------------------------------------------------------ sending
     def _emit(self, frame: can.Message, now: float) -> bool:
-        frame.timestamp = now  # the runner's send() may restamp it for its log
+        frame.timestamp = now  # the runner's send() adds its log offset
         try:
-            self._send(frame)
+            self._send(frame, now)
         except (can.CanError, EcuError, OSError) as e:
             self.stats.send_failed += 1
             log.warning("%s: send failed: %s", self.label, e)

@@ -70,9 +70,12 @@ class BusRunner:
         self.handlers.append(handler)
         return handler
 
-    def send(self, frame: can.Message) -> None:
-        """Transmit one frame (the ``send`` callable to give nodes). Raises BusError."""
-        now = self.clock()
+    def send(self, frame: can.Message, now: float | None = None) -> None:
+        """Transmit one frame (the ``send`` callable to give nodes), stamped with ``now``: the
+        time its sender sent it at (the step's ``now``; None = read the clock).  Raises
+        BusError."""
+        if now is None:
+            now = self.clock()
         frame.timestamp = now + self.log_offset_s
         frame.channel = self.channel
         frame.is_rx = False

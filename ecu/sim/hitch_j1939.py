@@ -88,7 +88,7 @@ class HitchControllerEmu:
         node.add_app(self)
 
     @classmethod
-    def on_bus(cls, send: Callable[[can.Message], Any], rng: random.Random | None = None,
+    def on_bus(cls, send: Callable[[can.Message, float], Any], rng: random.Random | None = None,
                preferred_address: int = 0x90, name: Name | None = None,
                **kw: Any) -> "HitchControllerEmu":
         """A controller with its own Node sending through ``send`` (e.g. ``BusRunner.send``)."""

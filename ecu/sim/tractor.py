@@ -85,12 +85,12 @@ class SlipModel:
 class Tractor:
     """Tractor ECU + GNSS receiver as one bus handler (see the module docstring).
 
-    :param send: transmits one frame (e.g. ``BusRunner.send``).
+    :param send: ``send(frame, now)`` transmits one frame (e.g. ``BusRunner.send``).
     :param truth: ``truth(now) -> true ground speed in m/s``.
     :param rng: random source for claim delays, slip and GNSS noise.
     """
 
-    def __init__(self, send: Callable[[can.Message], Any], truth: Callable[[float], float],
+    def __init__(self, send: Callable[[can.Message, float], Any], truth: Callable[[float], float],
                  rng: random.Random | None = None, *, db: J1939Db | None = None,
                  tecu_address: int = TECU_ADDRESS, gnss: bool = True,
                  gnss_address: int = GNSS_ADDRESS, gnss_noise_mps: float = 0.05,

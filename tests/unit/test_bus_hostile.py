@@ -77,7 +77,7 @@ def _storm(h: Harness, frame_of, rate_hz: float, seconds: float) -> list[float]:
 def test_request_for_address_claimed_storm_is_answered_in_time_without_a_flood():
     h = claimed_harness()
     sent_at: list[float] = []
-    h.node._send = lambda f: (h.out.append(f), sent_at.append(h.t))
+    h.node._send = lambda f, now: (h.out.append(f), sent_at.append(h.t))
     times = _storm(h, lambda i: request(60928, 0x90 + i % 16), 2000.0, 1.0)
     h.run_until(h.t + 0.3)
     claims = [t for f, t in zip(h.out[-len(sent_at):], sent_at)

@@ -39,6 +39,21 @@ def test_command_vectors(pct, mode, counter, sa, data):
         (pct, mode, counter, sa, 0x90)
 
 
+
+def test_a_command_frame_is_one_encode_with_the_checksum_patched_in(monkeypatch):
+    """Precomputed frames (issue 12): one cantools encode per frame (checksum 0, then the
+    checksum byte patched), the id from the message's template."""
+    msg = DB.message("HitchCommand")
+    calls = []
+    real = msg.encode
+    monkeypatch.setattr(msg, "encode", lambda *a, **k: calls.append(1) or real(*a, **k))
+    f = build_hitch_command(DB, 12.0, HitchMode.LATERAL_SETPOINT, 5, source=0x80,
+                            destination=0x90)
+    assert len(calls) == 1
+    back = parse_hitch_command(DB, f)                # the patched checksum verifies
+    assert (back.setpoint_pct, back.counter, back.source, back.destination) == \
+        (12.0, 5, 0x80, 0x90)
+
 def test_status_vector():
     f = build_hitch_status(DB, 25.0, HitchMode.NEUTRAL, HitchFault.COMMAND_TIMEOUT, -50.0, 7, 0x90)
     d = bytes(f.data)

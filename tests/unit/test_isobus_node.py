@@ -38,7 +38,8 @@ def request(pgn: int, source: int, dest: int = 0xFF):
 class Harness:
     def __init__(self, name: Name = OURS, preferred: int = 128, seed: int = 3, **kw) -> None:
         self.out: list = []
-        self.node = Node(name, preferred, self.out.append, random.Random(seed), **kw)
+        self.node = Node(name, preferred, lambda f, now: self.out.append(f), random.Random(seed),
+                         **kw)
         self.t = 0.0
 
     def run_until(self, t_end: float, step: float = 0.005) -> None:
@@ -339,7 +340,7 @@ def test_heartbeat_error_and_shutdown_values():
 
 def test_send_failure_is_counted_not_raised_and_the_claim_does_not_advance():
     """Issue 12: with every send failing the node reached CLAIMED with 0 frames on the bus."""
-    def broken(frame):
+    def broken(frame, now):
         raise can.CanError("bus off")
 
     node = Node(OURS, 128, broken, random.Random(1))
@@ -360,7 +361,7 @@ def test_claim_refused_once_is_retried_and_a_refused_claim_restarts_after_the_de
     sent: list = []
     refuse = {"claims": 2}
 
-    def flaky(frame):
+    def flaky(frame, now):
         if DB.decode(frame).name == "AddressClaimed" and refuse["claims"] > 0:
             refuse["claims"] -= 1
             raise can.CanError("tx buffer full")
@@ -399,7 +400,7 @@ def test_quiet_time_after_the_claim_is_measured_on_the_bus_clock():
     bus = {"lag": 0.0}
     out: list = []
     h = Harness(bus_clock=lambda: h.t + bus["lag"])
-    h.node._send = lambda f: (out.append((f, h.t + bus["lag"])), h.out.append(f))
+    h.node._send = lambda f, now: (out.append((f, h.t + bus["lag"])), h.out.append(f))
     h.node.start(0.0)
     while h.node.state is not ClaimState.CLAIMING:
         bus["lag"] = 0.002          # the step that sends the claim is late on the bus
@@ -413,3 +414,40 @@ def test_quiet_time_after_the_claim_is_measured_on_the_bus_clock():
     assert h.node.claimed
     first_app = next(t for f, t in out if DB.decode(f).name == "Heartbeat")
     assert first_app - t_claim_bus >= 0.25 - 1e-9
+
+
+# ---------------------------------------------------------------- issue 12: one timestamp
+
+
+def test_a_frame_goes_out_stamped_with_the_now_it_was_sent_at(bus_factory):
+    """One timestamp per send: the frame the node sends at ``now`` reaches the runner's
+    listeners (the bus log) stamped ``now`` + the log offset; the runner does not read its
+    clock again (before, every send took a second clock reading)."""
+    from ecu.isobus.runner import BusRunner
+
+    reads = []
+
+    def clock() -> float:          # a clock that moves on every reading
+        reads.append(1)
+        return 100.0 + len(reads)
+
+    log = can.BufferedReader()
+    bus = bus_factory()
+    runner = BusRunner(bus, clock=clock, listeners=[log], log_offset_s=1000.0)
+    try:
+        node = Node(OURS, 128, runner.send, random.Random(1), heartbeat=False)
+        runner.add(node)
+        node.start(0.0)
+        t = 0.0
+        while not node.claimed:
+            t = round(t + 0.01, 6)
+            node.tick(t)
+        while log.get_message(0) is not None:
+            pass
+        n_reads = len(reads)
+        assert node.transmit(DB.encode("Request", {"RequestedPGN": 65097}, source=0), 7.5)
+        assert len(reads) == n_reads                  # no clock reading for the send
+        sent = log.get_message(0)
+        assert sent is not None and sent.timestamp == pytest.approx(1007.5)
+    finally:
+        bus.shutdown()

@@ -57,7 +57,8 @@ def test_distance_at_max_encodes():
 
 
 def claimed_node(out):
-    node = Node(Name.from_config(NameConfig()), 128, out.append, random.Random(0))
+    node = Node(Name.from_config(NameConfig()), 128, lambda f, now: out.append(f),
+                random.Random(0))
     node.start(0.0)
     t = 0.0
     while not node.claimed:
@@ -133,7 +134,8 @@ def test_negative_speed_means_reverse():
 
 def test_sender_silent_until_claimed_and_answers_requests():
     out: list = []
-    node = Node(Name.from_config(NameConfig()), 128, out.append, random.Random(0))
+    node = Node(Name.from_config(NameConfig()), 128, lambda f, now: out.append(f),
+                random.Random(0))
     s = GroundSpeedSender(node)
     node.add_app(s)
     node.start(0.0)
