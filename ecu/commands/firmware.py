@@ -13,7 +13,7 @@ import time
 
 from ecu.cli import add_config_option, config_from_args
 from ecu.control.pwm_output import serial_neutral_duty
-from ecu.control.serial_link import SerialLink, url_opener
+from ecu.control.serial_link import ECHO_REASON, SerialLink, url_opener
 from ecu.errors import LinkError
 
 
@@ -47,20 +47,43 @@ def _pump(link: SerialLink, until, limit_s: float) -> bool:
     return False
 
 
+def connect(hitch, url: str, wait_s: float) -> SerialLink:
+    """Open ``url`` and configure the board as the runtime does (``$CFG`` until it answers,
+    at most ``wait_s``; an Uno resets on open); returns the link UP, or raises
+    :class:`LinkError` of one line naming the port and why: it cannot be opened, it echoes
+    what we write (``loop://``: not a firmware, fails at once), no answer."""
+    serial_cfg = hitch.serial.replace(port=url)   # errors name the port actually opened
+    link = SerialLink(serial_cfg, serial_neutral_duty(hitch), url_opener(url, hitch.serial.baudrate))
+    c = link.counters
+    _pump(link, lambda: link.up or c.echoes > 0 or c.connect_failures > 0, wait_s)
+    if not link.up:
+        why = link.last_error
+        link.close()
+        if c.echoes:
+            raise LinkError(f"{url}: not a firmware: {ECHO_REASON}")
+        if c.connect_failures:
+            raise LinkError(f"{url}: no answer from the firmware: {why}")
+        raise LinkError(f"{url}: no answer from the firmware within {wait_s:g} s ({why})")
+    return link
+
+
+def ping(link: SerialLink, url: str):
+    """``$PNG`` on an UP link: the :class:`~ecu.control.serial_link.FirmwarePong`."""
+    link.ping(time.monotonic())
+    if not _pump(link, lambda: link.last_pong is not None, 1.0):
+        raise LinkError(f"{url}: no answer to $PNG ({link.last_error})")
+    return link.last_pong
+
+
 def run(args: argparse.Namespace) -> int:
     cfg = config_from_args(args).hitch
     url = args.port or cfg.serial.port
-    serial_cfg = cfg.serial.replace(port=url)   # errors name the port actually opened
-    link = SerialLink(serial_cfg, serial_neutral_duty(cfg), url_opener(url, cfg.serial.baudrate))
+    link = connect(cfg, url, args.wait)
     try:
-        if not _pump(link, lambda: link.up, args.wait):
-            raise LinkError(f"{url}: no answer from the firmware ({link.last_error})")
         now = time.monotonic
         if args.fw_cmd == "ping":
-            link.ping(now())
-            if not _pump(link, lambda: link.last_pong is not None, 1.0):
-                raise LinkError(f"{url}: no answer to $PNG ({link.last_error})")
-            print(f"firmware {link.last_pong.version}, up {link.last_pong.uptime_ms} ms")
+            pong = ping(link, url)
+            print(f"firmware {pong.version}, up {pong.uptime_ms} ms")
         elif args.fw_cmd == "status":
             link.request_status(now())
             if not _pump(link, lambda: link.last_status is not None, 1.0):

@@ -112,56 +112,88 @@ class ReopeningCamera:
             cam.close()
 
 
-def _check(cfg) -> list[tuple[str, bool, str]]:
-    """Open everything the config names; return (item, ok, detail) lines."""
-    import can
+VIRTUAL_BUS = ("a bus inside this process: no tractor or hitch controller can be on it (on the "
+               "implement: isobus.bus.interface = \"socketcan\", channel = \"can0\")")
 
-    out: list[tuple[str, bool, str]] = [("config", True, "valid")]
-    for name, spec in (("left camera", cfg.rows.left.source),
-                       ("right camera", cfg.rows.right.source),
-                       ("ground camera", cfg.ground.source)):
+
+def _check(cfg) -> list[tuple[str, str, str]]:
+    """Open everything the config names, as ``ecu run`` would; return (item, status, detail)
+    lines, status ``ok``, ``WARN``, ``FAIL`` or ``--`` (not tried).  The serial port gets the firmware handshake
+    (``$CFG`` then ``$PNG``, within ``hitch.serial.connect_grace_s`` + 0.5 s); the CAN bus is
+    opened (a virtual one is only a warning: nothing else can be on it)."""
+    from ecu.errors import EcuError
+    from ecu.isobus.runner import open_bus
+
+    out: list[tuple[str, str, str]] = [("config", "ok", "valid")]
+    for name, key, spec in (("left camera", "rows.left.source", cfg.rows.left.source),
+                            ("right camera", "rows.right.source", cfg.rows.right.source),
+                            ("ground camera", "ground.source", cfg.ground.source)):
         if not spec:
-            out.append((name, True, "not fitted (no source)"))
+            out.append((f"{name} [{key}]", "ok", "not fitted (no source)"))
             continue
         try:
             from ecu.vision.camera import open_source
 
             src = open_source(spec)     # raises SourceError unless a first frame was read
             src.close()
-            out.append((name, True, f"{spec}: opened, frame read"))
+            out.append((f"{name} [{key}]", "ok", f"{spec}: opened, frame read"))
         except Exception as e:
-            out.append((name, False, str(e)))
+            out.append((f"{name} [{key}]", "FAIL", str(e)))
     b = cfg.isobus.bus
+    bus_item = "CAN bus [isobus.bus]"
+    bus_ok = False
     try:
-        bus = can.Bus(interface=b.interface, channel=b.channel, bitrate=b.bitrate)
-        bus.shutdown()
-        out.append(("CAN bus", True, f"{b.interface}:{b.channel} opened"))
-    except Exception as e:
-        out.append(("CAN bus", False, f"{b.interface}:{b.channel}: {e}"))
+        open_bus(b.interface, b.channel, bitrate=b.bitrate).shutdown()
+        bus_ok = True
+        if b.interface == "virtual":
+            out.append((bus_item, "WARN", f"virtual {b.channel} opened, but it is {VIRTUAL_BUS}"))
+        else:
+            out.append((bus_item, "ok", f"{b.interface} {b.channel} opened"))
+    except EcuError as e:
+        out.append((bus_item, "FAIL", str(e)))
+    hitch_item = f"hitch [hitch.output = {cfg.hitch.output}]"
     if cfg.hitch.output == "pwm":
-        import serial
+        from ecu.commands.firmware import connect, ping
 
+        port = cfg.hitch.serial.port
+        item = "serial port [hitch.serial.port]"
         try:
-            p = serial.serial_for_url(cfg.hitch.serial.port, baudrate=cfg.hitch.serial.baudrate,
-                                      timeout=0)
-            p.close()
-            out.append(("serial port", True, f"{cfg.hitch.serial.port} opened"))
-        except Exception as e:
-            out.append(("serial port", False, f"{cfg.hitch.serial.port}: {e}"))
+            link = connect(cfg.hitch, port, cfg.hitch.serial.connect_grace_s + 0.5)
+            try:
+                pong = ping(link, port)
+            finally:
+                link.close()
+            out.append((item, "ok", f"{port}: firmware {pong.version} answered (up "
+                                    f"{pong.uptime_ms} ms)"))
+        except EcuError as e:
+            out.append((item, "FAIL", str(e)))
+    elif not bus_ok:
+        out.append((hitch_item, "--", "not tried: its CAN bus did not open"))
+    elif b.interface == "virtual":
+        out.append((hitch_item, "FAIL", f"the {cfg.hitch.output} controller is to be on the "
+                                        f"CAN bus, and virtual {b.channel} is {VIRTUAL_BUS}"))
     else:
-        out.append(("hitch", True, f"{cfg.hitch.output} over the CAN bus"))
+        out.append((hitch_item, "ok", f"{cfg.hitch.output} over {b.interface} {b.channel} "
+                                      f"(the controller itself is not probed)"))
     return out
+
+
+def _print_check(lines: list[tuple[str, str, str]]) -> int:
+    for item, status, detail in lines:
+        print(f"{status:<4} {item}: {detail}")
+    bad = sum(1 for _, st, _ in lines if st == "FAIL")
+    warn = sum(1 for _, st, _ in lines if st == "WARN")
+    if bad:
+        print(f"check failed: {bad} problem(s)" + (f", {warn} warning(s)" if warn else ""))
+        return 1
+    print("check passed" + (f" with {warn} warning(s)" if warn else ""))
+    return 0
 
 
 def run(args: argparse.Namespace) -> int:
     cfg = config_from_args(args)
     if args.check:
-        lines = _check(cfg)
-        for item, ok, detail in lines:
-            print(f"{'ok  ' if ok else 'FAIL'} {item}: {detail}")
-        bad = sum(1 for _, ok, _ in lines if not ok)
-        print("check passed" if not bad else f"check failed: {bad} problem(s)")
-        return 0 if not bad else 1
+        return _print_check(_check(cfg))
     from ecu.analysis import trial_writer
     from ecu.build import build_ecu
     from ecu.control.hitch import output_class

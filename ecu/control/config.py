@@ -67,7 +67,8 @@ class PwmConfig(Section):
 class SerialConfig(Section):
     """The USB serial link to the AVR firmware."""
 
-    port: str = text("loop://", "any pyserial URL: /dev/ttyUSB0, loop://, a pty path")
+    port: str = text("/dev/ttyUSB0", "the PWM board: any pyserial URL (/dev/ttyUSB0, a pty "
+                                     "path; loop:// only echoes, it is not a firmware)")
     baudrate: int = bounded(115200, 1200, 2_000_000, "bit/s")
     reply_timeout_s: float = bounded(0.05, 0.001, 5.0, "s")
     reconnect_s: float = bounded(1.0, 0.05, 60.0, "s")

@@ -37,6 +37,7 @@ from ecu.health import Health
 log = logging.getLogger(__name__)
 
 WRITE_TIMEOUT_S = 0.005  # a line is 1.3 ms at 115200 bit/s; a full OS buffer must not stall us
+ECHO_REASON = "our own line came back: the port echoes (loop:// or a loopback), not a firmware"
 RECENT_ERROR_S = 1.0  # a NAK or bad reply keeps the link DEGRADED for this long
 
 
@@ -60,6 +61,7 @@ class LinkCounters:
     io_errors: int = 0
     connects: int = 0
     connect_failures: int = 0
+    echoes: int = 0           # our own line came back (loop:// or a loopback, not a firmware)
 
     def as_dict(self) -> dict[str, int]:
         return dict(self.__dict__)
@@ -125,6 +127,7 @@ class SerialLink:
         self._consecutive_missed = 0
         self._pending: collections.deque[_Pending] = collections.deque()
         self._rx = bytearray()
+        self._last_tx = b""
 
     # -- public -----------------------------------------------------------------------------
     @property
@@ -246,6 +249,7 @@ class SerialLink:
             self._fail(now, f"write: only {n} of {len(data)} bytes went out")
             return False
         self.counters.sent += 1
+        self._last_tx = data.rstrip(b"\r\n")
         self._pending.append(_Pending(kind, arg, now))
         return True
 
@@ -299,7 +303,11 @@ class SerialLink:
             self._check_reply(p, line)
         except ProtocolError as e:
             self.counters.bad_replies += 1
-            self._note_error(now, f"bad reply to ${p.kind}: {e}")
+            echo = ""
+            if raw == self._last_tx:
+                self.counters.echoes += 1
+                echo = f" ({ECHO_REASON})"
+            self._note_error(now, f"bad reply to ${p.kind}: {e}{echo}")
             return
         except _Nak as e:
             self.counters.naks += 1

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+import sys
 from pathlib import Path
 
 import pytest
@@ -13,13 +15,34 @@ from ecu.runtime import EcuRuntime
 EXAMPLES = sorted((Path(__file__).resolve().parents[2] / "examples").glob("*.toml"))
 
 
+def _check_lines(out: str) -> list[tuple[str, str, str]]:
+    """(status, item, reason) of each item line of `ecu run --check`."""
+    return [m.groups() for m in (re.match(r"(ok|WARN|FAIL|--)\s+(.*?): (.*)$", line)
+                                 for line in out.splitlines()) if m]
+
+
 @pytest.mark.parametrize("path", EXAMPLES, ids=[p.name for p in EXAMPLES])
-def test_examples_load_and_check(path, capsys):
+def test_examples_check_passes_or_names_what_to_change(path, capsys):
+    """Every example either passes `--check` here or fails with a named item (its config key)
+    and a one-line reason; the ones for the implement say in a comment what to change."""
     cfg = load_config(path)
-    assert cfg.hitch.output in path.read_text()
-    assert main(["run", "--config", str(path), "--check"]) == 0
-    out = capsys.readouterr().out
-    assert "ok   config: valid" in out and "check passed" in out
+    text = path.read_text()
+    assert cfg.hitch.output in text
+    rc = main(["run", "--config", str(path), "--check"])
+    cap = capsys.readouterr()
+    assert "Traceback" not in cap.out + cap.err
+    lines = _check_lines(cap.out)
+    assert lines[0] == ("ok", "config", "valid")
+    fails = [x for x in lines if x[0] == "FAIL"]
+    last = cap.out.rstrip().splitlines()[-1]
+    assert rc == (1 if fails else 0)
+    assert last.startswith(f"check failed: {len(fails)} problem(s)" if fails else "check passed")
+    for _, item, reason in lines[1:]:
+        assert re.search(r"\[[a-z_.]+( = \w+)?\]$", item), item       # names the config key
+        assert reason.strip(), item
+    if "socketcan" in text:
+        assert "CHANGE" in text and "--check" in text        # says what to change
+    assert "loop://" not in text                              # never the echoing port
 
 
 def test_check_reports_missing_hardware_clearly(tmp_path, capsys):
@@ -28,8 +51,42 @@ def test_check_reports_missing_hardware_clearly(tmp_path, capsys):
                  '[hitch.serial]\nport = "/dev/nonexistent-tty"\n')
     assert main(["run", "--config", str(p), "--check"]) == 1
     out = capsys.readouterr().out
-    assert "FAIL ground camera" in out and "FAIL serial port" in out
-    assert "check failed: 2 problem(s)" in out
+    assert "FAIL ground camera [ground.source]" in out
+    assert "FAIL serial port [hitch.serial.port]: /dev/nonexistent-tty" in out
+    assert "check failed: 2 problem(s), 1 warning(s)" in out   # the virtual bus: a warning
+
+
+def test_check_says_loop_is_not_a_firmware(tmp_path, capsys):
+    p = tmp_path / "loop.toml"
+    p.write_text('[hitch.serial]\nport = "loop://"\n')
+    assert main(["run", "--config", str(p), "--check"]) == 1
+    out = capsys.readouterr().out
+    assert "FAIL serial port [hitch.serial.port]: loop://: not a firmware: our own line came " \
+           "back: the port echoes (loop:// or a loopback)" in out
+    assert "check passed" not in out
+
+
+def test_check_on_a_virtual_bus_warns_that_nothing_else_can_be_on_it(tmp_path, capsys):
+    p = tmp_path / "j.toml"
+    p.write_text('[hitch]\noutput = "j1939"\n')
+    assert main(["run", "--config", str(p), "--check"]) == 1
+    out = capsys.readouterr().out
+    assert "WARN CAN bus [isobus.bus]: virtual vcan0 opened, but it is a bus inside this " \
+           "process" in out
+    assert "FAIL hitch [hitch.output = j1939]: the j1939 controller is to be on the CAN bus" in out
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="pseudo terminals need Linux")
+def test_check_does_the_firmware_handshake(tmp_path, capsys):
+    from ecu.sim.firmware_emu import PtyFirmware
+
+    with PtyFirmware(tmp_path / "ttyFW") as dev:
+        p = tmp_path / "pwm.toml"
+        p.write_text(f'[hitch.serial]\nport = "{dev.path}"\n')
+        assert main(["run", "--config", str(p), "--check"]) == 0
+    out = capsys.readouterr().out
+    assert f"ok   serial port [hitch.serial.port]: {dev.path}: firmware 0.1.0 answered" in out
+    assert "check passed with 1 warning(s)" in out
 
 
 def test_bad_config_is_a_clear_error(tmp_path, capsys):
