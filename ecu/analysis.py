@@ -88,34 +88,44 @@ def load_trial(path: str | Path) -> Trial:
         fh = p.open(newline="", encoding="utf-8")
     except OSError as e:
         raise InputError(f"{p}: cannot read trial: {e}") from None
-    with fh:
-        reader = csv.DictReader(fh)
-        need = ("t_s", "true_error_cm")
-        if reader.fieldnames is None or any(c not in reader.fieldnames for c in need):
-            raise InputError(f"{p}: not a trial CSV: expected columns {', '.join(TRIAL_COLUMNS)}, "
-                             f"got {', '.join(reader.fieldnames or [])}")
-        cols: dict[str, list[float]] = {c: [] for c in ("t_s", "true_error_cm", "est_offset_cm",
-                                                        "command", "true_speed_mps",
-                                                        "optical_speed_mps", "gnss_speed_mps",
-                                                        "true_yaw_deg", "est_yaw_deg",
-                                                        "yaw_correction_cm")}
-        labels: dict[str, str] = {}
-        for lineno, row in enumerate(reader, start=2):
-            for c, out in cols.items():
-                try:
-                    out.append(_num(row.get(c, "")))
-                except ValueError:
-                    raise InputError(f"{p}:{lineno}: {c}: expected a number, got "
-                                     f"{row.get(c)!r}") from None
-            for c in ("crop", "crop_stage", "set_speed_kmh", "hitch", "command_unit"):
-                if c not in labels and row.get(c):
-                    labels[c] = row[c]
+    try:
+        with fh:
+            cols, labels = _read_trial_rows(p, fh)
+    except (UnicodeDecodeError, csv.Error) as e:   # a binary file: bad UTF-8, NUL bytes
+        raise InputError(f"{p}: not a text file, expected a trial CSV ({e})") from None
     if not cols["t_s"]:
         raise InputError(f"{p}: trial has no rows")
     arr = {c: np.asarray(v, dtype=float) for c, v in cols.items()}
     return Trial(name=p.stem, crop=labels.get("crop", ""), crop_stage=labels.get("crop_stage", ""),
                  set_speed_kmh=_num(labels.get("set_speed_kmh", "")), hitch=labels.get("hitch", ""),
                  command_unit=labels.get("command_unit", ""), **arr)
+
+
+def _read_trial_rows(p: Path, fh) -> tuple[dict[str, list[float]], dict[str, str]]:
+    reader = csv.DictReader(fh)
+    need = ("t_s", "true_error_cm")
+    if reader.fieldnames is None or any(c not in reader.fieldnames for c in need):
+        first = ",".join(reader.fieldnames or [])
+        first = first if len(first) <= 40 else first[:40] + "..."
+        raise InputError(f"{p}: not a trial CSV: expected a header with {', '.join(need)} "
+                         f"(ecu simulate --trial-csv), got {first!r}")
+    cols: dict[str, list[float]] = {c: [] for c in ("t_s", "true_error_cm", "est_offset_cm",
+                                                    "command", "true_speed_mps",
+                                                    "optical_speed_mps", "gnss_speed_mps",
+                                                    "true_yaw_deg", "est_yaw_deg",
+                                                    "yaw_correction_cm")}
+    labels: dict[str, str] = {}
+    for lineno, row in enumerate(reader, start=2):
+        for c, out in cols.items():
+            try:
+                out.append(_num(row.get(c, "")))
+            except ValueError:
+                raise InputError(f"{p}:{lineno}: {c}: expected a number, got "
+                                 f"{row.get(c)!r}") from None
+        for c in ("crop", "crop_stage", "set_speed_kmh", "hitch", "command_unit"):
+            if c not in labels and row.get(c):
+                labels[c] = row[c]
+    return cols, labels
 
 
 def write_trial(path: str | Path, rows: Iterable[dict]) -> int:
@@ -358,8 +368,25 @@ def format_report(rep: Report) -> str:
     return "\n".join(lines)
 
 
+def save_png(fig, path: Path, tight_layout: bool = True, **savefig: object) -> None:
+    """Write ``fig`` as a PNG to ``path`` whole or not at all (a full disk leaves no half
+    file); the figure is closed either way. Raises ``OSError``."""
+    import matplotlib.pyplot as plt
+
+    from ecu.outputs import atomic_output
+
+    try:
+        if tight_layout:
+            fig.tight_layout()
+        with atomic_output(path, "wb") as fh:
+            fig.savefig(fh, format="png", dpi=100, **savefig)
+    finally:
+        plt.close(fig)
+
+
 def plot(trials: Sequence[Trial], rep: Report, out_dir: str | Path) -> list[Path]:
-    """Write PNGs: lateral error over time, error histogram, 95th percentile by speed."""
+    """Write PNGs: lateral error over time, error histogram, 95th percentile by speed.
+    Raises ``OSError`` when a file cannot be written (none is left half written)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -378,9 +405,7 @@ def plot(trials: Sequence[Trial], rep: Report, out_dir: str | Path) -> list[Path
     if len(trials) <= 8:
         ax.legend(fontsize=7)
     paths.append(out / "lateral_error.png")
-    fig.tight_layout()
-    fig.savefig(paths[-1], dpi=100)
-    plt.close(fig)
+    save_png(fig, paths[-1])
 
     fig, ax = plt.subplots(figsize=(6, 4))
     e = np.concatenate([t.true_error_cm for t in trials])
@@ -389,9 +414,7 @@ def plot(trials: Sequence[Trial], rep: Report, out_dir: str | Path) -> list[Path
     ax.set_xlabel("lateral error (cm)")
     ax.set_ylabel("control steps")
     paths.append(out / "error_histogram.png")
-    fig.tight_layout()
-    fig.savefig(paths[-1], dpi=100)
-    plt.close(fig)
+    save_png(fig, paths[-1])
 
     fig, ax = plt.subplots(figsize=(6, 4))
     series: dict[tuple[str, str], list[tuple[float, float]]] = {}
@@ -405,9 +428,7 @@ def plot(trials: Sequence[Trial], rep: Report, out_dir: str | Path) -> list[Path
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     paths.append(out / "p95_by_speed.png")
-    fig.tight_layout()
-    fig.savefig(paths[-1], dpi=100)
-    plt.close(fig)
+    save_png(fig, paths[-1])
 
     yawed = [t for t in trials if _yaw_stats(t)]
     if yawed:
@@ -421,8 +442,6 @@ def plot(trials: Sequence[Trial], rep: Report, out_dir: str | Path) -> list[Path
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
         paths.append(out / "orientation.png")
-        fig.tight_layout()
-        fig.savefig(paths[-1], dpi=100)
-        plt.close(fig)
+        save_png(fig, paths[-1])
     log.info("wrote %s", ", ".join(str(p) for p in paths))
     return paths

@@ -11,9 +11,10 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import math
 import pkgutil
 import sys
-from typing import Sequence
+from typing import Callable, Sequence
 
 from ecu import __version__
 from ecu.errors import EcuError
@@ -23,6 +24,47 @@ def add_config_option(parser: argparse.ArgumentParser) -> None:
     """Add ``--config FILE`` to a sub-command (it may also be given before the sub-command)."""
     parser.add_argument("--config", metavar="FILE", default=argparse.SUPPRESS,
                         help="ECU configuration (TOML); embedded defaults when omitted")
+
+
+def number(kind: type, lo: float | None = None, hi: float | None = None, *,
+           above: bool = False, unit: str = "") -> Callable[[str], float]:
+    """An argparse ``type=`` for every numeric option: ``kind`` (``int`` or ``float``) within
+    ``lo..hi`` (``above``: strictly greater than ``lo``); NaN and infinities are refused.
+    A bad value is one line naming the option (argparse adds it), the value and the range:
+    ``argument --max-frames: expected an integer >= 0, got -3``."""
+    what = "an integer" if kind is int else "a number"
+    u = f" {unit}" if unit else ""
+    if lo is not None and hi is not None:
+        rng = f"{what} {lo:g}..{hi:g}{u}" if not above else f"{what} > {lo:g} and <= {hi:g}{u}"
+    elif lo is not None:
+        rng = f"{what} {'>' if above else '>='} {lo:g}{u}"
+    elif hi is not None:
+        rng = f"{what} <= {hi:g}{u}"
+    else:
+        rng = what
+
+    def parse(text: str) -> float:
+        try:
+            v = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {rng}, got {text!r}") from None
+        if (not math.isfinite(v) or (lo is not None and (v <= lo if above else v < lo))
+                or (hi is not None and v > hi)):
+            raise argparse.ArgumentTypeError(f"expected {rng}, got {text}")
+        return v
+
+    parse.expects = rng   # type: ignore[attr-defined]  (read by the tests)
+    return parse
+
+
+def positive(unit: str = "") -> Callable[[str], float]:
+    """``number(float, 0, above=True, unit=unit)``: a duration, a rate, a scale."""
+    return number(float, 0, above=True, unit=unit)
+
+
+def count(lo: int = 0, hi: int | None = None) -> Callable[[str], float]:
+    """``number(int, lo, hi)``: frames, seeds, repeats, workers."""
+    return number(int, lo, hi)
 
 
 def config_from_args(args: argparse.Namespace):
@@ -59,7 +101,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as e:    # a bad argument (argparse printed it) or --help / --version
+        return e.code if isinstance(e.code, int) else 0 if e.code is None else 2
     level = logging.WARNING - 10 * min(args.verbose, 2)
     logging.basicConfig(level=level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     try:

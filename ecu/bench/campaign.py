@@ -10,18 +10,21 @@ from __future__ import annotations
 
 import argparse
 
+from ecu.cli import count, positive
+
 NAME = "campaign"
 HELP = "thesis matrix campaign: 1 process vs --workers N (speed-up, identical results)"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--workers", type=int, default=2, help="workers of the parallel pass")
-    p.add_argument("--seeds", type=int, default=5, help="seeds per cell (default 5)")
-    p.add_argument("--duration", type=float, default=60.0, help="field s per run (default 60)")
+    p.add_argument("--workers", type=count(1), default=2, help="workers of the parallel pass")
+    p.add_argument("--seeds", type=count(1), default=5, help="seeds per cell (default 5)")
+    p.add_argument("--duration", type=positive("s"), default=60.0,
+                   help="field s per run (default 60)")
     p.add_argument("--vision", choices=("render", "truth"), default="render")
-    p.add_argument("--speeds", type=int, default=4, choices=(1, 2, 3, 4),
+    p.add_argument("--speeds", type=count(1, 4), default=4, choices=(1, 2, 3, 4),
                    help="a subset: the first N of the 4 speeds (default all)")
-    p.add_argument("--stages", type=int, default=4, choices=(1, 2, 3, 4),
+    p.add_argument("--stages", type=count(1, 4), default=4, choices=(1, 2, 3, 4),
                    help="a subset: the first N of the 4 crop cells (default all)")
     p.add_argument("--scheduler", default=None,
                    help="the parallel pass on this Dask scheduler instead of local workers")

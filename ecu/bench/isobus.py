@@ -16,6 +16,8 @@ import uuid
 
 import can
 
+from ecu.cli import count, positive
+
 NAME = "isobus"
 HELP = ("ground-based speed period/jitter over simulated time (virtual bus, irregular ticks); "
         "--flood MIX: on the real clock under a hostile bus load (about 20 s)")
@@ -24,16 +26,16 @@ HELP = ("ground-based speed period/jitter over simulated time (virtual bus, irre
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from ecu.bench._flood import MIXES
 
-    parser.add_argument("--duration", type=float, default=None,
+    parser.add_argument("--duration", type=positive("s"), default=None,
                         help="simulated seconds (60); with --flood real seconds per phase (10)")
     parser.add_argument("--flood", choices=MIXES, default=None,
                         help="real-clock run, idle then flooded: GBSD period p50/p99/max, "
                              "control_rate_ratio (flood/idle), cpu_pct of the ECU loop")
-    parser.add_argument("--rate", type=float, default=2000.0,
+    parser.add_argument("--rate", type=positive("frames/s"), default=2000.0,
                         help="flood frames per second (2000: about a full 250 kbit/s bus)")
-    parser.add_argument("--min-tick-ms", type=float, default=1.0)
-    parser.add_argument("--max-tick-ms", type=float, default=7.0)
-    parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--min-tick-ms", type=positive("ms"), default=1.0)
+    parser.add_argument("--max-tick-ms", type=positive("ms"), default=7.0)
+    parser.add_argument("--seed", type=count(0), default=1)
 
 
 class SimClock:
@@ -106,13 +108,9 @@ def run_sim(duration_s: float = 60.0, tick_ms: tuple[float, float] = (1.0, 7.0),
 
 
 def run(args: argparse.Namespace) -> dict:
-    if args.duration is not None and not args.duration > 0:
-        raise SystemExit(f"--duration: expected > 0 s, got {args.duration}")
     if args.flood is not None:
         from ecu.bench._flood import run_flood
 
-        if not args.rate > 0:
-            raise SystemExit(f"--rate: expected > 0 frames/s, got {args.rate}")
         return run_flood(args.flood, args.duration or 10.0, args.rate, args.seed)
     res = run_sim(args.duration or 60.0, (args.min_tick_ms, args.max_tick_ms), args.seed)
     res["pass"] = bool(abs(res.get("mean_period_ms", 0) - 100.0) <= 1.0

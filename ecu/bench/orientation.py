@@ -6,17 +6,19 @@ from __future__ import annotations
 import argparse
 import math
 
+from ecu.cli import count, positive
+
 NAME = "orientation"
 HELP = ("pivot hitch: orientation from the row cameras' ground motion, ms per 320 x 240 frame "
         "and error p95 on rendered +-5 / +-10 deg swings at 6 and 12 km/h")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--repeat", type=int, default=400, help="timed frames")
-    parser.add_argument("--seed", type=int, default=3)
-    parser.add_argument("--duration", type=float, default=8.0,
+    parser.add_argument("--repeat", type=count(1), default=400, help="timed frames")
+    parser.add_argument("--seed", type=count(0), default=3)
+    parser.add_argument("--duration", type=positive("s"), default=8.0,
                         help="field time of each rendered swing, s")
-    parser.add_argument("--period", type=float, default=4.0, help="swing period, s")
+    parser.add_argument("--period", type=positive("s"), default=4.0, help="swing period, s")
 
 
 def swing_error(amplitude_deg: float, speed_kmh: float, duration_s: float, period_s: float,

@@ -5,14 +5,15 @@ from __future__ import annotations
 import argparse
 import dataclasses
 
+from ecu.cli import count
 
 NAME = "rows"
 HELP = "row detection: per-stage ms/frame (mask + offset), single camera and two-camera fused"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--repeat", type=int, default=400, help="timed calls per stage")
-    parser.add_argument("--seed", type=int, default=3)
+    parser.add_argument("--repeat", type=count(1), default=400, help="timed calls per stage")
+    parser.add_argument("--seed", type=count(0), default=3)
 
 
 def run(args: argparse.Namespace) -> dict:

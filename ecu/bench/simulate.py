@@ -4,14 +4,17 @@ from __future__ import annotations
 
 import argparse
 
+from ecu.cli import positive
+
 NAME = "simulate"
 HELP = "closed-loop simulator throughput with all three cameras at 25 fps"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--duration", type=float, default=60.0, help="field time in s (default 60)")
+    p.add_argument("--duration", type=positive("s"), default=60.0,
+                   help="field time in s (default 60)")
     p.add_argument("--hitch", choices=("pwm", "j1939", "canopen"), default="pwm")
-    p.add_argument("--speed-kmh", type=float, default=6.0)
+    p.add_argument("--speed-kmh", type=positive("km/h"), default=6.0)
 
 
 def run(args: argparse.Namespace) -> dict:

@@ -5,17 +5,19 @@ from __future__ import annotations
 import argparse
 import time
 
+from ecu.cli import count
+
 NAME = "speed"
 HELP = "ground-speed tracking: ms per frame by stage and fps per method (single-threaded)"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--frames", type=int, default=120, help="frames per method")
+    parser.add_argument("--frames", type=count(2), default=120, help="frames per method")
     parser.add_argument("--surface", default="gravel")
     parser.add_argument("--size", default="640x480", help="frame size WxH")
     parser.add_argument("--methods", default="default,phase,clorb,orb,sift",
                         help="comma-separated methods")
-    parser.add_argument("--e2e-frames", type=int, default=100,
+    parser.add_argument("--e2e-frames", type=count(0), default=100,
                         help="JPEG frames for the end-to-end (decode + track) default vs clorb "
                              "comparison; 0 skips it")
 

@@ -29,15 +29,18 @@ from typing import Any
 
 import numpy as np
 
+from ecu.cli import count, positive
+
 NAME = "ui"
 HELP = "control latency and rate with and without two streaming UI clients (wall clock)"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--segment-s", type=float, default=10.0, help="length of one segment (10 s)")
-    p.add_argument("--pairs", type=int, default=3,
+    p.add_argument("--segment-s", type=positive("s"), default=10.0,
+                   help="length of one segment (10 s)")
+    p.add_argument("--pairs", type=count(1), default=3,
                    help="segment pairs (each mode runs this many segments; default 3)")
-    p.add_argument("--clients", type=int, default=2, help="streaming clients (default 2)")
+    p.add_argument("--clients", type=count(1), default=2, help="streaming clients (default 2)")
 
 
 def stream_clients(url: str, n: int, seconds: float) -> None:

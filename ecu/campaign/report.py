@@ -72,9 +72,12 @@ def load_results(out: str | Path) -> tuple[list[dict], dict]:
     if not p.is_file() or not m.is_file():
         raise InputError(f"{d}: not a campaign directory (expected results.csv and "
                          f"campaign.json from `ecu campaign`)")
-    with p.open(newline="", encoding="utf-8") as fh:
-        rows = [{k: _parse(k, v) for k, v in r.items()} for r in csv.DictReader(fh)]
-    return rows, json.loads(m.read_text(encoding="utf-8"))
+    try:
+        with p.open(newline="", encoding="utf-8") as fh:
+            rows = [{k: _parse(k, v) for k, v in r.items()} for r in csv.DictReader(fh)]
+        return rows, json.loads(m.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, csv.Error, json.JSONDecodeError) as e:
+        raise InputError(f"{d}: results.csv / campaign.json unreadable ({e})") from None
 
 
 def _parse(col: str, v: str) -> Any:
@@ -247,6 +250,8 @@ def plot_campaign(rows: Sequence[dict], by: Sequence[str], out: Path,
     import matplotlib.pyplot as plt
     from matplotlib.colors import LogNorm, Normalize
 
+    from ecu.analysis import save_png
+
     out.mkdir(parents=True, exist_ok=True)
     paths: list[Path] = []
     ok = [r for r in rows if r.get("status") == "ok"]
@@ -283,9 +288,7 @@ def plot_campaign(rows: Sequence[dict], by: Sequence[str], out: Path,
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
         paths.append(out / "p95_vs_speed.png")
-        fig.tight_layout()
-        fig.savefig(paths[-1], dpi=100)
-        plt.close(fig)
+        save_png(fig, paths[-1])
     gains = varying(ok, GAINS)
     if len(gains) >= 2:
         metric = CRITERIA[criterion][0]
@@ -321,8 +324,7 @@ def plot_campaign(rows: Sequence[dict], by: Sequence[str], out: Path,
                 ax.set_title(f"{hitch}" + (f", {third} {_g(pv)}" if third else ""))
             fig.colorbar(im, ax=axes[0].tolist(), label=f"mean {metric}")
             paths.append(out / f"gain_heatmap_{hitch}.png")
-            fig.savefig(paths[-1], dpi=100, bbox_inches="tight")
-            plt.close(fig)
+            save_png(fig, paths[-1], tight_layout=False, bbox_inches="tight")
     return paths
 
 

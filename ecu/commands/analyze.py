@@ -25,7 +25,6 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from ecu.analysis import analyze, format_report, load_trial, plot
-    from ecu.errors import InputError
     from ecu.outputs import check_output_dir
 
     if len(args.trials) == 1 and Path(args.trials[0]).is_dir():
@@ -34,28 +33,51 @@ def run(args: argparse.Namespace) -> int:
         check_output_dir(args.plot, "--plot")
     trials = [load_trial(p) for p in args.trials]
     rep = analyze(trials)
+    paths, error = [], None
     try:
         paths = plot(trials, rep, args.plot) if args.plot else []
-    except OSError as e:
-        raise InputError(f"--plot: cannot write plots to {args.plot!r}: "
-                         f"{e.strerror or e}") from None
+    except OSError as e:   # a full disk, a directory removed meanwhile: the tables still count
+        error = f"--plot: cannot write plots to {args.plot!r}: {_why(e)}"
     if args.json:
         d = dataclasses.asdict(rep)
         d["plots"] = [str(p) for p in paths]
+        if error:
+            d["error"] = error
         print(json.dumps(_clean(d), indent=2))
     else:
         print(format_report(rep))
         for p in paths:
             print(f"plot: {p}")
-    return 0
+    return _failed(error)
+
+
+def _why(e: OSError) -> str:
+    return f"{e.strerror} ({e.filename})" if e.strerror and e.filename else (e.strerror or str(e))
+
+
+def _failed(error: str | None) -> int:
+    """Exit status of an analysis whose outputs could (0) or could not (1) all be written."""
+    if error is None:
+        return 0
+    import sys
+
+    print(f"ecu analyze: error: {error}", file=sys.stderr)
+    return 1
 
 
 def _campaign(args: argparse.Namespace, out) -> int:
     from ecu.campaign.report import analyze_campaign, format_campaign
 
-    a = analyze_campaign(out, args.plot or out / "plots", args.criterion)
+    try:
+        a = analyze_campaign(out, args.plot or out / "plots", args.criterion)
+    except OSError as e:
+        return _failed(f"{out}: {_why(e)}")
     text = format_campaign(a)
-    (out / "analysis.txt").write_text(text + "\n", encoding="utf-8")
+    try:
+        (out / "analysis.txt").write_text(text + "\n", encoding="utf-8")
+    except OSError as e:
+        print(text)
+        return _failed(f"cannot write {str(out / 'analysis.txt')!r}: {_why(e)}")
     if args.json:
         print(json.dumps(_clean(dataclasses.asdict(a)), indent=2, default=str))
     else:

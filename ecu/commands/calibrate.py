@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 
+from ecu.cli import positive
 from ecu.errors import CalibrationError
 
 
@@ -19,7 +20,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("images", nargs="+", help="images of the board lying on the ground plane, "
                                              "or: depth DOTS.csv")
     p.add_argument("--squares", default="9x7", help="board squares COLSxROWS (default 9x7)")
-    p.add_argument("--square-mm", type=float, default=30.0, help="square size (mm)")
+    p.add_argument("--square-mm", type=positive("mm"), default=30.0, help="square size (mm)")
     p.add_argument("--out", default=None, help="output TOML (required for the checkerboard)")
     p.add_argument("--fit-depth", action="store_true",
                    help="depth: fit D as well as P (default: D = the deepest depth, fixed)")

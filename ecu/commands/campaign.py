@@ -7,21 +7,21 @@ import json
 import tomllib
 from typing import Any
 
-from ecu.cli import add_config_option
+from ecu.cli import add_config_option, count, positive
 from ecu.errors import InputError
 
 
 def add_execution_options(p: argparse.ArgumentParser) -> None:
     """``--workers``, ``--scheduler``, ``--timeout``, ``--retries`` (shared with
     ``ecu simulate --matrix``)."""
-    p.add_argument("--workers", type=int, default=None, metavar="N",
+    p.add_argument("--workers", type=count(1), default=None, metavar="N",
                    help="local worker processes (default: all cores; 1 = in this process)")
     p.add_argument("--scheduler", metavar="tcp://HOST:8786", default=None,
                    help="run on this Dask distributed scheduler instead (workers started with "
                         "`dask worker ADDRESS --nthreads 1` where rowsight-ecu is installed)")
-    p.add_argument("--timeout", type=float, default=None, metavar="S",
+    p.add_argument("--timeout", type=positive("s"), default=None, metavar="S",
                    help="wall-clock limit of one run in s (default: the spec's, else none)")
-    p.add_argument("--retries", type=int, default=0, metavar="N",
+    p.add_argument("--retries", type=count(0), default=0, metavar="N",
                    help="Dask: retry a failed task N times (default 0: runs are deterministic)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
 
@@ -34,7 +34,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--matrix", action="store_true", help="the built-in thesis trial matrix")
     p.add_argument("--out", metavar="DIR", required=True, help="results directory (resumed "
                    "when it holds runs of the same configs)")
-    p.add_argument("--seeds", type=int, default=None, metavar="N",
+    p.add_argument("--seeds", type=count(1), default=None, metavar="N",
                    help="override the spec's seeds with 1..N")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="a fixed value for every run (an `ecu simulate` option such as "
@@ -62,13 +62,9 @@ def parse_set(items: list[str]) -> dict[str, Any]:
 
 def execute(args: argparse.Namespace, spec) -> Any:
     """Run ``spec`` with the execution options of ``args``; returns the CampaignReport."""
-    from ecu.campaign import run_campaign
-
-    if args.retries < 0:
-        raise InputError(f"--retries: expected 0 or more, got {args.retries}")
-    if args.timeout is not None and not args.timeout > 0:
-        raise InputError(f"--timeout: expected > 0 s, got {args.timeout}")
     import logging
+
+    from ecu.campaign import run_campaign
 
     return run_campaign(spec, args.out, workers=args.workers, scheduler=args.scheduler,
                         timeout_s=args.timeout, retries=args.retries,
@@ -84,8 +80,6 @@ def run(args: argparse.Namespace) -> int:
         raise InputError("campaign: expected a SPEC.toml or --matrix (one of them)")
     spec = builtin_spec("matrix") if args.matrix else load_spec(args.spec)
     if args.seeds is not None:
-        if args.seeds < 1:
-            raise InputError(f"--seeds: expected 1 or more, got {args.seeds}")
         spec.seeds = tuple(range(1, args.seeds + 1))
     if args.set:
         extra = parse_spec({"fixed": parse_set(args.set)}).fixed

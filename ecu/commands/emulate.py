@@ -24,23 +24,27 @@ from typing import Any, Callable
 
 import can
 
-from ecu.errors import BusError, InputError, check_range
+from ecu.cli import count, number, positive
+from ecu.errors import BusError
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("emulate", help="emulate the CANopen valve or the J1939 hitch controller "
                                        "on a CAN bus (real time, JSON-lines state log)")
     p.add_argument("device", choices=("valve", "hitch"), help="which device to emulate")
-    p.add_argument("-i", "--interface", default="socketcan", help="python-can interface (socketcan)")
+    p.add_argument("-i", "--interface", default="socketcan",
+                   help="python-can interface (socketcan)")
     p.add_argument("-c", "--channel", default="vcan0", help="python-can channel (vcan0)")
-    p.add_argument("-b", "--bitrate", type=int, default=None, help="bit/s (e.g. 250000)")
-    p.add_argument("--node-id", type=int, default=16, help="valve: CANopen node id (16)")
-    p.add_argument("--address", type=int, default=0x90,
+    p.add_argument("-b", "--bitrate", type=number(int, 1, unit="bit/s"), default=None,
+                   help="bit/s (e.g. 250000)")
+    p.add_argument("--node-id", type=count(1, 127), default=16, help="valve: CANopen node id (16)")
+    p.add_argument("--address", type=count(0, 253), default=0x90,
                    help="hitch: preferred source address (144)")
-    p.add_argument("--duration", type=float, default=None, metavar="S",
+    p.add_argument("--duration", type=positive("s"), default=None, metavar="S",
                    help="stop after S seconds (default: until SIGTERM / Ctrl-C)")
-    p.add_argument("--seed", type=int, default=None, help="hitch: random seed (claim delay)")
-    p.add_argument("--poll-ms", type=float, default=2.0, help="loop period in ms (2)")
+    p.add_argument("--seed", type=count(0), default=None, help="hitch: random seed (claim delay)")
+    p.add_argument("--poll-ms", type=number(float, 0.1, 100.0, unit="ms"), default=2.0,
+                   help="loop period in ms (2)")
     p.set_defaults(func=main)
 
 
@@ -111,11 +115,7 @@ class _Hitch:
 
 
 def main(args: argparse.Namespace) -> int:
-    if args.duration is not None and not args.duration > 0:
-        raise InputError(f"--duration: expected > 0 s, got {args.duration!r}")
-    check_range("--node-id", args.node_id, 1, 127)
-    check_range("--address", args.address, 0, 253)
-    poll = check_range("--poll-ms", args.poll_ms, 0.1, 100.0, "ms") / 1000.0
+    poll = args.poll_ms / 1000.0
     kw = {"bitrate": args.bitrate} if args.bitrate else {}
     try:
         bus = can.Bus(interface=args.interface, channel=args.channel, **kw)

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ecu.cli import count, number, positive
 from ecu.errors import InputError, UnsupportedError
 
 log = logging.getLogger(__name__)
@@ -158,7 +159,12 @@ def evaluate_speed(methods: list[str], frames: int = 400, seed: int = 1, fps: fl
     drive their schedules.  Frames are rendered once and fed to every variant in lockstep.
     ``results`` is the first condition's (as before conditions existed).
     """
-    from ecu.sim.groundscene import CONDITION_SCHEDULES, CONDITIONS, SURFACES, ground_sequence
+    from ecu.sim.groundscene import (
+        CONDITION_SCHEDULES,
+        CONDITIONS,
+        SURFACES,
+        ground_sequence,
+    )
     from ecu.vision.ground_config import GroundConfig
     from ecu.vision.tracking import make_tracker
 
@@ -336,13 +342,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("evaluate", help="evaluate accuracy on rendered scenes")
     esub = p.add_subparsers(dest="what", metavar="WHAT", required=True)
     sp = esub.add_parser("speed", help="ground speed: every method on the six rendered surfaces")
-    sp.add_argument("--frames", type=int, default=400,
+    sp.add_argument("--frames", type=count(8), default=400,
                     help="frames per surface (4 segments at 0.25 m/s^2 from 1, 2, 3, 4 m/s)")
     sp.add_argument("--quick", action="store_true", help="40 frames per surface, fewer methods")
     sp.add_argument("--methods", default=",".join(m for m in METHODS if m != "flow"),
                     help="comma-separated methods")
-    sp.add_argument("--seed", type=int, default=1)
-    sp.add_argument("--fps", type=float, default=25.0)
+    sp.add_argument("--seed", type=count(0), default=1)
+    sp.add_argument("--fps", type=positive("Hz"), default=25.0)
     sp.add_argument("--conditions", default="flat",
                     help="comma-separated conditions, or 'all' (" + ", ".join(_condition_names())
                          + ")")
@@ -350,9 +356,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     sp.set_defaults(func=_run_speed)
     cp = esub.add_parser("canopy", help="canopy height from speed on rendered canopy 0-60 cm "
                                         "(thesis appendix D), and the speed after GNSS loss")
-    cp.add_argument("--gnss-s", type=float, default=12.0, help="seconds with GNSS")
-    cp.add_argument("--lost-s", type=float, default=60.0, help="seconds after GNSS is lost")
-    cp.add_argument("--seed", type=int, default=1)
+    cp.add_argument("--gnss-s", type=positive("s"), default=12.0, help="seconds with GNSS")
+    cp.add_argument("--lost-s", type=number(float, 0, unit="s"), default=60.0,
+                    help="seconds after GNSS is lost")
+    cp.add_argument("--seed", type=count(0), default=1)
     cp.set_defaults(func=_run_canopy)
 
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 import argparse
 import time
 
-from ecu.cli import add_config_option, config_from_args
+from ecu.cli import add_config_option, config_from_args, count, number, positive
 from ecu.control.pwm_output import serial_neutral_duty
 from ecu.control.serial_link import SerialLink, url_opener
 from ecu.errors import LinkError
@@ -21,19 +21,20 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("firmware", help="talk to the hitch PWM firmware on a serial port")
     add_config_option(p)
     p.add_argument("--port", help="pyserial URL or device (default: hitch.serial.port)")
-    p.add_argument("--wait", type=float, default=3.0, help="seconds to wait for the board")
+    p.add_argument("--wait", type=positive("s"), default=3.0, help="seconds to wait for the board")
     # the README's form `ecu firmware ping --port X` works too: the options after the action
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument("--port", default=argparse.SUPPRESS,
                         help="pyserial URL or device (default: hitch.serial.port)")
-    common.add_argument("--wait", type=float, default=argparse.SUPPRESS,
+    common.add_argument("--wait", type=positive("s"), default=argparse.SUPPRESS,
                         help="seconds to wait for the board (3)")
     fsub = p.add_subparsers(dest="fw_cmd", metavar="ACTION", required=True)
     fsub.add_parser("ping", help="firmware version and uptime", parents=[common])
     fsub.add_parser("status", help="duty, watchdog timeouts, bad lines", parents=[common])
     sp = fsub.add_parser("set", help="set the PWM duty (0..255)", parents=[common])
-    sp.add_argument("duty", type=int)
-    sp.add_argument("--hold", type=float, default=0.0, help="keep sending it for this many s")
+    sp.add_argument("duty", type=count(0, 255))
+    sp.add_argument("--hold", type=number(float, 0, unit="s"), default=0.0,
+                    help="keep sending it for this many s")
     p.set_defaults(func=run)
 
 
@@ -68,8 +69,6 @@ def run(args: argparse.Namespace) -> int:
             s = link.last_status
             print(f"duty {s.duty}, timeouts {s.timeouts}, bad lines {s.bad_lines}")
         else:
-            if not 0 <= args.duty <= 255:
-                raise LinkError(f"duty: expected 0..255, got {args.duty}")
             end = now() + args.hold
             while True:
                 link.send_duty(args.duty, now())

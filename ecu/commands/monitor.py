@@ -13,7 +13,9 @@ from typing import Iterable, TextIO
 
 import can
 
+from ecu.cli import number, positive
 from ecu.errors import BusError, InputError, ProtocolError
+from ecu.isobus.buslog import TolerantLogReader
 from ecu.isobus.stats import BusStatistics, Decoder
 
 
@@ -23,8 +25,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="a log python-can reads (.log candump format, .asc, .blf, ...)")
     p.add_argument("-i", "--interface", help="python-can interface, e.g. socketcan, virtual")
     p.add_argument("-c", "--channel", help="python-can channel, e.g. can0 or vcan0")
-    p.add_argument("-b", "--bitrate", type=int, default=None, help="bit/s (e.g. 250000)")
-    p.add_argument("--duration", type=float, default=None, metavar="S",
+    p.add_argument("-b", "--bitrate", type=number(int, 1, unit="bit/s"), default=None,
+                   help="bit/s (e.g. 250000)")
+    p.add_argument("--duration", type=positive("s"), default=None, metavar="S",
                    help="live mode: stop after S seconds (default: until Ctrl-C)")
     p.add_argument("--summary-only", action="store_true", help="print only the summary")
     p.set_defaults(func=main)
@@ -75,6 +78,33 @@ def print_summary(stats: BusStatistics, out: TextIO) -> None:
     print(f"frames decoded: {stats.frames}, malformed: {stats.malformed}", file=out)
 
 
+def _open_log(path: str):
+    """A reader of ``path``: a ``.log`` line by line (bad lines skipped and counted, see
+    :class:`~ecu.isobus.buslog.TolerantLogReader`), other formats through python-can."""
+    try:
+        if path.lower().endswith(".log"):
+            return TolerantLogReader(path)
+        return can.LogReader(path)
+    except Exception as e:  # noqa: BLE001 - OSError, a format python-can does not read
+        raise InputError(f"cannot read {path!r}: {e}") from None
+
+
+def _guarded(reader, path: str):
+    """The frames of ``reader``; a format python-can cannot read on is one clear error."""
+    n = 0
+    it = iter(reader)
+    while True:
+        try:
+            frame = next(it)
+        except StopIteration:
+            return
+        except Exception as e:  # noqa: BLE001 - any reader failure on a bad file
+            raise InputError(f"{path}: cannot read frame {n + 1} "
+                             f"({type(e).__name__}: {e})") from None
+        n += 1
+        yield frame
+
+
 def _live(bus: can.BusABC, duration: float | None):
     t_end = None if duration is None else time.monotonic() + duration
     while t_end is None or time.monotonic() < t_end:
@@ -86,27 +116,35 @@ def _live(bus: can.BusABC, duration: float | None):
 
 def main(args: argparse.Namespace) -> int:
     if args.logfile and args.interface:
-        raise InputError("monitor: give either LOGFILE or -i/-c, not both")
+        raise InputError("give either LOGFILE or -i/-c, not both")
     if not args.logfile and not (args.interface and args.channel):
-        raise InputError("monitor: give a LOGFILE or -i INTERFACE -c CHANNEL")
+        raise InputError("give a LOGFILE or -i INTERFACE -c CHANNEL")
     out = sys.stdout
     if args.logfile:
+        reader = _open_log(args.logfile)
         try:
-            reader = can.LogReader(args.logfile)
-        except (OSError, ValueError) as e:
-            raise InputError(f"monitor: cannot read {args.logfile!r}: {e}") from None
-        try:
-            stats = monitor(reader, out, args.summary_only)
+            stats = monitor(_guarded(reader, args.logfile), out, args.summary_only)
         except BrokenPipeError:  # e.g. piped into head
             return 0
         finally:
             reader.stop()
+        bad = getattr(reader, "bad_lines", 0)
+        if bad:
+            line, text = reader.first_bad
+            note = (f"{args.logfile}: {bad} of {reader.lines} lines are not can-utils frames, "
+                    f"skipped (first: line {line}{text})")
+            if reader.frames == 0:
+                raise InputError(f"{note}; no frame in it")
+            print_summary(stats, out)
+            print(f"lines skipped: {bad} (first at line {line})", file=out)
+            print(f"ecu monitor: warning: {note}", file=sys.stderr)
+            return 0
     else:
         kw = {"bitrate": args.bitrate} if args.bitrate else {}
         try:
             bus = can.Bus(interface=args.interface, channel=args.channel, **kw)
         except (can.CanError, OSError, ValueError, ImportError) as e:
-            raise BusError(f"monitor: cannot open {args.interface} {args.channel}: {e}") from None
+            raise BusError(f"cannot open {args.interface} {args.channel}: {e}") from None
         try:
             stats = monitor(_live(bus, args.duration), out, args.summary_only)
         except KeyboardInterrupt:

@@ -12,6 +12,7 @@ from collections import defaultdict
 
 import numpy as np
 
+from ecu.cli import count, positive
 from ecu.errors import InputError
 
 log = logging.getLogger(__name__)
@@ -30,16 +31,17 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("left", nargs="?", help="left (or the only) row camera source")
     p.add_argument("right", nargs="?", help="right row camera source (optional)")
     p.add_argument("--csv", metavar="OUT", help="output CSV (- for stdout)")
-    p.add_argument("--cm-per-px", type=float, default=None,
+    p.add_argument("--cm-per-px", type=positive("cm/px"), default=None,
                    help="ground resolution of both cameras (cm/px; default from config, 0.2)")
     p.add_argument("--travel-axis", choices=("x", "y"), default=None,
                    help="image axis along the direction of travel (default from config, x)")
-    p.add_argument("--max-frames", type=int, default=0, help="stop after N frame pairs (0 = all)")
+    p.add_argument("--max-frames", type=count(0), default=0,
+                   help="stop after N frame pairs (0 = all)")
     p.add_argument("--demo", action="store_true",
                    help="render synthetic scenes across crop stages, weeds and light, run the "
                         "detector and print the 95th percentile |error| per condition")
-    p.add_argument("--frames", type=int, default=2, help="--demo: frames per condition")
-    p.add_argument("--seed", type=int, default=1, help="--demo: scene seed")
+    p.add_argument("--frames", type=count(1), default=2, help="--demo: frames per condition")
+    p.add_argument("--seed", type=count(0), default=1, help="--demo: scene seed")
     add_config_option(p)
     p.set_defaults(func=run)
 
@@ -71,8 +73,6 @@ def run(args: argparse.Namespace) -> int:
         return demo(args)
     if not args.left or not args.csv:
         raise InputError("ecu rows: expected LEFT [RIGHT] --csv OUT (or --demo)")
-    if args.max_frames < 0:
-        raise InputError(f"--max-frames: expected 0 (all) or more, got {args.max_frames}")
     import contextlib
 
     from ecu.outputs import atomic_output, check_output_file
@@ -142,8 +142,6 @@ def demo(args: argparse.Namespace) -> int:
     from ecu.vision.rows import RowDetector
 
     cv2.setNumThreads(1)
-    if args.frames < 1:
-        raise InputError(f"--frames: expected >= 1, got {args.frames}")
     plants, rows = _configs(args)
     det = RowDetector(plants, rows)
     errs: dict[str, list[float]] = defaultdict(list)

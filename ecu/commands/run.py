@@ -7,7 +7,7 @@ import logging
 import sys
 import time
 
-from ecu.cli import add_config_option, config_from_args
+from ecu.cli import add_config_option, config_from_args, positive
 from ecu.commands._ui import add_ui_options, start_ui, ui_wanted
 
 log = logging.getLogger(__name__)
@@ -18,7 +18,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_config_option(p)
     p.add_argument("--check", action="store_true",
                    help="validate the config and open the hardware it names, then exit")
-    p.add_argument("--duration", type=float, default=None, help="stop after this many s")
+    p.add_argument("--duration", type=positive("s"), default=None, help="stop after this many s")
     p.add_argument("--trial-csv", metavar="FILE", help="trial log (one line per control step)")
     add_ui_options(p)
     p.set_defaults(func=run)

@@ -7,6 +7,7 @@ import sys
 import time
 from pathlib import Path
 
+from ecu.cli import count
 from ecu.errors import InputError, SourceError
 
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp", ".ppm", ".pgm"}
@@ -30,7 +31,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--camera", choices=("left", "right"), default="left",
                    help="whose [rows.left|right] settings (cm/px, mount offset) the overlay's "
                         "row offset uses (default left)")
-    p.add_argument("--max-frames", type=int, default=0,
+    p.add_argument("--max-frames", type=count(0), default=0,
                    help="video / pattern: stop after N frames (0 = all)")
     add_config_option(p)
     p.set_defaults(func=run)
@@ -74,8 +75,6 @@ def run(args: argparse.Namespace) -> int:
     from ecu.vision.plants import plant_mask
     from ecu.vision.rows import estimate_camera
 
-    if args.max_frames < 0:
-        raise InputError(f"--max-frames: expected 0 (all) or more, got {args.max_frames}")
     cfg = config_from_args(args)
     out = Path(args.out)
     try:

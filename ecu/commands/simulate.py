@@ -7,7 +7,7 @@ import json
 import sys
 from pathlib import Path
 
-from ecu.cli import add_config_option
+from ecu.cli import add_config_option, count, number, positive
 from ecu.commands._ui import add_ui_options, start_ui, ui_wanted
 from ecu.commands.campaign import add_execution_options
 
@@ -15,17 +15,19 @@ from ecu.commands.campaign import add_execution_options
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("simulate", help="closed-loop field trial in simulation")
     add_config_option(p)
-    p.add_argument("--speed-kmh", type=float, default=None, help="set speed (default 6)")
+    p.add_argument("--speed-kmh", type=positive("km/h"), default=None, help="set speed (default 6)")
     p.add_argument("--crop", choices=("soy", "corn"), default=None)
-    p.add_argument("--height-cm", type=float, default=None, help="crop height (default 8)")
+    p.add_argument("--height-cm", type=number(float, 0, unit="cm"), default=None,
+                   help="crop height (default 8)")
     p.add_argument("--weeds", choices=("none", "low", "medium", "high"), default=None)
     p.add_argument("--hitch", choices=("pwm", "j1939", "canopen"), default=None)
     p.add_argument("--implement", choices=("stabilizer", "pivot", "sideshift"), default=None)
     p.add_argument("--orientation", choices=("none", "row_cameras", "ground_camera"),
                    default=None, help="pivot hitch orientation compensation (orientation.source"
                    "; default: row_cameras with --implement pivot, else the config's)")
-    p.add_argument("--duration", type=float, default=None, help="field time in s (default 20)")
-    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--duration", type=positive("s"), default=None,
+                   help="field time in s (default 20)")
+    p.add_argument("--seed", type=count(0), default=None)
     p.add_argument("-i", "--interface", default="virtual", help="python-can interface")
     p.add_argument("-c", "--channel", default=None, help="python-can channel (private default)")
     p.add_argument("--bus-log", metavar="FILE", help="can-utils .log of the ECU's bus traffic")
@@ -43,7 +45,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="thesis trial matrix (6-12 km/h x soy <10, 10-15, >15 cm, corn >15 cm)")
     p.add_argument("--out", metavar="DIR", default="sim-matrix",
                    help="--matrix output directory (runs, results table, tables, plots)")
-    p.add_argument("--seeds", type=int, default=1, metavar="N",
+    p.add_argument("--seeds", type=count(1), default=1, metavar="N",
                    help="--matrix: N seeds per cell, from --seed on (default 1)")
     p.add_argument("--external-tractor", action="store_true",
                    help="do not emulate the tractor (one runs on the bus, e.g. `ecu tractor`)")
@@ -220,8 +222,6 @@ def _matrix(args, cfg) -> int:
     for opt in ("external_tractor", "external_hitch", "realtime", "bus_log", "trial_csv"):
         if getattr(args, opt):
             raise InputError(f"--matrix: --{opt.replace('_', '-')} is for a single run")
-    if args.seeds < 1:
-        raise InputError(f"--seeds: expected 1 or more, got {args.seeds}")
     from ecu.outputs import check_output_dir
 
     check_output_dir(args.out, "--out")

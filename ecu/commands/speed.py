@@ -7,6 +7,7 @@ import csv
 import logging
 import math
 
+from ecu.cli import number, positive
 from ecu.errors import SourceError
 
 log = logging.getLogger(__name__)
@@ -28,13 +29,15 @@ def register(sub: argparse._SubParsersAction) -> None:
                                    + ", ".join(METHODS) + ".")
     p.add_argument("video", help="anything cv2.VideoCapture opens (file, image pattern like "
                                  "img_%%04d.png, device index)")
-    p.add_argument("--fps", type=float, default=None, help="frame rate (Hz); default config")
-    p.add_argument("--mm-per-px", type=float, default=None, help="ground sampling (mm/px)")
+    p.add_argument("--fps", type=positive("Hz"), default=None,
+                   help="frame rate (Hz); default config")
+    p.add_argument("--mm-per-px", type=positive("mm/px"), default=None,
+                   help="ground sampling (mm/px)")
     p.add_argument("--csv", required=True, metavar="OUT", help="output CSV path")
     p.add_argument("--method", choices=METHODS, default=None)
     p.add_argument("--calibration", metavar="FILE", default=None,
                    help="camera TOML from `ecu calibrate` (undistortion; mm/px if not given)")
-    p.add_argument("--crop-height-cm", type=float, default=None,
+    p.add_argument("--crop-height-cm", type=number(float, 0, unit="cm"), default=None,
                    help="crop canopy height (cm) for the depth compensation (D - h^P) / D")
     p.add_argument("--match", choices=MATCHERS, default=None, help="feature matcher")
     add_config_option(p)
@@ -43,8 +46,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from ecu.cli import config_from_args
-    from ecu.vision.calibration import CameraCalibration
     from ecu.outputs import atomic_output, check_output_file
+    from ecu.vision.calibration import CameraCalibration
     from ecu.vision.tracking import make_tracker
 
     check_output_file(args.csv, "--csv")

@@ -13,19 +13,22 @@ import time
 
 import can
 
-from ecu.errors import BusError, InputError, check_range
+from ecu.cli import count, number, positive
+from ecu.errors import BusError
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("tractor", help="emulate a tractor (TECU + GNSS) on a CAN bus")
     p.add_argument("-i", "--interface", default="virtual", help="python-can interface (virtual)")
     p.add_argument("-c", "--channel", default="vcan0", help="python-can channel (vcan0)")
-    p.add_argument("-b", "--bitrate", type=int, default=None, help="bit/s (e.g. 250000)")
-    p.add_argument("--speed-kmh", type=float, default=6.0, help="true ground speed (6 km/h)")
-    p.add_argument("--duration", type=float, default=None, metavar="S",
+    p.add_argument("-b", "--bitrate", type=number(int, 1, unit="bit/s"), default=None,
+                   help="bit/s (e.g. 250000)")
+    p.add_argument("--speed-kmh", type=number(float, -50.0, 230.0, unit="km/h"), default=6.0,
+                   help="true ground speed (6 km/h)")
+    p.add_argument("--duration", type=positive("s"), default=None, metavar="S",
                    help="stop after S seconds (default: until Ctrl-C)")
     p.add_argument("--log", metavar="FILE", help="bus log (.log = can-utils candump format)")
-    p.add_argument("--seed", type=int, default=None, help="random seed (slip, GNSS noise)")
+    p.add_argument("--seed", type=count(0), default=None, help="random seed (slip, GNSS noise)")
     p.set_defaults(func=main)
 
 
@@ -33,9 +36,7 @@ def main(args: argparse.Namespace) -> int:
     from ecu.isobus.runner import BusRunner, open_log
     from ecu.sim.tractor import Tractor
 
-    speed = check_range("--speed-kmh", args.speed_kmh, -50.0, 230.0, "km/h") / 3.6
-    if args.duration is not None and not args.duration > 0:
-        raise InputError(f"--duration: expected > 0 s, got {args.duration!r}")
+    speed = args.speed_kmh / 3.6
     kw = {"bitrate": args.bitrate} if args.bitrate else {}
     try:
         bus = can.Bus(interface=args.interface, channel=args.channel, **kw)

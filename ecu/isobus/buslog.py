@@ -36,3 +36,59 @@ class CandumpLogWriter(can.CanutilsLogWriter):
         if line.endswith(_DIRECTION_FLAGS):
             line = line[:-3] + "\n"
         out.write(line)
+
+
+#: a can-utils line is at most ~200 characters (CAN FD, 64 data bytes); a longer "line" is
+#: not a frame (e.g. a binary file without newlines) and is skipped without being held whole
+MAX_LINE_BYTES = 4096
+
+
+class TolerantLogReader:
+    """Frames of a can-utils ``.log`` file, skipping the lines that are not frames.
+
+    Each line is parsed by python-can's :class:`can.CanutilsLogReader` on its own, so a bad
+    line (not UTF-8, cut short, not ``(time) iface ID#DATA``) is counted and skipped instead
+    of ending the file.  After iterating, :attr:`bad_lines` is the count and
+    :attr:`first_bad` the 1-based line number of the first one and ``': TEXT'`` (or
+    ``', not text'``) (or ``None``), :attr:`frames` the frames read.
+    """
+
+    def __init__(self, path: Any) -> None:
+        self.path = path
+        self.fh = open(path, "rb")   # noqa: SIM115 - closed by stop() / at the end
+        self.lines = 0
+        self.frames = 0
+        self.bad_lines = 0
+        self.first_bad: tuple[int, str] | None = None
+
+    def _bad(self, raw: bytes) -> None:
+        self.bad_lines += 1
+        if self.first_bad is None:
+            text = raw[:60].decode("ascii", "replace").rstrip("\r\n")
+            printable = text.isprintable() and "\ufffd" not in text
+            self.first_bad = (self.lines, f": {text!r}" if printable else ", not text")
+
+    def __iter__(self):
+        while True:
+            raw = self.fh.readline(MAX_LINE_BYTES)
+            if not raw:
+                break
+            self.lines += 1
+            if len(raw) == MAX_LINE_BYTES and not raw.endswith(b"\n"):
+                while (rest := self.fh.readline(MAX_LINE_BYTES)) and not rest.endswith(b"\n"):
+                    pass
+                self._bad(raw)
+                continue
+            if not raw.strip():
+                continue
+            try:
+                frames = list(can.CanutilsLogReader(io.StringIO(raw.decode("utf-8"))))
+            except (ValueError, IndexError):   # UnicodeDecodeError is a ValueError
+                self._bad(raw)
+                continue
+            self.frames += len(frames)
+            yield from frames
+        self.stop()
+
+    def stop(self) -> None:
+        self.fh.close()

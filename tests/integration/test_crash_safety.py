@@ -114,7 +114,7 @@ def test_simulate_fault_option_injects_a_frozen_ground_camera(tmp_path):
     (["simulate", "--fault", "bus_off:3:2"], "START < END"),
     (["simulate", "--trial-csv", "/nonexistent-dir/t.csv"], "--trial-csv: cannot write"),
     (["simulate", "--matrix", "--out", "/proc/nope"], "--out: cannot create directory"),
-    (["rows", "a", "b", "--csv", "x.csv", "--max-frames", "-3"], "--max-frames: expected 0 (all) or more"),
+    (["rows", "a", "b", "--csv", "x.csv", "--max-frames", "-3"], "argument --max-frames: expected an integer >= 0, got -3"),
 ])
 def test_bad_arguments_and_outputs_fail_at_once_with_one_line(tmp_path, args, msg):
     p = subprocess.run(ECU + args, capture_output=True, text=True, timeout=60, cwd=tmp_path)

@@ -32,7 +32,7 @@ def test_set_then_status(device, capsys):
 
 
 def test_bad_duty_and_missing_port(tmp_path, device, capsys):
-    assert main(["firmware", "--port", str(device.path), "set", "300"]) == 2
-    assert "duty: expected 0..255, got 300" in capsys.readouterr().err
+    assert main(["firmware", "--port", str(device.path), "set", "300"]) == 2   # by the parser
+    assert "argument duty: expected an integer 0..255, got 300" in capsys.readouterr().err
     assert main(["firmware", "--port", str(tmp_path / "nope"), "--wait", "0.2", "ping"]) == 2
     assert "no answer from the firmware" in capsys.readouterr().err
