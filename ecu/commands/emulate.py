@@ -25,7 +25,6 @@ from typing import Any, Callable
 import can
 
 from ecu.cli import count, number, positive
-from ecu.errors import BusError
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -117,10 +116,9 @@ class _Hitch:
 def main(args: argparse.Namespace) -> int:
     poll = args.poll_ms / 1000.0
     kw = {"bitrate": args.bitrate} if args.bitrate else {}
-    try:
-        bus = can.Bus(interface=args.interface, channel=args.channel, **kw)
-    except (can.CanError, OSError, ValueError, ImportError) as e:
-        raise BusError(f"emulate: cannot open {args.interface} {args.channel}: {e}") from None
+    from ecu.isobus.runner import open_bus
+
+    bus = open_bus(args.interface, args.channel, **kw)
     stop = {"flag": False, "why": "duration"}
 
     def _sig(signum: int, frame: Any) -> None:

@@ -127,11 +127,15 @@ def _fmt(v, nd=2, unit=""):
 
 
 def summary_text(r) -> str:
+    from ecu.analysis import warmup_text
+
     s = r.settings
     lines = [
         f"Simulated trial: {s['crop']} {s['crop_stage']} cm ({s['crop_height_cm']:g} cm), "
         f"weeds {s['weeds']}, {s['speed_kmh']:g} km/h, hitch {s['hitch']} ({s['implement']}), "
         f"{r.duration_s:g} s field time in {r.wall_s:.1f} s wall",
+        f"  {warmup_text([r.warmup_s])} ({r.scored_steps} of {r.steps} control steps; "
+        f"`ecu analyze` scores its trial CSV the same way)",
         f"  lateral error of the tool-bar: RMSE {_fmt(r.lateral_rmse_cm)} cm, "
         f"95th pct {_fmt(r.lateral_p95_cm)} cm, max {_fmt(r.lateral_max_cm)} cm, "
         f"row seen {r.row_valid_pct:.0f} % of steps",
@@ -164,6 +168,13 @@ def run(args: argparse.Namespace) -> int:
                          f"{cfg.hitch.output!r} (the PWM path has no bus device to command)")
     if args.matrix:
         return _matrix(args, cfg)
+    for opt in ("external_tractor", "external_hitch"):
+        if getattr(args, opt) and args.interface == "virtual":
+            # python-can's virtual bus lives inside one process: no other one can join it
+            raise InputError(
+                f"--{opt.replace('_', '-')}: expected a bus other processes share (e.g. -i "
+                f"socketcan -c vcan0), got -i virtual, which lives inside this process, so "
+                f"no {opt.split('_')[1]} in another process could ever be on it")
     from ecu.analysis import trial_writer
     from ecu.outputs import check_output_file
     from ecu.signals import StopOnSignal
@@ -197,6 +208,11 @@ def run(args: argparse.Namespace) -> int:
         print(summary_text(r))
         if stop.signum is not None:
             print(f"  stopped by {stop.name} at {r.duration_s:.3f} s")
+    if args.external_tractor and r.gnss_speed_p95_mps is None:
+        print(f"ecu simulate: warning: --external-tractor: no tractor was heard on "
+              f"{args.interface} {simulation.channel} (no GNSS speed reached the ECU); start "
+              f"one first, e.g. `ecu tractor -i {args.interface} -c {simulation.channel}`",
+              file=sys.stderr)
     errors = list(r.runtime.get("write_errors", []))
     if sink is not None and sink.error:
         errors.append(f"{sink.error} ({sink.lost} trial rows not written)")

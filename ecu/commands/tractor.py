@@ -11,10 +11,7 @@ import random
 import sys
 import time
 
-import can
-
 from ecu.cli import count, number, positive
-from ecu.errors import BusError
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -38,10 +35,9 @@ def main(args: argparse.Namespace) -> int:
 
     speed = args.speed_kmh / 3.6
     kw = {"bitrate": args.bitrate} if args.bitrate else {}
-    try:
-        bus = can.Bus(interface=args.interface, channel=args.channel, **kw)
-    except (can.CanError, OSError, ValueError, ImportError) as e:
-        raise BusError(f"tractor: cannot open {args.interface} {args.channel}: {e}") from None
+    from ecu.isobus.runner import open_bus
+
+    bus = open_bus(args.interface, args.channel, **kw)
     listeners = [open_log(args.log)] if args.log else []
     runner = BusRunner(bus, listeners=listeners, loopback=True)
     tractor = runner.add(Tractor(runner.send, lambda now: speed, random.Random(args.seed)))
