@@ -5,8 +5,8 @@ config; it owns no transport and no clock: the CAN bus (a ``can.BusABC``), the f
 and the hitch output's transport are passed to the build, and time is the ``now`` argument of
 :meth:`EcuRuntime.step` (``time.monotonic`` in ``ecu run``, the simulated clock in ``ecu
 simulate``).  The parts with their own ``step`` / health live in :mod:`ecu.parts` (ISOBUS,
-ground speed); ``ecu run`` sleeps in the bus until :meth:`EcuRuntime.next_due` (control slot,
-node timers, camera periods, health).  One ``step(now)``:
+ground speed, row guidance); ``ecu run`` sleeps in the bus until :meth:`EcuRuntime.next_due`
+(control slot, node timers, camera periods, health).  One ``step(now)``:
 
 1. steps the ISOBUS part (:class:`ecu.parts.IsobusPart`): received frames go to the node
    (address claim, requests, heartbeat) and the wheel / GNSS speed receivers; the node ticks the
@@ -14,10 +14,14 @@ node timers, camera periods, health).  One ``step(now)``:
    optical speed is not valid, never older than ``isobus.speed_stale_ms``);
 2. pulls every new frame from the row and ground sources (each timestamped at capture) and
    checks it (dead or frozen camera, black or saturated frame);
-3. feeds each ground frame to the tracker and the speed sender;
-4. at the PID rate (16 Hz): row detector on the newest left/right frames -> PID -> hitch output;
-   a lost row freezes the PID at once and sends the hitch to neutral after ``ROW_LOST_NEUTRAL_S``;
-5. ticks the hitch output and updates the health table;
+3. feeds each ground frame to the ground-speed part (:class:`ecu.parts.GroundSpeedPart`:
+   tracker -> speed sender) and each row frame to the row-guidance part;
+4. steps the row-guidance part (:class:`ecu.parts.RowGuidancePart`): when its slot is due
+   (16 Hz), row detector on the newest left/right frames -> PID -> hitch output (a lost row
+   freezes the PID at once and sends the hitch to neutral after ``ROW_LOST_NEUTRAL_S``); the
+   step's outcome is the trial-log line (:class:`StepRecord`);
+5. ticks the hitch output (the guidance part's :meth:`~ecu.parts.RowGuidancePart.tick`) and
+   updates the health table from every part's health;
 6. with an operator UI attached (:attr:`EcuRuntime.ui`, an :class:`ecu.ui.bridge.UiBridge`),
    after the command left: applies the changes the UI queued (:meth:`apply_config`,
    :meth:`set_guidance`) and publishes a latest-wins snapshot; the UI never calls a part.
@@ -41,7 +45,6 @@ import math
 import re
 import threading
 import time
-from collections import deque
 from dataclasses import dataclass
 from typing import Any, Callable, Iterable, Protocol
 
@@ -51,8 +54,9 @@ import numpy as np
 from ecu.config import EcuConfig
 from ecu.errors import SourceError
 from ecu.health import Health, State, worst
-from ecu.parts import BUS_ERROR_HOLD_S, CLAIM_RETRY_S  # noqa: F401 (re-exported for callers)
-from ecu.parts import GroundSpeedPart
+from ecu.parts import (BUS_ERROR_HOLD_S, CLAIM_RETRY_S,  # noqa: F401 (re-exported for callers)
+                       ROW_LOST_NEUTRAL_S, ControlOutcome, GroundSpeedPart, LatencyStat,
+                       RowGuidancePart, ROW_KEYS)
 
 log = logging.getLogger(__name__)
 
@@ -61,7 +65,6 @@ DEAD_AFTER_S = 1.0           # no new frame for this long (and >= STALE) -> fail
 FROZEN_AFTER_FRAMES = 3      # identical consecutive frames -> camera degraded ("frozen")
 BLACK_MEAN = 12.0            # mean grey level below -> "black frame"
 SATURATED_FRACTION = 0.85    # share of pixels at >= 250 -> "saturated frame"
-ROW_LOST_NEUTRAL_S = 0.5     # row lost this long -> hitch to neutral
 HEALTH_PERIOD_S = 0.05       # the health table is due at least this often (ecu run)
 MIN_WAIT_S = 0.001           # a due time in the past waits this long (no busy loop)
 
@@ -123,19 +126,6 @@ class StepRecord:
     kp: float | None = None       # proportional gain in use (after the gain schedule)
     canopy_height_cm: float | None = None  # estimated crop-canopy height (ground.canopy_*)
     change: str = ""              # an operator change applied just before this step, and who
-
-
-def _orientation(cfg: EcuConfig, detector: Any) -> Any:
-    """The pivot-hitch orientation compensation of ``cfg.orientation``
-    (:mod:`ecu.vision.orientation`), hooked into ``detector`` before its fusion; None when
-    ``orientation.source`` is none or the detector has no hook (a truth model)."""
-    from ecu.vision.orientation import make_row_orientation
-
-    o = make_row_orientation(cfg.orientation, cfg.rows.left, cfg.rows.right, cfg.rows.travel_axis)
-    if o is not None and hasattr(detector, "correct"):
-        detector.correct = o.correct
-        return o
-    return None
 
 
 class ThreadedCamera:
@@ -288,23 +278,6 @@ class CameraMonitor:
         return self.frame_health
 
 
-class _Stat:
-    """Running latency statistics (s)."""
-
-    def __init__(self) -> None:
-        self.values: deque[float] = deque(maxlen=20000)
-
-    def add(self, v: float) -> None:
-        self.values.append(v)
-
-    def summary(self) -> dict[str, float | None]:
-        if not self.values:
-            return {"n": 0, "mean_ms": None, "p95_ms": None, "max_ms": None}
-        a = np.asarray(self.values) * 1000.0
-        return {"n": int(a.size), "mean_ms": float(a.mean()),
-                "p95_ms": float(np.percentile(a, 95)), "max_ms": float(a.max())}
-
-
 def make_ground_tracker(cfg: Any) -> Any:
     """See :func:`ecu.build.make_ground_tracker`."""
     from ecu.build import make_ground_tracker as make
@@ -322,19 +295,6 @@ def _build_compat(cfg: EcuConfig, bus: can.BusABC | None, kw: dict[str, Any]) ->
     configured = isinstance(hitch, str)
     return build_ecu(cfg, bus, cameras=cams, output=True if configured else hitch,
                      hitch=(hbus if hbus is not None else port) if configured else None, **kw)
-
-
-def _health_of(obj: Any, now: float) -> Health:
-    """Health of a part that exposes ``health`` as a property, a method of now, or neither."""
-    h = getattr(obj, "health", None)
-    if h is None:
-        return Health.good()
-    if callable(h):
-        try:
-            return h(now)
-        except TypeError:
-            return h()
-    return h
 
 
 class EcuRuntime:
@@ -364,10 +324,6 @@ class EcuRuntime:
         self.sources = {f"{k}_camera": parts.cameras.get(k) for k in ("left", "right", "ground")}
         self.monitors = {k: CameraMonitor(k, getattr(s, "period_s", 0.04))
                          for k, s in self.sources.items() if s is not None}
-        self.detector = parts.detector
-        self.orientation = _orientation(cfg, self.detector)   # pivot hitches; None = off
-        self.pid = parts.pid
-        self.period_s = 1.0 / cfg.hitch.pid.rate_hz
         self.hitch = parts.hitch
         self.tracker = parts.tracker
         self.isobus = parts.isobus
@@ -379,6 +335,10 @@ class EcuRuntime:
         self.wheel = parts.wheel
         self.gnss = parts.gnss
         self.on_step = on_step
+        self.guidance = RowGuidancePart(
+            cfg, parts.detector, parts.pid, self.hitch, self.clock, node=self.node,
+            speed=self.optical_speed, bus_health=lambda: self._health.get("bus"),
+            has_row_cameras=any(self.sources[k] is not None for k in ROW_KEYS))
         self._init_state()
 
     def _init_state(self) -> None:
@@ -386,24 +346,14 @@ class EcuRuntime:
         self.events: list[HealthEvent] = []
         self.errors = 0
         self.steps = 0
-        self.latency = _Stat()
-        self.speed_latency = _Stat()
+        self.speed_latency = LatencyStat()
         self._health: dict[str, Health] = {}
         self._been_ok: set[str] = set()
-        self._latest: dict[str, CapturedFrame | None] = {"left_camera": None, "right_camera": None}
-        self._used_seq: dict[str, int] = {}
-        self._next_control: float | None = None
-        self._last_control: float | None = None
-        self._row_lost_since: float | None = None
-        self._row_health = Health.good()
         self.ground = GroundSpeedPart(self.tracker, self.speed_sender,
                                       self.cfg.isobus.speed_stale_s,
                                       self.clock, self.speed_latency.add,
                                       correct=self._canopy_step if self.canopy is not None
                                       else None)
-        self._hitch_neutral = True
-        self._hitch_neutral_reason = "start"
-        self._output_sent = True   # the last command / neutral went out
         #: files the ECU writes (bus log, trial CSV): objects with ``error`` (None or the first
         #: write failure); a failure is the health component "logging", never a bus error
         self.log_sinks: list[Any] = [lst for lst in (self.runner.listeners if self.runner
@@ -413,9 +363,7 @@ class EcuRuntime:
         # the operator UI (ecu.ui.bridge.UiBridge): publishes snapshots and applies queued
         # change requests between steps; None = no UI
         self.ui: Any = None
-        self.operator_hold = ""       # non-empty: the operator holds the hitch at neutral
         self.last_record: StepRecord | None = None
-        self.last_estimate: Any = None
         self.last_frames: dict[str, CapturedFrame] = {}   # newest frame per camera, good or bad
         self._change_note = ""
 
@@ -427,9 +375,7 @@ class EcuRuntime:
             m.started = now
         if self.isobus is not None:
             self.isobus.start(now)
-        if self.hitch is not None:
-            self._safe(lambda: self.hitch.neutral(now, "start"), "hitch neutral")
-        self._next_control = now
+        self._safe(lambda: self.guidance.start(now), "hitch neutral")
 
     def shutdown(self, now: float) -> None:
         """Hitch to neutral, heartbeat shutdown value (255), stop transmitting. Idempotent."""
@@ -464,13 +410,10 @@ class EcuRuntime:
         if self.isobus is not None:
             self._safe(lambda: self.isobus.step(now), "bus pump")
         self._safe(lambda: self._pull_frames(now), "frames")
-        if self._next_control is not None and now + 1e-9 >= self._next_control:
-            self._safe(lambda: self._control(now), "control")
-            self._next_control += self.period_s
-            if self._next_control < now:   # we fell behind: do not try to catch up
-                self._next_control = now + self.period_s
-        if self.hitch is not None:
-            self._safe(lambda: self.hitch.tick(now), "hitch tick")
+        outcome = self._safe(lambda: self.guidance.step(now), "control")
+        if outcome is not None:
+            self._safe(lambda: self._record(now, outcome), "control")
+        self._safe(lambda: self.guidance.tick(now), "hitch tick")
         self._safe(lambda: self._update_health(now), "health")
         if self.ui is not None:     # after the command left: publishing never delays it
             self._safe(lambda: self.ui.between_steps(self, now), "ui")
@@ -482,8 +425,8 @@ class EcuRuntime:
         (``HEALTH_PERIOD_S``); at least ``MIN_WAIT_S`` after ``now``.  ``ecu run`` waits on
         the bus until then (a received frame wakes it at once)."""
         due = [now + HEALTH_PERIOD_S]
-        if self._next_control is not None:
-            due.append(self._next_control)
+        if self.guidance.next_control is not None:
+            due.append(self.guidance.next_control)
         if self.node is not None:
             d = self.node.next_due()
             if d is not None:
@@ -532,9 +475,7 @@ class EcuRuntime:
                 continue
             for fr in self._grab(key, now):
                 self.last_frames[key] = fr
-                self._latest[key] = fr if self.monitors[key].check(fr) else None
-                if self.orientation is not None and self._latest[key] is not None:
-                    self.orientation.observe(key.split("_")[0], fr.image, fr.t_s)
+                self.guidance.observe_row(key, fr, self.monitors[key].check(fr))
         if self.sources["ground_camera"] is not None:
             for fr in self._grab("ground_camera", now):
                 self.last_frames["ground_camera"] = fr
@@ -543,10 +484,8 @@ class EcuRuntime:
 
     def _ground(self, fr: CapturedFrame, ok: bool, now: float) -> None:
         self.ground.on_frame(fr.image, fr.t_s, ok, self.monitors["ground_camera"].frame_health)
-        s = self.ground.sample
-        if ok and s is not None and self.orientation is not None:
-            self.orientation.observe_heading(getattr(s, "heading_deg", math.nan),
-                                             bool(getattr(s, "valid", False)), fr.t_s)
+        if ok:
+            self.guidance.observe_heading(self.ground.sample, fr.t_s)
 
     @property
     def _speed(self) -> Any:
@@ -574,90 +513,18 @@ class EcuRuntime:
         r = rx.reading(now)
         return r.speed_mps if r.valid else None
 
-    def _fresh_row_frames(self, now: float) -> tuple[CapturedFrame | None, CapturedFrame | None]:
-        """The newest left / right frames not used yet and not too old (each is used once; an
-        old frame is not a new estimate)."""
-        fresh = []
-        for key in ("left_camera", "right_camera"):
-            fr = self._latest[key]
-            ok = fr is not None and self._used_seq.get(key) != fr.seq and \
-                now - fr.t_s <= 2 * self.period_s + 0.1
-            fresh.append(fr if ok else None)
-            if fr is not None:
-                self._used_seq[key] = fr.seq
-        return fresh[0], fresh[1]
-
-    def _guide(self, est: Any, any_frame: bool, now: float, dt: float, speed: float | None,
-               hold: bool) -> tuple[bool, float | None]:
-        """(estimate valid, u): the PID on a valid estimate, frozen while ``hold`` (an output
-        that must stay at neutral: no wind-up against an implement nobody steers, and a
-        bumpless resume); without one the PID is frozen and the row flagged lost."""
-        if est is not None and est.valid and est.offset_cm is not None:
-            self._row_lost_since = None
-            self._row_health = Health.good()
-            if hold:
-                self.pid.freeze()
-                return True, None
-            self.pid.unfreeze()
-            return True, self.pid.update(float(est.offset_cm), dt, speed)
-        self.pid.freeze()
-        if self._row_lost_since is None:
-            self._row_lost_since = now
-        why = getattr(est, "reason", "") if est is not None else ""
-        self._row_health = Health.degraded(
-            (f"row lost: {why}" if why else "row lost") if any_frame else "no row frames")
-        return False, None
-
-    def _drive_hitch(self, u: float | None, used_t: list[float], now: float,
-                     must_neutral: str) -> tuple[float | None, float | None]:
-        """Neutral when it must be, else the command ``u`` (None: hold, the PID is frozen and
-        the output keeps its own keep-alive).  Returns (command as sent, or None when it did
-        not go out; latency s)."""
-        if self.hitch is None:
-            return None, None
-        must_neutral = must_neutral or self._neutral_reason(now)   # the row may be lost now
-        if must_neutral:
-            if not self._hitch_neutral or self._hitch_neutral_reason != must_neutral:
-                log.info("hitch to neutral: %s", must_neutral)
-            res = self.hitch.neutral(now, must_neutral)
-            self._output_sent = getattr(res, "sent", True) is not False
-            self._hitch_neutral = True
-            self._hitch_neutral_reason = must_neutral
-            return None, None
-        if u is None:
-            return None, None
-        res = self.hitch.command(u, now)
-        self._output_sent = getattr(res, "sent", True) is not False
-        self._hitch_neutral = False
-        self._hitch_neutral_reason = ""
-        latency = None
-        if used_t:
-            latency = max(0.0, self.clock() - min(used_t))
-            self.latency.add(latency)
-        # the trial log records what went out: nothing while the transport is down
-        return (self._command_value(res, u) if self._output_sent else None), latency
-
-    def _control(self, now: float) -> None:
-        lf, rf = self._fresh_row_frames(now)
-        est = self.detector.estimate(lf.image if lf else None, rf.image if rf else None) \
-            if (lf or rf) else None
-        self.last_estimate = est
-        speed = self.optical_speed()
-        dt = self.period_s if self._last_control is None else max(1e-3, now - self._last_control)
-        self._last_control = now
-        must_neutral = self._neutral_reason(now) if self.hitch is not None else ""
-        valid, u = self._guide(est, bool(lf or rf), now, dt, speed, bool(must_neutral))
-        command, latency = self._drive_hitch(u, [f.t_s for f in (lf, rf) if f is not None],
-                                             now, must_neutral)
+    def _record(self, now: float, c: ControlOutcome) -> None:
+        """The trial-log line of one control step (:attr:`on_step`)."""
         self.steps += 1
-        gains = self.pid.last.gains if self.pid.last is not None else None
+        pid, est = self.guidance.pid, c.estimate
+        gains = pid.last.gains if pid.last is not None else None
         rec = StepRecord(
-            t_s=now, est_offset_cm=float(est.offset_cm) if valid else None, est_valid=valid,
+            t_s=now, est_offset_cm=float(est.offset_cm) if c.valid else None, est_valid=c.valid,
             fusion=getattr(getattr(est, "case", None), "value", "") if est else "none",
-            u=u, command=command, command_unit=getattr(self.hitch, "unit", "%"),
-            optical_speed_mps=speed, gnss_speed_mps=self._reading(self.gnss, now),
-            wheel_speed_mps=self._reading(self.wheel, now), latency_s=latency,
-            hitch_neutral=self._hitch_neutral, kp=gains.kp if gains else None,
+            u=c.u, command=c.command, command_unit=getattr(self.hitch, "unit", "%"),
+            optical_speed_mps=c.speed_mps, gnss_speed_mps=self._reading(self.gnss, now),
+            wheel_speed_mps=self._reading(self.wheel, now), latency_s=c.latency_s,
+            hitch_neutral=self.guidance.hitch_neutral, kp=gains.kp if gains else None,
             change=self._change_note,
             canopy_height_cm=self.canopy.height_cm if self.canopy is not None else None)
         self._change_note = ""
@@ -665,43 +532,25 @@ class EcuRuntime:
         if self.on_step is not None:
             self.on_step(rec)
 
-    def _command_value(self, res: Any, u: float) -> float | None:
-        """The command as sent (V or %) from what the hitch output returned."""
-        for attr in ("volts", "percent", "value", "command"):
-            v = getattr(res, attr, None)
-            if isinstance(v, (int, float)):
-                return float(v)
-        if isinstance(res, (int, float)) and not isinstance(res, bool):
-            return float(res)
-        return float(u)
+    # the row-guidance part's state, as callers (the UI bridge, tests) read it
+    pid = property(lambda self: self.guidance.pid)
+    detector = property(lambda self: self.guidance.detector)
+    orientation = property(lambda self: self.guidance.orientation)
+    period_s = property(lambda self: self.guidance.period_s)
+    latency = property(lambda self: self.guidance.latency)
+    last_estimate = property(lambda self: self.guidance.last_estimate)
+    _next_control = property(lambda self: self.guidance.next_control)
+    _hitch_neutral = property(lambda self: self.guidance.hitch_neutral)
+    _hitch_neutral_reason = property(lambda self: self.guidance.hitch_neutral_reason)
+
+    @property
+    def operator_hold(self) -> str:
+        """Non-empty: the operator holds the hitch at neutral (why and who)."""
+        return self.guidance.operator_hold
 
     def _neutral_reason(self, now: float) -> str:
         """Why the hitch must be at neutral now ('' = it may be commanded)."""
-        if self.operator_hold:
-            return self.operator_hold
-        if self._row_lost_since is not None and now - self._row_lost_since >= ROW_LOST_NEUTRAL_S:
-            return self._row_health.reason or "row lost"
-        if getattr(self.hitch, "needs_address", False) and self.node is not None \
-                and not self.node.claimed:
-            return "no address claimed"
-        return self._transport_down(now)
-
-    def _transport_down(self, now: float) -> str:
-        """Why the hitch output's transport is down ('' = up): the CAN bus for the J1939 and
-        CANopen outputs (bus-off, send errors), the output's own health (serial link), or the
-        last command that did not go out."""
-        if self.hitch is None:
-            return ""
-        if self.cfg.hitch.output != "pwm":
-            bus = self._health.get("bus")
-            if bus is not None and bus.state is State.FAILED:
-                return f"output transport down ({bus.reason})"
-        hh = _health_of(self.hitch, now)
-        if hh.state is State.FAILED:
-            return f"output failed ({hh.reason})"
-        if not self._output_sent:
-            return "output transport down (last command not sent)"
-        return ""
+        return self.guidance.neutral_reason(now)
 
     # ------------------------------------------------------------------ operator changes
     def apply_config(self, cfg: EcuConfig, who: str, changed: Iterable[str] = ()) -> None:
@@ -712,26 +561,24 @@ class EcuRuntime:
         trial-log line as ``changed`` by ``who``."""
         note = ", ".join(changed) or "config"
         self.cfg = cfg
-        self.pid = self.pid.retuned(cfg.hitch.pid)
-        from ecu.vision.rows import RowDetector
-
-        if type(self.detector) is RowDetector:
-            self.detector = RowDetector(cfg.plants, cfg.rows)
-            self.orientation = _orientation(cfg, self.detector)
-        if self.hitch is not None and hasattr(self.hitch, "cfg"):
-            self.hitch.cfg = cfg.hitch     # its mapping reads cfg on every command
+        self.guidance.retune(cfg)
         self._change_note = f"{note} by {who}"
-        t = self._last_control if self._last_control is not None else 0.0
+        t = self._event_time()
         self.events.append(HealthEvent(t, "config", "changed", self._change_note))
         log.warning("config changed: %s", self._change_note)
 
     def set_guidance(self, engaged: bool, who: str) -> None:
         """Engage guidance, or hold the hitch at neutral (from the next control step)."""
-        self.operator_hold = "" if engaged else f"operator hold ({who})"
-        t = self._last_control if self._last_control is not None else 0.0
+        self.guidance.operator_hold = "" if engaged else f"operator hold ({who})"
+        t = self._event_time()
         what = "engaged" if engaged else "hold"
         self.events.append(HealthEvent(t, "guidance", what, f"guidance {what} by {who}"))
         log.warning("guidance %s by %s", what, who)
+
+    def _event_time(self) -> float:
+        """The time of an operator change: the last control step (0 before the first)."""
+        t = self.guidance.last_control
+        return t if t is not None else 0.0
 
     # ------------------------------------------------------------------ health
     def health(self, now: float | None = None) -> dict[str, Health]:
@@ -742,10 +589,9 @@ class EcuRuntime:
         table: dict[str, Health] = {}
         for k, m in self.monitors.items():
             table[k] = m.health(now)
-        if self.sources["left_camera"] is not None or self.sources["right_camera"] is not None:
-            table["row"] = self._row_health
-        if self.orientation is not None:
-            table["orientation"] = self.orientation.health()
+        guidance = self.guidance.health(now)
+        hitch = guidance.pop("hitch", None)
+        table.update(guidance)                        # row, orientation
         if self.sources["ground_camera"] is not None:
             table["ground_speed"] = worst(self.ground.health, table["ground_camera"])
         if self.isobus is not None:
@@ -754,12 +600,8 @@ class EcuRuntime:
             errs = [s.error for s in self.log_sinks if getattr(s, "error", None)]
             table["logging"] = Health.failed(f"write failed: {errs[0]}") if errs \
                 else Health.good()
-        if self.hitch is not None:
-            hh = _health_of(self.hitch, now)
-            if self._hitch_neutral and self._hitch_neutral_reason not in ("", "start") \
-                    and hh.state is State.OK:
-                hh = Health.degraded(f"neutral: {self._hitch_neutral_reason}")
-            table["hitch"] = hh
+        if hitch is not None:
+            table["hitch"] = hitch
         for k, h in table.items():
             old = self._health.get(k)
             # the reason's kind is computed only when the reason text changed (and cached)

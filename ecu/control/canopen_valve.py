@@ -141,6 +141,7 @@ class CanopenValveOutput(HitchOutput):
     # the CANopen network has node ids, not claimed addresses, but the valve shares the ISOBUS
     # segment: it is commanded only once our address claim is complete, like the J1939 hitch
     needs_address = True
+    on_bus = True
     own_bus = True        # the canopen.Network reads in its notifier thread
 
     @classmethod

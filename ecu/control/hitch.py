@@ -11,8 +11,9 @@ Every output (PWM over serial, J1939 hitch controller, CANopen valve) is a :clas
 * ``last_command`` -- what went out last (:class:`OutputCommand`: volts/duty or %);
 * ``close()`` -- send neutral once more and release the transport (the caller owns buses).
 
-Each output states its ``unit`` (of what it sends: V or %) and whether it ``needs_address``
-(a claimed ISOBUS address before it may command), so the runtime never branches on names.
+Each output states its ``unit`` (of what it sends: V or %), whether it ``needs_address`` (a
+claimed ISOBUS address before it may command) and whether it is ``on_bus`` (its commands go
+over the CAN bus, so a bus-off is its transport down), so the runtime never branches on names.
 Outputs are listed by name in :data:`OUTPUTS` and imported when chosen; this module imports
 none of them.  Time is an argument everywhere (seconds, any monotonic origin).  The transports
 are passed in: :func:`make_hitch_output` takes an open bus / serial opener / isobus node.
@@ -63,6 +64,8 @@ class HitchOutput(abc.ABC):
     unit = "%"
     #: True when the output commands over ISOBUS and needs our claimed address first
     needs_address = False
+    #: True when the output's commands go over the CAN bus (a bus-off is its transport down)
+    on_bus = False
     #: True when the output reads its bus in a thread of its own (a notifier): it needs a bus
     #: object of its own on the channel, or it and the ISOBUS runner would split the frames
     own_bus = False

@@ -178,6 +178,7 @@ class J1939HitchOutput(HitchOutput):
 
     kind = "j1939"
     needs_address = True
+    on_bus = True
 
     @classmethod
     def build(cls, cfg: HitchConfig, *, node: Any = None,

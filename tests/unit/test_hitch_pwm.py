@@ -144,8 +144,8 @@ def test_outputs_by_name_state_unit_and_address_need_and_base_imports_none():
 
     got = {n: output_class(n) for n in OUTPUTS}
     assert all(issubclass(c, HitchOutput) and c.kind == n for n, c in got.items())
-    assert {n: (c.unit, c.needs_address) for n, c in got.items()} == {
-        "pwm": ("V", False), "j1939": ("%", True), "canopen": ("%", True)}
+    assert {n: (c.unit, c.needs_address, c.on_bus) for n, c in got.items()} == {
+        "pwm": ("V", False, False), "j1939": ("%", True, True), "canopen": ("%", True, True)}
     with pytest.raises(ConfigError, match="expected one of pwm, j1939, canopen, got 'x'"):
         output_class("x")
     code = ("import sys, ecu.control.hitch; print(sorted(m for m in sys.modules if m in "

@@ -97,11 +97,12 @@ class FakeTracker:
 
 
 class FakeHitch:
-    """Records what the runtime asks for (neutral / command); a digital output that needs
-    our claimed address (as the J1939 hitch)."""
+    """Records what the runtime asks for (neutral / command); a digital output on the CAN bus
+    that needs our claimed address (as the J1939 hitch)."""
 
     unit = "%"
     needs_address = True
+    on_bus = True
 
     def __init__(self) -> None:
         self.neutral_reasons: list[str] = []
