@@ -25,11 +25,17 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from guest_launch import CHANNEL, Launcher, clock_probe, preimport  # noqa: E402
 from guest_nodes import ecu_argv, hitch_kind  # noqa: E402
 
-# seconds after the ECU started
+# seconds after the ECU's address claim is on the bus
 KILL_AT = 6.0
 RESTART_AT = 9.0
-ECU_SECONDS = 15.0
-KILL_ECU_AT = 13.0      # j1939 phase: the ECU dies, the controller must go neutral alone
+# seconds the ECU runs with the restarted device once that device is up (its emulator wrote
+# its start line): set up again / claimed and commanded again, then the ECU stops (CANopen:
+# SIGTERM, a clean stop) or dies (J1939: SIGKILL, the controller must go neutral alone).  The
+# schedule follows the processes, not the launch times: a loaded guest takes seconds to start
+# a Python process (a restarted device once came up after a fixed-length ECU had ended).
+RECOVER_S = 4.0
+ECU_SECONDS = 120.0     # the ECU's own limit, far beyond the schedule (it is stopped by signal)
+DEVICE_UP_WAIT_S = 60.0
 
 
 OUR_NAME_HEX = "0100E0AF0081"  # first bytes of the ECU's default NAME, as candump shows them
@@ -62,12 +68,18 @@ def phase(L: Launcher, kind: str) -> None:
     L.stop(d1, signal.SIGKILL)
     time.sleep(max(0.0, t0 + RESTART_AT - time.monotonic()))
     d2 = L.ecu(f"{kind}-dev2", dev)
+    up = L.out / f"{kind}-dev2.out"
+    deadline = time.monotonic() + DEVICE_UP_WAIT_S
+    while time.monotonic() < deadline and d2.poll() is None and not (
+            up.exists() and '"event": "start"' in up.read_text()):
+        time.sleep(0.05)
+    L.mark("device_up", phase=kind)
+    time.sleep(RECOVER_S)
     if kind == "j1939":
-        time.sleep(max(0.0, t0 + KILL_ECU_AT - time.monotonic()))
         L.stop(ecu, signal.SIGKILL)
         time.sleep(1.5)
     else:
-        L.wait(ecu, ECU_SECONDS + 30.0)
+        L.stop(ecu, signal.SIGTERM, 30.0)
         time.sleep(1.5)  # the valve alone: RPDO timeout -> neutral by itself
     L.stop(d2, signal.SIGTERM)
     L.stop(probe, signal.SIGTERM)

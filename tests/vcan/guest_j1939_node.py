@@ -10,7 +10,10 @@ ground-based speed (PGN 65097) from the raw bytes per ISO 11783-7 itself.
    destination-specific request for a PGN the ECU does not produce (expects a NACK), then one
    for Address Claimed (expects the ECU's claim).
 
-Everything it sees or does is one JSON line on stdout (``wall`` = epoch s, as candump).
+Its ``duration_s`` starts when the camera ECU's first claim is heard (it waits up to
+``START_WAIT_S`` for it): a loaded guest takes many seconds to start the ECU, and that time is
+not the scenario's.  Everything it sees or does is one JSON line on stdout (``wall`` = epoch s,
+as candump).
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ PGN_ADDRESS_CLAIMED = 60928
 PGN_ACK = 59392
 UNSUPPORTED_PGN = 65262  # engine temperature 1: nothing an implement camera sends
 CAMERA_FUNCTION = 129
+START_WAIT_S = 90.0      # for the camera ECU's first claim (a loaded TCG guest starts it slowly)
 
 _lock = threading.Lock()
 
@@ -98,6 +102,9 @@ def run(channel: str = "vcan0", duration_s: float = 14.0, speed_frames: int = 15
     ecu.connect(interface="socketcan", channel=channel)
     ecu.subscribe(on_message)
     emit("start", channel=channel)
+    t_start = time.monotonic() + START_WAIT_S
+    while not stop.is_set() and time.monotonic() < t_start and state["ecu_addr"] is None:
+        time.sleep(0.02)
     t_end = time.monotonic() + duration_s
     ca = None
     try:

@@ -11,7 +11,9 @@ scenario is tests/vcan/guest_hitch_paths.py):
   timeout sends it to neutral (fault CommandTimeout) and it holds there.
 
 Assertions come from the candump logs (decoded here from raw ids and bytes), the emulators'
-JSON-lines state logs and the ECU's health changes.
+JSON-lines state logs and the ECU's health changes.  Send rates are checked on the median
+interval: the control loop does not catch up after a stall (by design), so a starved guest
+stretches the mean; the median is the period the sender keeps.
 """
 
 from __future__ import annotations
@@ -134,16 +136,26 @@ def test_rpdo_at_the_control_rate_and_valve_reports(phases):
     rpdo = ph.std(0x200 + NODE, t_set, t_kill)
     assert len(rpdo) >= 12, ph.probe()
     st = periods([f.t for f in rpdo])
-    assert 0.8 * PID_PERIOD_S <= st["mean"] <= 1.6 * PID_PERIOD_S, (st, ph.probe())
-    assert all(int.from_bytes(f.data[0:2], "little") == 0x0007 for f in rpdo)  # control word
-    hb = ph.std(0x700 + NODE, t_set + 0.3, t_kill)   # after the valve took the NMT start
+    assert 0.8 * PID_PERIOD_S <= st["median"] <= 1.6 * PID_PERIOD_S, (st, ph.probe())
+    # control word D|H|M; the fault-reset bit only after the valve reported a latched fault (a
+    # starved guest can leave an RPDO gap > 250 ms: the valve faults, the ECU resets it)
+    assert all(int.from_bytes(f.data[0:2], "little") & ~0x0008 == 0x0007 for f in rpdo)
+    resets = [f.t for f in rpdo if f.data[0] & 0x08]
+    if resets:
+        faulted = [f.t for f in ph.std(0x180 + NODE, t_set, resets[0]) if f.data[0] & 0x08]
+        assert faulted, ("fault reset sent with no fault reported", resets, ph.probe())
+    hb = ph.std(0x700 + NODE, t_set, t_kill)
+    first_op = next((i for i, f in enumerate(hb) if f.data == bytes([5])), None)
+    assert first_op is not None, ("the valve never reported operational", ph.probe())
+    hb = hb[first_op:]              # from when the valve took the NMT start (it may be slow)
     st = periods([f.t for f in hb])
-    assert st["n"] >= 12 and 0.040 <= st["mean"] <= 0.070, (st, ph.probe())  # 0x1017 = 50 ms
-    assert all(f.data == bytes([5]) for f in hb)                           # operational
-    tpdo = ph.std(0x180 + NODE, t_set + 0.3, t_kill)
+    assert st["n"] >= 12 and 0.040 <= st["median"] <= 0.070, (st, ph.probe())  # 0x1017 = 50 ms
+    assert all(f.data == bytes([5]) for f in hb)                           # stays operational
+    tpdo = ph.std(0x180 + NODE, hb[0].t, t_kill)
     assert len(tpdo) >= 12
     sw = {int.from_bytes(f.data[0:2], "little") for f in tpdo}
-    assert all(s & 0x0007 == 0x0007 and not s & 0x0008 for s in sw), sw  # active, no fault
+    assert all(s & 0x0007 == 0x0007 for s in sw), sw                       # active
+    assert resets or not any(s & 0x0008 for s in sw), sw                   # no fault (or reset)
 
 
 def test_valve_killed_heartbeat_lost_and_commands_stop(phases):
@@ -243,11 +255,11 @@ def test_controller_claims_then_is_commanded_at_the_control_rate(phases):
     assert all(_checksum_ok(f) for f in cmds)
     st = periods([f.t for f in cmds[5:]])
     # 16 Hz; the runtime does not catch up after falling behind, so a loaded VM stretches it
-    assert 0.8 * PID_PERIOD_S <= st["mean"] <= 1.6 * PID_PERIOD_S, (st, ph.probe())
+    assert 0.8 * PID_PERIOD_S <= st["median"] <= 1.6 * PID_PERIOD_S, (st, ph.probe())
     status = _status(ph, 0.0, t_kill)
     assert len(status) >= 12 and all(_checksum_ok(f) for f in status)
     st = periods([f.t for f in status])
-    assert 0.8 * PID_PERIOD_S <= st["mean"] <= 1.6 * PID_PERIOD_S, (st, ph.probe())
+    assert 0.8 * PID_PERIOD_S <= st["median"] <= 1.6 * PID_PERIOD_S, (st, ph.probe())
 
 
 def test_controller_killed_ecu_sees_status_lost(phases):
