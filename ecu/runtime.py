@@ -23,7 +23,8 @@ node timers, camera periods, health).  One ``step(now)``:
    :meth:`set_guidance`) and publishes a latest-wins snapshot; the UI never calls a part.
 
 Health: every source and output has a :class:`~ecu.health.Health` (ok / degraded / failed +
-reason); every change is recorded in :attr:`EcuRuntime.events` and logged.  Faults degrade the
+reason); every change is recorded in :attr:`EcuRuntime.events` (the last
+:data:`EVENTS_KEPT`) and logged.  Faults degrade the
 right outputs (speed "not available", PID frozen and hitch to neutral) and recovery is automatic
 when the cause goes away.  Exceptions inside a step are caught, counted and logged: nothing
 crashes the process.  :meth:`shutdown` sends neutral and the heartbeat's shutdown value (255).
@@ -102,6 +103,41 @@ class HealthEvent:
     component: str
     state: str
     reason: str
+
+
+#: health events kept in :attr:`EcuRuntime.events`: a fault changes a few components' health a
+#: few times (a flapping input a few times a second), so this is the last minutes to hours of
+#: changes; older ones are counted (:attr:`EventLog.dropped`), not kept (the ECU runs for days)
+EVENTS_KEPT = 1000
+
+
+class EventLog:
+    """The most recent :data:`EVENTS_KEPT` health events, oldest first (``log[-1]``, slices,
+    iteration); :attr:`total` counts every event appended."""
+
+    def __init__(self, keep: int | None = None) -> None:
+        self._events: deque[HealthEvent] = deque(maxlen=keep or EVENTS_KEPT)
+        self.total = 0
+
+    def append(self, ev: HealthEvent) -> None:
+        self._events.append(ev)
+        self.total += 1
+
+    @property
+    def dropped(self) -> int:
+        """Events no longer kept."""
+        return self.total - len(self._events)
+
+    def __len__(self) -> int:
+        return len(self._events)
+
+    def __iter__(self):
+        return iter(self._events)
+
+    def __getitem__(self, i):
+        if isinstance(i, slice):
+            return list(self._events)[i]
+        return self._events[i]
 
 
 @dataclass
@@ -383,7 +419,7 @@ class EcuRuntime:
 
     def _init_state(self) -> None:
         """Counters, health bookkeeping and the state of the control step."""
-        self.events: list[HealthEvent] = []
+        self.events = EventLog()
         self.errors = 0
         self.steps = 0
         self.latency = _Stat()

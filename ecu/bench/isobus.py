@@ -83,7 +83,8 @@ def run_sim(duration_s: float = 60.0, tick_ms: tuple[float, float] = (1.0, 7.0),
         node.add_app(sender)
         ecu_runner.add(node)
         tr_runner = BusRunner(tr_bus, clock=clock, loopback=True)
-        tractor = tr_runner.add(Tractor(tr_runner.send, lambda t: speed_mps, random.Random(seed + 1)))
+        tractor = tr_runner.add(Tractor(tr_runner.send, lambda t: speed_mps, random.Random(seed + 1),
+                                        max_records=int(duration_s * 20) + 100))   # every period
         node.start(0.0)
         wall0 = time.perf_counter()
         ticks = 0

@@ -142,7 +142,7 @@ def table_rows(spec: CampaignSpec, runs: Sequence[RunSpec], store: Store) -> lis
                       "gnss_speed_p95_mps", "steps", "wall_s"):
                 row[k] = s.get(k)
             ev = s.get("health_events", [])
-            row["health_events"] = len(ev)
+            row["health_events"] = s.get("health_events_total") or len(ev)   # older results
             row["health_not_ok"] = sum(1 for e in ev if e.get("state") != "ok")
         else:
             row["error"] = f["error"] if f else None

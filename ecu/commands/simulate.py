@@ -150,7 +150,10 @@ def summary_text(r) -> str:
     lines.append(f"  latency frame capture -> hitch command: mean {_fmt(lat['mean_ms'], 1)} ms, "
                  f"95th pct {_fmt(lat['p95_ms'], 1)} ms (simulated clock)")
     bad = [e for e in r.health_events if e["state"] != "ok"]
-    lines.append(f"  health events: {len(r.health_events)} ({len(bad)} not ok)")
+    older = r.health_events_total - len(r.health_events)
+    lines.append(f"  health events: {r.health_events_total} ({len(bad)} not ok"
+                 + (f" of the last {len(r.health_events)}; {older} older ones not kept)"
+                    if older > 0 else ")"))
     for e in r.health_events[:12]:
         lines.append(f"    {e['t_s']:7.3f} s {e['component']:<14} {e['state']:<9} {e['reason']}")
     if len(r.health_events) > 12:

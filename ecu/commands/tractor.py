@@ -49,10 +49,10 @@ def main(args: argparse.Namespace) -> int:
             runner.pump()
             if time.monotonic() >= next_print:
                 next_print += 1.0
-                recs = list(tractor.records)[printed:]
-                printed += len(recs)
-                if recs:
-                    r = recs[-1]
+                fresh = tractor.stats.frames > printed     # records is a bounded window
+                printed = tractor.stats.frames
+                if fresh:
+                    r = tractor.records[-1]
                     ours = "n/a" if r.ours_mps is None else f"{r.ours_mps:.3f}"
                     print(f"{r.time_s - t0:8.2f} s  ground speed from SA {r.source}: {ours} m/s"
                           f"  truth {r.truth_mps:.3f} m/s  wheel {tractor.wheel_mps:.3f} m/s",

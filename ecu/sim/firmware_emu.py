@@ -192,7 +192,7 @@ class FakeSerialPort(EmulatedSerialPort):
 
     def write(self, data: bytes) -> int:
         self._check()
-        self.written += data
+        self._record(data)
         reply = self.emu.feed(bytes(data), self.clock())
         if not self.drop_replies:
             self._rx += reply

@@ -233,7 +233,7 @@ class SimavrFirmwarePort(EmulatedSerialPort):
 
     # -- pyserial surface ---------------------------------------------------------------------
     def write(self, data: bytes) -> int:
-        self.written += data
+        self._record(data)
         self.advance(bytes(data))
         return len(data)
 

@@ -137,8 +137,9 @@ class SimResult:
     speed_valid_pct: float
     gnss_speed_p95_mps: float | None
     bus: dict
-    health_events: list[dict]
+    health_events: list[dict]   # the last ones kept (ecu.runtime.EVENTS_KEPT)
     runtime: dict
+    health_events_total: int = 0   # every health event of the trial, kept or not
     trial: list[dict] = field(default_factory=list, repr=False)
 
     def as_dict(self) -> dict:
@@ -825,6 +826,7 @@ class Simulation:
             bus=bus,
             health_events=[{"t_s": round(ev.t_s, 3), "component": ev.component,
                             "state": ev.state, "reason": ev.reason} for ev in self.ecu.events],
+            health_events_total=self.ecu.events.total,
             runtime=self.ecu.stats(), trial=rows)
 
 

@@ -63,6 +63,35 @@ class SpeedRecord:
     source: int
 
 
+#: received ground speeds kept in :attr:`Tractor.records`: the last 100 s at the 10 Hz rate
+RECENT_RECORDS = 1000
+
+
+class SpeedStats:
+    """Running comparison of received ground speeds with the truth (constant memory)."""
+
+    def __init__(self) -> None:
+        self.frames = 0
+        self.valid = 0
+        self.sum_error = 0.0
+        self.sum_sq_error = 0.0
+        self.first_s = self.last_s = math.nan
+        self.max_period_s = 0.0
+
+    def add(self, rec: SpeedRecord) -> None:
+        if self.frames:
+            self.max_period_s = max(self.max_period_s, rec.time_s - self.last_s)
+        else:
+            self.first_s = rec.time_s
+        self.last_s = rec.time_s
+        self.frames += 1
+        if rec.ours_mps is not None:
+            e = rec.ours_mps - rec.truth_mps
+            self.valid += 1
+            self.sum_error += e
+            self.sum_sq_error += e * e
+
+
 class SlipModel:
     """Wheel slip as an Ornstein-Uhlenbeck process around ``mean``, clipped to lo..hi."""
 
@@ -95,7 +124,7 @@ class Tractor:
                  tecu_address: int = TECU_ADDRESS, gnss: bool = True,
                  gnss_address: int = GNSS_ADDRESS, gnss_noise_mps: float = 0.05,
                  gnss_period_s: float = 0.25, heading_rad: float = 0.0,
-                 slip: SlipModel | None = None, max_records: int = 100_000) -> None:
+                 slip: SlipModel | None = None, max_records: int | None = None) -> None:
         self.rng = rng if rng is not None else random.Random()
         self.db = db if db is not None else dbcmod.load("isobus")
         self.truth = truth
@@ -119,7 +148,11 @@ class Tractor:
         self.tecu.subscribe(65097, self._on_ground)
         if self.gnss is not None:
             self.gnss.produce(PGN_COG_SOG, self._sog_frame)
-        self.records: collections.deque[SpeedRecord] = collections.deque(maxlen=max_records)
+        #: the most recent ``max_records`` received ground speeds (bounded: a tractor runs for
+        #: hours); :meth:`summary` is computed over all of them by :class:`SpeedStats`
+        self.records: collections.deque[SpeedRecord] = collections.deque(
+            maxlen=max_records or RECENT_RECORDS)
+        self.stats = SpeedStats()
         self.wheel_mps = 0.0
         self.gnss_mps: float | None = None
 
@@ -196,26 +229,25 @@ class Tractor:
         truth = abs(self.truth(now))
         rec = SpeedRecord(now, truth, reading.speed_mps, reading.source or 0)
         self.records.append(rec)
+        self.stats.add(rec)
         log.debug("tractor: ground speed from 0x%02X: ours %s m/s, truth %.3f m/s",
                   rec.source, "n/a" if rec.ours_mps is None else f"{rec.ours_mps:.3f}", truth)
 
     # ------------------------------------------------------------------ results
     def summary(self) -> dict:
-        """Comparison of the received ground-based speed with the truth (m/s, s)."""
-        recs = list(self.records)
-        valid = [r for r in recs if r.ours_mps is not None]
-        out: dict = {"frames": len(recs), "valid": len(valid),
+        """Comparison of the received ground-based speed with the truth (m/s, s), over every
+        frame received (not only the recent :attr:`records`)."""
+        st = self.stats
+        out: dict = {"frames": st.frames, "valid": st.valid,
                      "malformed": self.ground.malformed, "tecu_address": self.tecu.address,
                      "gnss_address": self.gnss.address if self.gnss else None,
                      "ecu_addresses": sorted(a for a in self.tecu.address_table
                                              if a not in (self.tecu.address,
                                                           self.gnss.address if self.gnss else None))}
-        if valid:
-            err = [r.ours_mps - r.truth_mps for r in valid]  # type: ignore[operator]
-            out["mean_error_mps"] = sum(err) / len(err)
-            out["rmse_mps"] = math.sqrt(sum(e * e for e in err) / len(err))
-        if len(recs) > 1:
-            periods = [b.time_s - a.time_s for a, b in zip(recs, recs[1:])]
-            out["mean_period_s"] = sum(periods) / len(periods)
-            out["max_period_s"] = max(periods)
+        if st.valid:
+            out["mean_error_mps"] = st.sum_error / st.valid
+            out["rmse_mps"] = math.sqrt(st.sum_sq_error / st.valid)
+        if st.frames > 1:
+            out["mean_period_s"] = (st.last_s - st.first_s) / (st.frames - 1)
+            out["max_period_s"] = st.max_period_s
         return out
