@@ -12,6 +12,7 @@ import argparse
 import importlib
 import logging
 import math
+import os
 import pkgutil
 import sys
 from typing import Callable, Sequence
@@ -99,12 +100,35 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+#: OpenCV's and FFmpeg's own console lines ("[ WARN:0@0.3] ... can't open camera by index",
+#: "moov atom not found"): off unless -vv, so a bad source is our one clear error line.  Both
+#: are read when cv2 first logs, so they are set before anything imports cv2; a value already
+#: in the environment is kept.
+QUIET_NATIVE_LOGS = {"OPENCV_LOG_LEVEL": "SILENT", "OPENCV_FFMPEG_LOGLEVEL": "-8"}
+
+
+def _native_logs(quiet: bool) -> None:
+    """Silence (or, for -vv, restore) OpenCV's and FFmpeg's console logging."""
+    for k, v in QUIET_NATIVE_LOGS.items():
+        if quiet and k not in os.environ:
+            os.environ[k] = os.environ[f"_ECU_SET_{k}"] = v
+        elif not quiet and os.environ.pop(f"_ECU_SET_{k}", None) == os.environ.get(k):
+            os.environ.pop(k, None)
+    cv2 = sys.modules.get("cv2")      # imported already: its level is set, not read again
+    if cv2 is not None and hasattr(cv2, "utils"):
+        lg = cv2.utils.logging
+        lg.setLogLevel(lg.LOG_LEVEL_SILENT if quiet else lg.LOG_LEVEL_WARNING)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    _native_logs(quiet=True)
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
     except SystemExit as e:    # a bad argument (argparse printed it) or --help / --version
         return e.code if isinstance(e.code, int) else 0 if e.code is None else 2
+    if args.verbose >= 2:
+        _native_logs(quiet=False)
     level = logging.WARNING - 10 * min(args.verbose, 2)
     logging.basicConfig(level=level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     try:
