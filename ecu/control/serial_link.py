@@ -33,6 +33,7 @@ from ecu.control import linecodec
 from ecu.control.config import SerialConfig
 from ecu.errors import LinkError, ProtocolError
 from ecu.health import Health
+from ecu.ratelog import RepeatLimiter
 
 log = logging.getLogger(__name__)
 
@@ -128,6 +129,7 @@ class SerialLink:
         self._pending: collections.deque[_Pending] = collections.deque()
         self._rx = bytearray()
         self._last_tx = b""
+        self._warn = RepeatLimiter(log)      # a garbage line: one warning per kind per 5 s
 
     # -- public -----------------------------------------------------------------------------
     @property
@@ -164,6 +166,7 @@ class SerialLink:
 
     def tick(self, now: float) -> None:
         """Read replies, check reply timeouts, (re)connect. Call at least at the control rate."""
+        self._warn.flush(now)
         if self.state is LinkState.DOWN:
             if self._last_attempt is None or now - self._last_attempt >= self.cfg.reconnect_s:
                 self._connect(now)
@@ -185,10 +188,12 @@ class SerialLink:
         self.last_error = "closed"
 
     # -- internals --------------------------------------------------------------------------
-    def _note_error(self, now: float, msg: str) -> None:
+    def _note_error(self, now: float, msg: str, kind: str | None = None) -> None:
+        """Record ``msg`` as the last error; warn (rate-limited per ``kind``, default the
+        message itself)."""
         self.last_error = msg
         self._last_error_at = now
-        log.warning("serial link: %s", msg)
+        self._warn.warn(now, kind or msg, f"serial link: {msg}")
 
     def _close_port(self) -> None:
         port, self.port = self.port, None
@@ -286,7 +291,7 @@ class SerialLink:
                 continue  # the board may still be booting: $CFG is simply sent again
             self.counters.missed_replies += 1
             self._consecutive_missed += 1
-            self._note_error(now, f"no reply to ${p.kind}")
+            self._note_error(now, f"no reply to ${p.kind}", "no reply")
             if self._consecutive_missed >= self.cfg.max_missed_replies:
                 self._fail(now, f"{self._consecutive_missed} replies missing")
                 return
@@ -294,7 +299,7 @@ class SerialLink:
     def _on_line(self, raw: bytes, now: float) -> None:
         if not self._pending:
             self.counters.unexpected_replies += 1
-            self._note_error(now, f"unexpected reply {raw!r}")
+            self._note_error(now, f"unexpected reply {raw!r}", "unexpected reply")
             return
         p = self._pending.popleft()
         self._consecutive_missed = 0
@@ -307,11 +312,11 @@ class SerialLink:
             if raw == self._last_tx:
                 self.counters.echoes += 1
                 echo = f" ({ECHO_REASON})"
-            self._note_error(now, f"bad reply to ${p.kind}: {e}{echo}")
+            self._note_error(now, f"bad reply to ${p.kind}: {e}{echo}", "bad reply")
             return
         except _Nak as e:
             self.counters.naks += 1
-            self._note_error(now, f"${p.kind} refused: NAK,{e}")
+            self._note_error(now, f"${p.kind} refused: NAK,{e}", "NAK")
             return
         self.counters.acked += 1
         if p.kind == "CFG" and self.state is LinkState.CONNECTING:

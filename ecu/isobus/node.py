@@ -43,6 +43,7 @@ from ecu.dbc import GLOBAL_ADDRESS, NULL_ADDRESS, J1939Db, pgn_of
 from ecu.errors import BusError, EcuError, InputError, ProtocolError
 from ecu.isobus.name import Name
 from ecu.isobus.states import AckControl
+from ecu.ratelog import RepeatLimiter
 
 log = logging.getLogger(__name__)
 
@@ -280,6 +281,7 @@ class Node:
         self._pending_answers: dict[int, float] = {}   # PGN -> when to send the answer
         self._nack_bucket = TokenBucket(NACK_BURST, NACK_RATE_HZ)
         self.stats = NodeStats()
+        self._warn = RepeatLimiter(log)     # a bus refusing every frame: a line per 5 s
         self._responders: dict[int, Responder] = {}
         self._handlers: dict[int | None, list[FrameHandler]] = {}
         self._apps: list[Any] = []
@@ -331,7 +333,7 @@ class Node:
             self._send(frame)
         except (can.CanError, EcuError, OSError) as e:
             self.stats.send_failed += 1
-            log.warning("%s: send failed: %s", self.label, e)
+            self._warn.warn(now, "send failed", f"{self.label}: send failed: {e}")
             return False
         self.stats.sent += 1
         return True
@@ -442,6 +444,7 @@ class Node:
 
     def tick(self, now: float) -> None:
         """Advance timers: claim procedure, Cannot Claim, heartbeat, then the apps."""
+        self._warn.flush(now)
         st = self.state
         if st is ClaimState.DELAY and now >= self._deadline:  # type: ignore[operator]
             if self._emit_nm(self.db.encode("Request", {"RequestedPGN": PGN_ADDRESS_CLAIMED},

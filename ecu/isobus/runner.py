@@ -16,6 +16,7 @@ from typing import Any, Callable, Iterable
 import can
 
 from ecu.errors import BusError
+from ecu.ratelog import RepeatLimiter
 
 log = logging.getLogger(__name__)
 
@@ -41,6 +42,7 @@ class BusRunner:
                  log_offset_s: float | None = None, backlog: int = 2000) -> None:
         self.bus = bus
         self.clock = clock
+        self._warn = RepeatLimiter(log)     # a broken bus: one line per 5 s, counted
         #: channel name written into frames (and so into the log)
         self.channel = channel or str(getattr(bus, "channel_id", None)
                                       or getattr(bus, "channel", None) or "can0")
@@ -99,6 +101,7 @@ class BusRunner:
         Returns the number of frames handed over. Bus read errors are counted, never raised.
         """
         self._read()
+        self._warn.flush(self.clock())
         n = 0
         backlog = self._backlog
         while backlog and n < self.max_frames:
@@ -133,7 +136,7 @@ class BusRunner:
             except (can.CanError, OSError, ValueError) as e:
                 self.rx_errors += 1
                 self.last_error = str(e)
-                log.warning("CAN receive failed: %s", e)
+                self._warn.warn(self.clock(), "receive failed", f"CAN receive failed: {e}")
                 return
             if frame is None:
                 return

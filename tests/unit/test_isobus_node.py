@@ -413,3 +413,39 @@ def test_quiet_time_after_the_claim_is_measured_on_the_bus_clock():
     assert h.node.claimed
     first_app = next(t for f, t in out if DB.decode(f).name == "Heartbeat")
     assert first_app - t_claim_bus >= 0.25 - 1e-9
+
+
+def test_a_bus_refusing_every_frame_is_one_warning_line_per_5_s(caplog):
+    """Issue 13: a failed send logged a warning per frame (a bus-off: tens of lines a second)."""
+    import logging
+
+    from ecu.isobus.speed import Direction, GroundSpeedSender
+
+    fail = {"on": False}
+    sent = []
+
+    def send(frame):
+        if fail["on"]:
+            raise can.CanOperationError("Transmit buffer full")
+        sent.append(frame)
+
+    node = Node(OURS, 128, send, random.Random(3))
+    sender = GroundSpeedSender(node)
+    node.add_app(sender)
+    node.start(0.0)
+    t = 0.0
+    while t < 1.0:
+        t += 0.005
+        sender.update(2.0, Direction.FORWARD, now=t)
+        node.tick(t)
+    assert node.claimed
+    caplog.set_level(logging.WARNING, logger="ecu.isobus.node")
+    fail["on"] = True
+    while t < 31.0:                               # 30 s of a bus that refuses everything
+        t += 0.005
+        sender.update(2.0, Direction.FORWARD, now=t)
+        node.tick(t)
+    lines = [r.getMessage() for r in caplog.records if "send failed" in r.getMessage()]
+    assert node.stats.send_failed >= 300
+    assert 30 / 5 <= len(lines) <= 30 / 5 + 2
+    assert "like it in the last" in lines[-1]

@@ -273,3 +273,40 @@ def test_loop_url_carries_codec_lines():
         port.close()
     assert got == b"$STA,128,0,0*51\r\n"
     assert linecodec.parse(got) == linecodec.Line("STA", ("128", "0", "0"))
+
+
+def test_a_garbage_line_is_warned_once_per_kind_then_summarised(caplog):
+    """Issue 13: garbage on the line made a warning per chunk (90 KB/s of stderr).  Now the
+    first of a kind at once, then one summary line per 5 s, with exact counts."""
+    import logging
+    import re
+
+    clock = Clock()
+    link, h = make_link(clock)
+    link.tick(clock.t)
+    link.tick(clock.t)
+    assert link.up
+    port = h["port"]
+    caplog.set_level(logging.WARNING, logger="ecu.control.serial_link")
+    for i in range(3000):                        # 30 s at 100 Hz, garbage in every read
+        clock.t += 0.01
+        link.send_duty(100, clock.t)
+        port._rx += b"\x17\xa9noise%d\r\n$ZZ*00\r\n" % i
+        if i % 7 == 0:
+            port._rx += b"x" * 300               # no line end at all
+        link.tick(clock.t)
+    clock.t += 6.0
+    link.tick(clock.t)                           # the last summaries are due
+    lines = [r.getMessage() for r in caplog.records if r.name == "ecu.control.serial_link"]
+    events = link.counters.bad_replies + link.counters.unexpected_replies
+    assert events > 5000
+    def events_in(line: str) -> int:    # "MSG (+N like it ...)": 1 + N; "MSG (N like it ...)": N
+        m = re.search(r"\((\+?)(\d+) like it in the last", line)
+        return 1 if m is None else int(m.group(2)) + (1 if m.group(1) else 0)
+
+    assert sum(events_in(ln) for ln in lines) == events        # every event counted, once
+    kinds = ("serial link: unexpected reply", "serial link: reply too long")
+    assert all(ln.startswith(kinds) for ln in lines)
+    for kind in kinds:                           # the first at once, then one line per 5 s
+        assert 30 / 5 <= sum(ln.startswith(kind) for ln in lines) <= 30 / 5 + 2
+    assert link.up                                # still up: garbage is not a dead link
