@@ -425,7 +425,7 @@ def test_a_bus_refusing_every_frame_is_one_warning_line_per_5_s(caplog):
     fail = {"on": False}
     sent = []
 
-    def send(frame):
+    def send(frame, now):
         if fail["on"]:
             raise can.CanOperationError("Transmit buffer full")
         sent.append(frame)
