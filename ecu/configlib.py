@@ -23,7 +23,7 @@ import typing
 from pathlib import Path
 from typing import Any, TypeVar
 
-from ecu.errors import ConfigError
+from ecu.errors import ConfigError, EcuError
 
 T = TypeVar("T", bound="Section")
 
@@ -203,6 +203,29 @@ def check(obj: "Section", prefix: str = "") -> list[str]:
     return problems
 
 
+def read_text_file(path: str | Path, what: str, error: type[EcuError] = ConfigError) -> str:
+    """The text of ``path`` (UTF-8); a missing, unreadable or binary file is one ``error``
+    naming the file and ``what`` it should be (e.g. 'a TOML config')."""
+    p = Path(path)
+    try:
+        return p.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise error(f"{p}: not found; expected {what}") from None
+    except UnicodeDecodeError as e:
+        raise error(f"{p}: not a UTF-8 text file (byte {e.start}: {e.reason}); "
+                    f"expected {what}") from None
+    except OSError as e:
+        raise error(f"{p}: cannot read {what}: {e.strerror or e}") from None
+
+
+def read_toml_file(path: str | Path, what: str, error: type[EcuError] = ConfigError) -> dict:
+    """:func:`read_text_file`, parsed as TOML (a syntax error is an ``error`` too)."""
+    try:
+        return tomllib.loads(read_text_file(path, what, error))
+    except tomllib.TOMLDecodeError as e:
+        raise error(f"{path}: invalid TOML: {e}") from None
+
+
 @dataclasses.dataclass(frozen=True)
 class Section:
     """Base of every config section: checks its fields when built in code."""
@@ -228,18 +251,7 @@ class Section:
     @classmethod
     def from_toml(cls: type[T], path: str | Path) -> T:
         """Load a TOML file; syntax errors and field problems become a ConfigError."""
-        p = Path(path)
-        try:
-            data = tomllib.loads(p.read_text(encoding="utf-8"))
-        except FileNotFoundError:
-            raise ConfigError(f"{p}: config file not found") from None
-        except tomllib.TOMLDecodeError as e:
-            raise ConfigError(f"{p}: invalid TOML: {e}") from None
-        except UnicodeDecodeError as e:
-            raise ConfigError(f"{p}: not a UTF-8 text file (byte {e.start}: {e.reason}); "
-                              f"expected a TOML config") from None
-        except OSError as e:
-            raise ConfigError(f"{p}: cannot read config: {e}") from None
+        data = read_toml_file(path, "a TOML config")
         return cls.from_dict(data)
 
     def to_dict(self) -> dict[str, Any]:

@@ -39,7 +39,6 @@ import copy
 import hashlib
 import itertools
 import json
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -236,15 +235,10 @@ def _check_key(key: str, where: str, problems: list[str]) -> None:
 
 def load_spec(path: str | Path) -> CampaignSpec:
     """Parse and check a spec file; every problem is reported at once in one ConfigError."""
+    from ecu.configlib import read_toml_file
+
     p = Path(path)
-    try:
-        text_ = p.read_text(encoding="utf-8")
-    except OSError as e:
-        raise ConfigError(f"{p}: cannot read campaign spec: {e}") from None
-    try:
-        data = tomllib.loads(text_)
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{p}: invalid TOML: {e}") from None
+    data = read_toml_file(p, "a campaign spec (TOML)")
     return parse_spec(data, base_dir=p.parent, source=str(p))
 
 

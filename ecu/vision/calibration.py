@@ -13,7 +13,6 @@ Also the crop-canopy depth compensation of the thesis: speed is scaled by
 from __future__ import annotations
 
 import logging
-import tomllib
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Sequence
@@ -21,7 +20,7 @@ from typing import Sequence
 import cv2
 import numpy as np
 
-from ecu.configlib import to_toml
+from ecu.configlib import read_toml_file, to_toml
 from ecu.errors import CalibrationError, InputError, check_range
 
 log = logging.getLogger(__name__)
@@ -94,15 +93,7 @@ class CameraCalibration:
     def load(cls, path: str | Path) -> "CameraCalibration":
         """Read a TOML file written by :meth:`save`; problems raise CalibrationError."""
         p = Path(path)
-        try:
-            data = tomllib.loads(p.read_text(encoding="utf-8"))
-        except FileNotFoundError:
-            raise CalibrationError(f"{p}: calibration file not found") from None
-        except UnicodeDecodeError as e:
-            raise CalibrationError(f"{p}: not a UTF-8 text file (byte {e.start}: {e.reason}); "
-                                   f"expected a calibration TOML from `ecu calibrate`") from None
-        except (OSError, tomllib.TOMLDecodeError) as e:
-            raise CalibrationError(f"{p}: cannot read calibration: {e}") from None
+        data = read_toml_file(p, "a calibration TOML from `ecu calibrate`", CalibrationError)
         cam = data.get("camera")
         if not isinstance(cam, dict):
             raise CalibrationError(f"{p}: missing [camera] table")

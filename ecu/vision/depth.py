@@ -14,6 +14,7 @@ with a true speed v from GNSS or the wheels, ``h = D * (1 - (v_cv / v) ** P)`` (
 from __future__ import annotations
 
 import csv
+import io
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -159,11 +160,14 @@ def read_dots_csv(path: str | Path, calibration=None) -> tuple[np.ndarray, np.nd
     """Depths (cm) and spacings (px) from a CSV with a header: ``depth_cm`` and either
     ``spacing_px`` or ``image`` (a path, relative to the CSV; the spacing is then measured
     by :func:`measure_dot_spacing`).  Several rows per depth are averaged."""
+    from ecu.configlib import read_text_file
+
     p = Path(path)
+    text = read_text_file(p, "a CSV of depth_cm and spacing_px or image", CalibrationError)
     try:
-        rows = list(csv.DictReader(p.open(encoding="utf-8")))
-    except OSError as e:
-        raise CalibrationError(f"{p}: cannot read: {e}") from None
+        rows = list(csv.DictReader(io.StringIO(text)))
+    except csv.Error as e:
+        raise CalibrationError(f"{p}: not a CSV: {e}") from None
     if not rows or "depth_cm" not in rows[0] or not ({"spacing_px", "image"} & set(rows[0])):
         raise CalibrationError(f"{p}: expected a header with depth_cm and spacing_px or image")
     by_depth: dict[float, list[float]] = {}

@@ -87,3 +87,16 @@ def test_analyze_plot_on_a_full_disk_is_a_clear_error_and_exit_1(tmp_path, capsy
     assert "No space left on device" in err and len(err.strip().splitlines()) == 1, err
     assert "Lateral error per trial" in out      # the tables were printed before the plots
     assert os.listdir(tmp_path / "plots") == []   # no half PNG left behind
+
+
+def test_a_binary_campaign_spec_or_depth_csv_is_one_line(tmp_path, capsys):
+    rnd = bytes((i * 7919 + 13) % 256 for i in range(3000))
+    (tmp_path / "spec.toml").write_bytes(rnd)
+    (tmp_path / "dots.csv").write_bytes(rnd)
+    for argv, what in ((["campaign", str(tmp_path / "spec.toml"), "--out", str(tmp_path / "o")],
+                        "a campaign spec"),
+                       (["calibrate", "depth", str(tmp_path / "dots.csv")], "a CSV of depth_cm"),
+                       (["campaign", str(tmp_path / "none.toml"), "--out", str(tmp_path / "o")],
+                        "not found; expected a campaign spec")):
+        rc, out, err = _run(capsys, *argv)
+        assert rc == 2 and len(err.strip().splitlines()) == 1 and what in err, err
