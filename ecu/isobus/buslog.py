@@ -43,14 +43,18 @@ class CandumpLogWriter(can.CanutilsLogWriter):
 MAX_LINE_BYTES = 4096
 
 
+#: a frame time beyond this (s since the epoch, the year 5138) is not a time
+MAX_TIMESTAMP_S = 1e11
+
+
 class TolerantLogReader:
     """Frames of a can-utils ``.log`` file, skipping the lines that are not frames.
 
     Each line is parsed by python-can's :class:`can.CanutilsLogReader` on its own, so a bad
-    line (not UTF-8, cut short, not ``(time) iface ID#DATA``) is counted and skipped instead
-    of ending the file.  After iterating, :attr:`bad_lines` is the count and
-    :attr:`first_bad` the 1-based line number of the first one and ``': TEXT'`` (or
-    ``', not text'``) (or ``None``), :attr:`frames` the frames read.
+    line (not UTF-8, cut short, not ``(time) iface ID#DATA``, a time that is not one) is
+    counted and skipped instead of ending the file.  After iterating: :attr:`frames` read,
+    :attr:`bad_lines` skipped, :attr:`first_bad` = ``(line number, ": TEXT" or ", not text")``
+    of the first bad line (or ``None``).
     """
 
     def __init__(self, path: Any) -> None:
@@ -84,6 +88,9 @@ class TolerantLogReader:
             try:
                 frames = list(can.CanutilsLogReader(io.StringIO(raw.decode("utf-8"))))
             except (ValueError, IndexError):   # UnicodeDecodeError is a ValueError
+                self._bad(raw)
+                continue
+            if not all(0.0 <= f.timestamp <= MAX_TIMESTAMP_S for f in frames):   # also NaN
                 self._bad(raw)
                 continue
             self.frames += len(frames)

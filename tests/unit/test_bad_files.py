@@ -22,14 +22,16 @@ def test_monitor_skips_bad_lines_counts_them_and_decodes_the_rest(tmp_path, caps
     p = tmp_path / "bus.log"
     p.write_bytes(GOOD.encode() + b"garbage line\n" + b"(1.1) can0 0CFE4980#00ZZ\n"
                   + b"\xff\xfe\x00\x01\n" + b"(1.2) can0\n" + b"(1.3) can0 0CFE4980#"
-                  + b"00" * 8 + b"\n" + b"(1.4) can0 0CFE4980##")
+                  + b"00" * 8 + b"\n" + b"(1.4) can0 0CFE4980##\n"
+                  + b"(nan) can0 0CFE4980#" + b"00" * 8 + b"\n"
+                  + b"(1e308) can0 0CFE4980#" + b"00" * 8)
     rc, out, err = _run(capsys, "monitor", str(p))
     assert rc == 0
     assert out.count("GroundBasedSpeedAndDistance (65097): GroundBasedSpeed=0 m/s") == 2
     assert "frames decoded: 2, malformed: 0" in out
-    assert "lines skipped: 5 (first at line 2)" in out
+    assert "lines skipped: 7 (first at line 2)" in out
     assert err.strip().splitlines() == [
-        f"ecu monitor: warning: {p}: 5 of 7 lines are not can-utils frames, skipped "
+        f"ecu monitor: warning: {p}: 7 of 9 lines are not can-utils frames, skipped "
         "(first: line 2: 'garbage line')"]
 
 
