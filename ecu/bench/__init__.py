@@ -1,8 +1,10 @@
 """Benchmarks for `ecu bench NAME`.
 
-Each module exposes ``NAME`` (str), ``HELP`` (str), ``add_arguments(parser)`` and
-``run(args) -> dict`` returning JSON-able results (milliseconds, frames per second, machine).
-Benchmarks run single-threaded unless they say otherwise.
+Each module exposes ``NAME`` (str), ``HELP`` (str, with how long it takes), ``add_arguments(parser)``
+and ``run(args) -> dict`` returning JSON-able results (milliseconds, frames per second, machine).
+Benchmarks run single-threaded unless they say otherwise.  ``args.progress`` (see
+:func:`progress_of`) is an :class:`ecu.progress.Progress` on stderr: a benchmark sets its
+``total`` and advances it per phase.
 """
 
 from __future__ import annotations
@@ -26,6 +28,16 @@ def machine() -> dict:
         pass
     return {"cpu": cpu, "cores": os.cpu_count(), "python": platform.python_version(),
             "system": platform.platform()}
+
+
+def progress_of(args, total: int):
+    """The benchmark's :class:`~ecu.progress.Progress` (silent when called from code), its
+    total steps set."""
+    from ecu.progress import SILENT
+
+    p = getattr(args, "progress", SILENT)
+    p.total = total
+    return p
 
 
 def single_thread() -> None:

@@ -11,7 +11,8 @@ from __future__ import annotations
 import argparse
 
 NAME = "campaign"
-HELP = "thesis matrix campaign: 1 process vs --workers N (speed-up, identical results)"
+HELP = ("thesis matrix campaign: 1 process vs --workers N (speed-up, identical results; the "
+        "defaults run 80 trials of 60 s twice: an hour or more, --vision truth --seeds 1 minutes)")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -47,6 +48,8 @@ def run(args: argparse.Namespace) -> dict:
             return {r["run_id"]: {k: v for k, v in r.items() if k != "wall_s"}
                     for r in csv.DictReader(fh)}
 
+    # each pass draws its own campaign bar on stderr (from code: none)
+    bar_on = hasattr(args, "progress")
     passes = {}
     with tempfile.TemporaryDirectory(prefix="ecu-bench-campaign-") as tmp:
         for name, kw in (("serial", {"workers": 1}),
@@ -54,7 +57,7 @@ def run(args: argparse.Namespace) -> dict:
             out = Path(tmp) / name
             load0 = os.getloadavg()[0]
             t0 = time.perf_counter()
-            rep = run_campaign(spec, out, progress=False, **kw)
+            rep = run_campaign(spec, out, progress=bar_on, **kw)
             wall = time.perf_counter() - t0
             passes[name] = {"wall_s": wall, "runs": rep.ran, "failed": rep.failed,
                             "executor": rep.executor, "load1_before": load0,

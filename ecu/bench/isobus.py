@@ -18,7 +18,7 @@ import can
 
 NAME = "isobus"
 HELP = ("ground-based speed period/jitter over simulated time (virtual bus, irregular ticks); "
-        "--flood MIX: on the real clock under a hostile bus load (about 20 s)")
+        "--flood MIX: on the real clock under a hostile bus load (2 x --duration: 20 s)")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -106,6 +106,8 @@ def run_sim(duration_s: float = 60.0, tick_ms: tuple[float, float] = (1.0, 7.0),
 
 
 def run(args: argparse.Namespace) -> dict:
+    from ecu.bench import progress_of
+
     if args.duration is not None and not args.duration > 0:
         raise SystemExit(f"--duration: expected > 0 s, got {args.duration}")
     if args.flood is not None:
@@ -113,7 +115,11 @@ def run(args: argparse.Namespace) -> dict:
 
         if not args.rate > 0:
             raise SystemExit(f"--rate: expected > 0 frames/s, got {args.rate}")
-        return run_flood(args.flood, args.duration or 10.0, args.rate, args.seed)
+        bar = progress_of(args, 2)
+        bar.update(note=f"idle, then {args.flood} flood, {args.duration or 10.0:g} s each")
+        res = run_flood(args.flood, args.duration or 10.0, args.rate, args.seed)
+        bar.advance(2)
+        return res
     res = run_sim(args.duration or 60.0, (args.min_tick_ms, args.max_tick_ms), args.seed)
     res["pass"] = bool(abs(res.get("mean_period_ms", 0) - 100.0) <= 1.0
                        and res.get("jitter_max_ms", 99) <= 10.0)

@@ -8,7 +8,7 @@ import math
 
 NAME = "orientation"
 HELP = ("pivot hitch: orientation from the row cameras' ground motion, ms per 320 x 240 frame "
-        "and error p95 on rendered +-5 / +-10 deg swings at 6 and 12 km/h")
+        "and error p95 on rendered +-5 / +-10 deg swings at 6 and 12 km/h (about 30 s)")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -73,7 +73,7 @@ def swing_error(amplitude_deg: float, speed_kmh: float, duration_s: float, perio
 
 
 def run(args: argparse.Namespace) -> dict:
-    from ecu.bench import time_ms
+    from ecu.bench import progress_of, time_ms
     from ecu.sim.rowscene import RowField
     from ecu.vision.config import OrientationConfig
     from ecu.vision.orientation import MotionOrientation
@@ -89,8 +89,13 @@ def run(args: argparse.Namespace) -> dict:
         k[0] ^= 1
         est.update(frames[k[0]], 0.0)
 
+    bar = progress_of(args, 5)
     per_frame = time_ms(one, args.repeat)
-    swings = [swing_error(amp, kmh, args.duration, args.period, args.seed)
-              for amp in (5.0, 10.0) for kmh in (6.0, 12.0)]
+    swings = []
+    for amp in (5.0, 10.0):
+        for kmh in (6.0, 12.0):
+            bar.advance(note=f"swing +-{amp:g} deg at {kmh:g} km/h")
+            swings.append(swing_error(amp, kmh, args.duration, args.period, args.seed))
+    bar.advance()
     return {"frame_320x240": per_frame, "budget_ms": 0.3, "swings": swings,
             "swing_period_s": args.period, "swing_duration_s": args.duration}

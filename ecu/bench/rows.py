@@ -7,7 +7,8 @@ import dataclasses
 
 
 NAME = "rows"
-HELP = "row detection: per-stage ms/frame (mask + offset), single camera and two-camera fused"
+HELP = ("row detection: per-stage ms/frame (mask + offset), single camera and two-camera fused "
+        "(about 1 min)")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -18,7 +19,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> dict:
     import cv2
 
-    from ecu.bench import time_ms
+    from ecu.bench import progress_of
+    from ecu.bench import time_ms as _time_ms
     from ecu.sim.rowscene import RowField
     from ecu.vision import plants as P
     from ecu.vision import rows as R
@@ -30,6 +32,13 @@ def run(args: argparse.Namespace) -> dict:
     left, _ = fl.frame(3.0, 0.5, 1.5, "normal")
     right, _ = fr.frame(3.0, 0.5, 1.5, "normal")
     n = args.repeat
+    bar = progress_of(args, 20)     # the 19 timed stages, then the real photos
+
+    def time_ms(fn, repeat):
+        r = _time_ms(fn, repeat)
+        bar.advance()
+        return r
+
     tc = PlantConfig(method="thesis")
     hsv = P.to_hsv(left)
     lower, upper = P.hsv_bounds(hsv, tc)
@@ -102,10 +111,15 @@ def run(args: argparse.Namespace) -> dict:
                           "two_camera_fused_p95_ms": round(corn_mode_fused["p95_ms"], 4),
                           "within_budget": (corn_mode_single["median_ms"] <= 0.4
                                             and corn_mode_fused["median_ms"] <= 1.0)}},
-        "real_photos": real_photos(min(n, 50)),
+        "real_photos": _advanced(bar, real_photos(min(n, 50))),
         "repeat": n,
     }
     return out
+
+
+def _advanced(bar, value):
+    bar.advance()
+    return value
 
 
 def real_photos(repeat: int) -> dict:

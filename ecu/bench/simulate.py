@@ -5,7 +5,8 @@ from __future__ import annotations
 import argparse
 
 NAME = "simulate"
-HELP = "closed-loop simulator throughput with all three cameras at 25 fps"
+HELP = ("closed-loop simulator throughput with all three cameras at 25 fps (about 30-60 s for "
+        "the default 60 field s)")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -17,6 +18,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> dict:
     import time
 
+    from ecu.bench import progress_of
     from ecu.config import EcuConfig
     from ecu.sim.config import SimConfig
     from ecu.sim.simulator import Simulation, _ground_scene, _row_field
@@ -35,7 +37,9 @@ def run(args: argparse.Namespace) -> dict:
                cfg.rows.right.cm_per_px)
     setup = time.perf_counter() - t0
     t1 = time.perf_counter()
-    r = Simulation(sim, cfg).run()
+    bar = progress_of(args, int(round(args.duration)))
+    bar.label += " (field s)"
+    r = Simulation(sim, cfg).run(progress=lambda f: bar.update(int(f * bar.total)))
     loop = time.perf_counter() - t1
     return {"field_s": args.duration, "scene_setup_s": setup, "loop_wall_s": loop,
             "total_wall_s": setup + loop, "realtime_factor": args.duration / (setup + loop),

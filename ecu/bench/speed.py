@@ -6,7 +6,8 @@ import argparse
 import time
 
 NAME = "speed"
-HELP = "ground-speed tracking: ms per frame by stage and fps per method (single-threaded)"
+HELP = ("ground-speed tracking: ms per frame by stage and fps per method (single-threaded; "
+        "about 1-2 min)")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -21,6 +22,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> dict:
+    from ecu.bench import progress_of
     from ecu.errors import UnsupportedError
     from ecu.sim.groundscene import Profile, ground_sequence
     from ecu.vision.ground_config import GroundConfig
@@ -31,7 +33,9 @@ def run(args: argparse.Namespace) -> dict:
                                             frames=args.frames, size=(w, h))]
     out: dict = {"frames": len(frames), "size": [w, h], "surface": args.surface, "methods": {}}
     cfg = GroundConfig()
-    for method in [m.strip() for m in args.methods.split(",") if m.strip()]:
+    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    bar = progress_of(args, 2 * len(methods) + (1 if args.e2e_frames > 0 else 0))
+    for method in methods:
         try:
             tr = make_tracker(method, cfg)
         except UnsupportedError as e:
@@ -40,6 +44,7 @@ def run(args: argparse.Namespace) -> dict:
         stages: dict[str, float] = {}
         total = []
         for rep in range(2):  # first pass warms caches; second is measured
+            bar.advance(note=method)
             tr.reset()
             for i, f in enumerate(frames):
                 t0 = time.perf_counter()
@@ -57,7 +62,9 @@ def run(args: argparse.Namespace) -> dict:
             "fps": 1000.0 / mean,
             "stages_ms": {k: v / n for k, v in stages.items()}}
     if args.e2e_frames > 0:
+        bar.update(note="end to end")
         out["end_to_end"] = end_to_end(args.surface, (w, h), int(args.e2e_frames))
+        bar.advance()
     return out
 
 

@@ -30,7 +30,8 @@ from typing import Any
 import numpy as np
 
 NAME = "ui"
-HELP = "control latency and rate with and without two streaming UI clients (wall clock)"
+HELP = ("control latency and rate with and without two streaming UI clients (wall clock; "
+        "about 2 x pairs x (segment + 1 s) + 5 s: 75 s with the defaults)")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -84,6 +85,7 @@ def _summary(lat: list[float], step: list[float], steps: int, loops: int,
 
 
 def run(args: argparse.Namespace) -> dict:
+    from ecu.bench import progress_of
     from ecu.config import EcuConfig
     from ecu.sim.wallclock import WallClockEcu
     from ecu.ui.bridge import UiBridge
@@ -106,7 +108,9 @@ def run(args: argparse.Namespace) -> dict:
         order = []
         for k in range(args.pairs):
             order += ["without_clients", "with_clients"][:: 1 if k % 2 == 0 else -1]
+        bar = progress_of(args, len(order))
         for mode in order:
+            bar.advance(0, note=mode.replace("_", " "))
             clients = None
             if mode == "with_clients":
                 rt.ui = bridge
@@ -132,6 +136,7 @@ def run(args: argparse.Namespace) -> dict:
             if clients is not None:
                 out, _ = clients.communicate(timeout=30)
                 a["clients"].append(json.loads(out.strip().splitlines()[-1]))
+            bar.advance()
     finally:
         rt.ui = None
         server.stop()

@@ -24,7 +24,6 @@ import logging
 import math
 import os
 import signal
-import sys
 import threading
 import time
 from dataclasses import dataclass, field
@@ -199,54 +198,28 @@ def _arrow(v: Any, col: str, rows: list[dict]) -> Any:
 
 # ---------------------------------------------------------------------------------- progress
 class ProgressBar:
-    """``[#####     ] 12/80  ok 11  failed 1  running 2  ETA 3m20s`` on a stream (stderr).
-
-    On a terminal the line is redrawn in place; otherwise a line is printed at most every
-    ``period_s`` and at the end.  The ETA is the remaining runs times the mean time between
-    completions in this session (so it already accounts for the parallelism).
-    """
+    """``[#####     ] 12/80  ok 11  failed 1  running 2  ETA 3m20s`` on a stream (stderr),
+    through :class:`ecu.progress.Progress` (redrawn in place on a terminal, otherwise a line at
+    most every ``period_s`` and at the end).  The ETA is the remaining runs times the mean time
+    between completions in this session (so it already accounts for the parallelism)."""
 
     def __init__(self, total: int, skipped: int = 0, stream: TextIO | None = None,
                  width: int = 30, period_s: float = 10.0) -> None:
+        from ecu.progress import Progress
+
         self.total, self.skipped = total, skipped
-        self.stream = stream if stream is not None else sys.stderr
-        self.width, self.period_s = width, period_s
-        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
-        self.t0 = time.monotonic()
-        self._last = -math.inf
+        self.bar = Progress(total=total, done=skipped, stream=stream, period_s=period_s,
+                            width=width)
         self.ok = self.failed = self.running = 0
 
     def text(self) -> str:
-        n = self.skipped + self.ok + self.failed
-        fill = n * self.width // max(self.total, 1)
-        ran = self.ok + self.failed
-        left = self.total - n
-        if left == 0:
-            eta = "0s"
-        elif ran:
-            eta = _dur((time.monotonic() - self.t0) / ran * left)
-        else:
-            eta = "?"
-        skip = f"  skipped {self.skipped}" if self.skipped else ""
-        return (f"[{'#' * fill:<{self.width}}] {n}/{self.total}  ok {self.ok}  failed "
-                f"{self.failed}  running {self.running}{skip}  ETA {eta}")
+        return self.bar.text()
 
     def update(self, ok: int, failed: int, running: int, final: bool = False) -> None:
         self.ok, self.failed, self.running = ok, failed, running
-        now = time.monotonic()
-        if self.tty:
-            print("\r" + self.text() + "   ", end="\n" if final else "", file=self.stream,
-                  flush=True)
-        elif final or now - self._last >= self.period_s:
-            self._last = now
-            print(self.text(), file=self.stream, flush=True)
-
-
-def _dur(s: float) -> str:
-    s = int(round(s))
-    if s >= 3600:
-        return f"{s // 3600}h{s % 3600 // 60:02d}m"
-    return f"{s // 60}m{s % 60:02d}s" if s >= 60 else f"{s}s"
+        skip = f"  skipped {self.skipped}" if self.skipped else ""
+        self.bar.update(self.skipped + ok + failed,
+                        f"ok {ok}  failed {failed}  running {running}{skip}", final=final)
 
 
 # ---------------------------------------------------------------------------------- executors

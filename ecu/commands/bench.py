@@ -32,11 +32,14 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def _run(mod, args: argparse.Namespace) -> int:
     from ecu.bench import machine, single_thread
+    from ecu.progress import Progress
 
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ.setdefault(var, "1")
     single_thread()
-    result = mod.run(args)
+    # on stderr (the JSON stays alone on stdout); a benchmark sets its total and advances it
+    with Progress(f"bench {mod.NAME}") as args.progress:
+        result = mod.run(args)
     result.setdefault("machine", machine())
     if args.json:
         print(json.dumps(result, indent=2, sort_keys=True))

@@ -15,7 +15,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                                    "Depth (thesis appendix D): `ecu calibrate depth DOTS.csv` "
                                    "fits d/D = f^P by Levenberg-Marquardt to laser-dot spacings "
                                    "(CSV columns depth_cm and spacing_px, or image to measure the "
-                                   "two red dots in).")
+                                   "two red dots in). A checkerboard takes well under a second "
+                                   "per image found (a few s per image without a board); "
+                                   "progress on stderr.")
     p.add_argument("images", nargs="+", help="images of the board lying on the ground plane, "
                                              "or: depth DOTS.csv")
     p.add_argument("--squares", default="9x7", help="board squares COLSxROWS (default 9x7)")
@@ -70,7 +72,10 @@ def run(args: argparse.Namespace) -> int:
         if img is None:
             raise CalibrationError(f"{path}: cannot read image")
         imgs.append(img)
-    cal = calibrate(imgs, squares, args.square_mm, names=args.images)
+    from ecu.progress import Progress
+
+    with Progress("calibrate") as p:
+        cal = calibrate(imgs, squares, args.square_mm, names=args.images, progress=p)
     cal.save(args.out)
     print(f"{cal.images} images, reprojection error {cal.rms_px:.3f} px, "
           f"fx {cal.fx:.1f} fy {cal.fy:.1f} cx {cal.cx:.1f} cy {cal.cy:.1f}, "

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ecu.errors import InputError, UnsupportedError
+from ecu.progress import SILENT, Progress
 
 log = logging.getLogger(__name__)
 
@@ -148,7 +149,8 @@ def _single_threaded(fn):
 @_single_threaded
 def evaluate_speed(methods: list[str], frames: int = 400, seed: int = 1, fps: float = 25.0,
                    surfaces: tuple[str, ...] | None = None, size: tuple[int, int] = (640, 480),
-                   texture_px: int = 2048, conditions: tuple[str, ...] = ("flat",)) -> dict:
+                   texture_px: int = 2048, conditions: tuple[str, ...] = ("flat",),
+                   progress: Progress = SILENT) -> dict:
     """Run the evaluation; returns a JSON-able dict.
 
     Per condition of :data:`ecu.sim.groundscene.CONDITIONS` and per variant: totals, bins,
@@ -156,7 +158,8 @@ def evaluate_speed(methods: list[str], frames: int = 400, seed: int = 1, fps: fl
     ``frames`` per surface (>= 8), split into four segments starting at 1, 2, 3 and 4 m/s, each
     after an unscored lead-in of :data:`WARMUP_S`; ``standstill``, ``reverse`` and ``field``
     drive their schedules.  Frames are rendered once and fed to every variant in lockstep.
-    ``results`` is the first condition's (as before conditions existed).
+    ``results`` is the first condition's (as before conditions existed).  ``progress``
+    advances by one per rendered frame (all variants run on it).
     """
     from ecu.sim.groundscene import CONDITION_SCHEDULES, CONDITIONS, SURFACES, ground_sequence
     from ecu.vision.ground_config import GroundConfig
@@ -171,6 +174,8 @@ def evaluate_speed(methods: list[str], frames: int = 400, seed: int = 1, fps: fl
     vs = variants(methods)
     skipped: dict[str, str] = {}
     out_conditions: dict[str, dict] = {}
+    progress.total = sum(n for cond in conditions for si, surface in enumerate(surfaces)
+                         for _p, n, _l, _s in _runs(cond, surface, si, frames, seed, fps))
     for cond in conditions:
         fc = CONDITIONS[cond]
         cfg = GroundConfig(fps=fps, subject_depth_cm=fc.camera_height_mm / 10.0)
@@ -189,6 +194,7 @@ def evaluate_speed(methods: list[str], frames: int = 400, seed: int = 1, fps: fl
                 for img, truth in ground_sequence(surface, prof, fps, seed * 100 + si, size=size,
                                                   texture_px=texture_px, n_frames=n,
                                                   motion_seed=mseed, conditions=fc):
+                    progress.advance(note=f"{cond} / {surface}")
                     for v, tr in trackers.items():
                         a = acc[v]
                         t0 = time.perf_counter()
@@ -276,13 +282,15 @@ def format_table(res: dict, condition: str | None = None) -> str:
 def evaluate_canopy(heights_cm: tuple[float, ...] = (0, 10, 20, 30, 40, 50, 60),
                     gnss_s: float = 12.0, lost_s: float = 60.0, seed: int = 1,
                     fps: float = 25.0, surface: str = "pasture", camera_cm: float = 100.0,
-                    gnss_noise_mps: float = 0.03, texture_px: int = 2048) -> dict:
+                    gnss_noise_mps: float = 0.03, texture_px: int = 2048,
+                    progress: Progress = SILENT) -> dict:
     """Canopy height from speed on rendered canopy (thesis appendix D).
 
     Per height: a canopy of that height under a camera ``camera_cm`` over bare ground, driven
     at 1.5-2.0 m/s; the GNSS speed (truth + ``gnss_noise_mps`` noise, 10 Hz) is valid for
     ``gnss_s`` then lost for ``lost_s``.  Reports the p95 height error once 10 m were driven
     with GNSS, and the p95 / max error of the corrected optical speed while GNSS is lost.
+    ``progress`` advances by one per frame.
     """
     from ecu.sim.groundscene import FieldConditions, Profile, ground_sequence
     from ecu.vision.canopy import CanopyEstimator
@@ -294,6 +302,7 @@ def evaluate_canopy(heights_cm: tuple[float, ...] = (0, 10, 20, 30, 40, 50, 60),
     out: dict = {"heights": {}, "camera_cm": camera_cm, "gnss_s": gnss_s, "lost_s": lost_s}
     h_err: list[float] = []
     v_err: list[float] = []
+    progress.total = len(heights_cm) * int((gnss_s + lost_s) * fps)
     for h in heights_cm:
         cond = FieldConditions(camera_height_mm=camera_cm * 10.0, canopy_cm=float(h))
         tr = make_tracker("default", cfg)
@@ -304,6 +313,7 @@ def evaluate_canopy(heights_cm: tuple[float, ...] = (0, 10, 20, 30, 40, 50, 60),
         driven = 0.0
         for img, g in ground_sequence(surface, Profile(1.5, 2.0, 0.05), fps, seed + int(h),
                                       n_frames=n, conditions=cond, texture_px=texture_px):
+            progress.advance(note=f"canopy {h:g} cm")
             s = tr.update(img, g.t_s)
             if g.t_s <= gnss_s:
                 if g.frame % max(1, int(round(fps / 10))) == 0:
@@ -335,7 +345,15 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     p = sub.add_parser("evaluate", help="evaluate accuracy on rendered scenes")
     esub = p.add_subparsers(dest="what", metavar="WHAT", required=True)
-    sp = esub.add_parser("speed", help="ground speed: every method on the six rendered surfaces")
+    sp = esub.add_parser("speed", help="ground speed: every method on the six rendered surfaces",
+                         description="Every ground-speed method on the six rendered surfaces "
+                                     "(thesis Table 4.1). Slow: 3000 rendered 640 x 480 frames "
+                                     "with the defaults, each run by 8 trackers (SIFT is most "
+                                     "of it): roughly 20-30 min on a quiet 2-core machine, "
+                                     "several times that under load; --quick about 2 min, "
+                                     "--methods default,phase a few min; each further "
+                                     "--conditions entry adds about as much. Progress and ETA "
+                                     "on stderr.")
     sp.add_argument("--frames", type=int, default=400,
                     help="frames per surface (4 segments at 0.25 m/s^2 from 1, 2, 3, 4 m/s)")
     sp.add_argument("--quick", action="store_true", help="40 frames per surface, fewer methods")
@@ -349,7 +367,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     sp.add_argument("--json", action="store_true", help="print one JSON object")
     sp.set_defaults(func=_run_speed)
     cp = esub.add_parser("canopy", help="canopy height from speed on rendered canopy 0-60 cm "
-                                        "(thesis appendix D), and the speed after GNSS loss")
+                                        "(thesis appendix D), and the speed after GNSS loss",
+                         description="Canopy height from speed on rendered canopy 0-60 cm "
+                                     "(thesis appendix D). 7 heights x (gnss-s + lost-s) x 25 "
+                                     "frames: about 10 min with the defaults on a 2-core "
+                                     "machine. Progress and ETA on stderr.")
     cp.add_argument("--gnss-s", type=float, default=12.0, help="seconds with GNSS")
     cp.add_argument("--lost-s", type=float, default=60.0, help="seconds after GNSS is lost")
     cp.add_argument("--seed", type=int, default=1)
@@ -357,7 +379,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _run_canopy(args: argparse.Namespace) -> int:
-    res = evaluate_canopy(gnss_s=args.gnss_s, lost_s=args.lost_s, seed=args.seed)
+    with Progress("evaluate canopy") as p:
+        res = evaluate_canopy(gnss_s=args.gnss_s, lost_s=args.lost_s, seed=args.seed, progress=p)
     print(json.dumps(res, indent=2, sort_keys=True))
     return 0
 
@@ -377,8 +400,9 @@ def _run_speed(args: argparse.Namespace) -> int:
     names = _condition_names()
     conds = names if args.conditions.strip() == "all" else \
         [c.strip() for c in args.conditions.split(",") if c.strip()]
-    res = evaluate_speed(methods, frames=frames, seed=args.seed, fps=args.fps,
-                         conditions=tuple(conds))
+    with Progress("evaluate speed") as p:
+        res = evaluate_speed(methods, frames=frames, seed=args.seed, fps=args.fps,
+                             conditions=tuple(conds), progress=p)
     if args.json:
         print(json.dumps(res, indent=2, sort_keys=True))
     else:

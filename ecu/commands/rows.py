@@ -37,7 +37,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--max-frames", type=int, default=0, help="stop after N frame pairs (0 = all)")
     p.add_argument("--demo", action="store_true",
                    help="render synthetic scenes across crop stages, weeds and light, run the "
-                        "detector and print the 95th percentile |error| per condition")
+                        "detector and print the 95th percentile |error| per condition (about "
+                        "15 s with --frames 2 on a 2-core machine, rendering dominates; "
+                        "progress on stderr)")
     p.add_argument("--frames", type=int, default=2, help="--demo: frames per condition")
     p.add_argument("--seed", type=int, default=1, help="--demo: scene seed")
     add_config_option(p)
@@ -76,6 +78,7 @@ def run(args: argparse.Namespace) -> int:
     import contextlib
 
     from ecu.outputs import atomic_output, check_output_file
+    from ecu.progress import Progress
     from ecu.vision.camera import open_source
     from ecu.vision.rows import NO_PLANT, FusedRow, FusionCase, RowDetector
 
@@ -98,7 +101,7 @@ def run(args: argparse.Namespace) -> int:
     sink = atomic_output(args.csv, newline="", encoding="utf-8") if args.csv != "-" \
         else contextlib.nullcontext(sys.stdout)
     try:
-        with sink as out:
+        with sink as out, Progress("rows", unit="frame pairs" if two else "frames") as bar:
             w = csv.writer(out)
             w.writerow(["frame", "offset_cm", "left_offset_cm", "right_offset_cm", "fused",
                         "confidence", "valid", "reason"])
@@ -121,6 +124,7 @@ def run(args: argparse.Namespace) -> int:
                             _fmt(r.right_offset_cm), r.case.value if two else "single",
                             f"{r.confidence:.3f}", int(r.valid), r.reason])
                 n += 1
+                bar.advance()
             if n == 0:
                 raise InputError(f"{args.left}: no frame could be read")
     finally:
@@ -138,7 +142,8 @@ def demo(args: argparse.Namespace) -> int:
     """Synthetic accuracy table: 95th percentile |offset error| (cm) per condition."""
     import cv2
 
-    from ecu.sim.rowscene import row_pair_test_set
+    from ecu.progress import Progress
+    from ecu.sim.rowscene import CROPS, LIGHTS, STAGES, row_pair_test_set
     from ecu.vision.rows import RowDetector
 
     cv2.setNumThreads(1)
@@ -150,14 +155,16 @@ def demo(args: argparse.Namespace) -> int:
     t_det = 0.0
     n = 0
     t0 = time.perf_counter()
-    for p, left, right, truth in row_pair_test_set(max(1, args.frames), seed=args.seed):
-        t1 = time.perf_counter()
-        est = det.estimate(left, right)
-        t_det += time.perf_counter() - t1
-        n += 1
-        e = abs(est.offset_cm - truth) if est.valid and est.offset_cm is not None else float("inf")
-        for key in (f"crop {p.crop} {p.stage} cm", f"weeds {p.weeds}", f"light {p.light}", "all"):
-            errs[key].append(e)
+    with Progress("rows --demo", len(CROPS) * len(STAGES) * 3 * len(LIGHTS) * args.frames) as bar:
+        for p, left, right, truth in row_pair_test_set(max(1, args.frames), seed=args.seed):
+            bar.advance(note=f"{p.crop} {p.stage} cm, weeds {p.weeds}")
+            t1 = time.perf_counter()
+            est = det.estimate(left, right)
+            t_det += time.perf_counter() - t1
+            n += 1
+            e = abs(est.offset_cm - truth) if est.valid and est.offset_cm is not None else float("inf")
+            for key in (f"crop {p.crop} {p.stage} cm", f"weeds {p.weeds}", f"light {p.light}", "all"):
+                errs[key].append(e)
     print(f"fused two-camera row detection on {n} synthetic frame pairs (seed {args.seed}, method {rows.centroid}), "
           f"{time.perf_counter() - t0:.1f} s")
     print(f"{'condition':<24} {'frames':>6} {'p95 |err| cm':>13} {'median cm':>10} {'no row':>7}")

@@ -70,6 +70,7 @@ def run(args: argparse.Namespace) -> int:
     import cv2
 
     from ecu.cli import config_from_args
+    from ecu.progress import Progress
     from ecu.vision.overlay import draw_overlay
     from ecu.vision.plants import plant_mask
     from ecu.vision.rows import estimate_camera
@@ -85,7 +86,9 @@ def run(args: argparse.Namespace) -> int:
     cam = cfg.rows.left if args.camera == "left" else cfg.rows.right
     n = empty = 0
     t_seg = 0.0
+    bar = Progress("segment", unit="frames")
     for stem, frame in _frames(args.inputs, args.max_frames):
+        bar.advance()
         t0 = time.perf_counter()
         mask = plant_mask(frame, cfg.plants)
         t_seg += time.perf_counter() - t0
@@ -99,6 +102,7 @@ def run(args: argparse.Namespace) -> int:
             vis = draw_overlay(frame, mask, est, cfg.rows.travel_axis)
             if not cv2.imwrite(str(out / f"{stem}_overlay.jpg"), vis):
                 raise SourceError(f"{out / (stem + '_overlay.jpg')}: cannot write the overlay")
+    bar.close()
     if n == 0:
         raise SourceError(f"{args.inputs[0]}: no frame could be read")
     print(f"ecu segment: {n} frames -> {out}/ (method {cfg.plants.method}, channels "

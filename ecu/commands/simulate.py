@@ -13,7 +13,11 @@ from ecu.commands.campaign import add_execution_options
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("simulate", help="closed-loop field trial in simulation")
+    p = sub.add_parser("simulate", help="closed-loop field trial in simulation",
+                       description="A closed-loop field trial in simulation. The default 20 s "
+                                   "trial takes about 10-20 s on a 2-core machine (rendering and "
+                                   "vision; --vision truth about 3x faster); --matrix runs 16 "
+                                   "trials per seed. Progress goes to stderr.")
     add_config_option(p)
     p.add_argument("--speed-kmh", type=float, default=None, help="set speed (default 6)")
     p.add_argument("--crop", choices=("soy", "corn"), default=None)
@@ -175,6 +179,7 @@ def run(args: argparse.Namespace) -> int:
                 f"no {opt.split('_')[1]} in another process could ever be on it")
     from ecu.analysis import trial_writer
     from ecu.outputs import check_output_file
+    from ecu.progress import Progress
     from ecu.signals import StopOnSignal
 
     for opt, path in (("--trial-csv", args.trial_csv), ("--bus-log", args.bus_log)):
@@ -189,9 +194,11 @@ def run(args: argparse.Namespace) -> int:
     server = None
     if ui_wanted(args, cfg):
         simulation.ui, server = start_ui(args, simulation.ecu_cfg)
-    with StopOnSignal() as stop:
+    field_s = int(round(sim.duration_s))
+    with StopOnSignal() as stop, Progress("simulate (field s)", field_s) as bar:
         try:
-            r = simulation.run(should_stop=stop)
+            r = simulation.run(should_stop=stop,
+                               progress=lambda f: bar.update(int(f * field_s)))
         finally:
             if server is not None:
                 server.stop()

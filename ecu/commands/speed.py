@@ -71,13 +71,17 @@ def run(args: argparse.Namespace) -> int:
     n = 0          # frames read
     bad: list[int] = []
     # a temporary file renamed on success: a failing run leaves an existing CSV as it was
-    with atomic_output(args.csv, newline="", encoding="utf-8") as fh:
+    from ecu.progress import Progress
+
+    with atomic_output(args.csv, newline="", encoding="utf-8") as fh, \
+            Progress("speed", unit="frames") as bar:
         w = csv.writer(fh)
         w.writerow(COLUMNS)
         for index, t, s in track_source(args.video, tracker, g.fps, bad):
             w.writerow([index, f"{t:.6f}", _f(s.speed_mps), _f(s.raw_speed_mps),
                         _f(s.heading_deg), s.inliers, int(s.valid), int(s.reverse)])
             n += 1
+            bar.advance()
     st = tracker.stats
     skipped = f", {len(bad)} unreadable frame(s) skipped (index {', '.join(map(str, bad))})" \
         if bad else ""

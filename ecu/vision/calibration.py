@@ -23,6 +23,7 @@ import numpy as np
 
 from ecu.configlib import to_toml
 from ecu.errors import CalibrationError, InputError, check_range
+from ecu.progress import SILENT, Progress
 
 log = logging.getLogger(__name__)
 
@@ -215,13 +216,15 @@ def find_corners(grey: np.ndarray, squares: tuple[int, int]) -> np.ndarray | Non
 
 
 def calibrate(images: Sequence[np.ndarray], squares: tuple[int, int] = (9, 7),
-              square_mm: float = 30.0, names: Sequence[str] | None = None) -> CameraCalibration:
+              square_mm: float = 30.0, names: Sequence[str] | None = None,
+              progress: Progress = SILENT) -> CameraCalibration:
     """Fit K and (k1, k2, p1, p2, k3) from checkerboard images (uint8 grey or BGR).
 
     Every image must show the whole board; the first one without corners raises
     :class:`CalibrationError` naming it.  ``mm_per_px`` is the median over images of the
     square size divided by the mean adjacent-corner spacing of the undistorted corners, i.e.
-    the ground sampling when the board lies on the ground plane.
+    the ground sampling when the board lies on the ground plane.  ``progress`` advances once
+    per image searched and once for the fit.
     """
     check_range("square_mm", square_mm, 1.0, 1000.0, "mm")
     if len(images) < 1:
@@ -230,7 +233,9 @@ def calibrate(images: Sequence[np.ndarray], squares: tuple[int, int] = (9, 7),
     obj = board_points(squares, square_mm)
     objs, imgs = [], []
     size = None
+    progress.total = len(images) + 1
     for img, name in zip(images, names):
+        progress.advance(note=f"corners in {name}")
         if img is None or img.ndim not in (2, 3) or img.dtype != np.uint8:
             raise CalibrationError(f"{name}: expected a uint8 grey or BGR image")
         grey = img if img.ndim == 2 else cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
@@ -251,7 +256,9 @@ def calibrate(images: Sequence[np.ndarray], squares: tuple[int, int] = (9, 7),
     flags = 0
     if len(imgs) < 3:  # too few views for the full model: fix what cannot be observed
         flags |= cv2.CALIB_FIX_K3 | cv2.CALIB_ZERO_TANGENT_DIST
+    progress.update(note="fitting")
     rms, k, dist, rvecs, tvecs = cv2.calibrateCamera(objs, imgs, size, None, None, flags=flags)
+    progress.advance()
     dist = np.asarray(dist, np.float64).ravel()
     dist = np.concatenate([dist, np.zeros(max(0, 5 - dist.size))])[:5]
     per = []

@@ -56,15 +56,18 @@ def test_evaluate_quick_json(capsys, monkeypatch):
     calls = {}
     real = ev.evaluate_speed
 
-    def small(methods, frames, seed, fps, conditions):
+    def small(methods, frames, seed, fps, conditions, progress):
         calls["methods"] = methods
         calls["conditions"] = conditions
         return real(["default", "phase"], frames=8, seed=seed, fps=fps,
-                    surfaces=("gravel",), texture_px=1024)
+                    surfaces=("gravel",), texture_px=1024, progress=progress)
 
     monkeypatch.setattr(ev, "evaluate_speed", small)
     assert main(["evaluate", "speed", "--quick", "--json"]) == 0
-    res = json.loads(capsys.readouterr().out)
+    out, err = capsys.readouterr()
+    res = json.loads(out)                       # stdout: the JSON alone
+    # progress on stderr: a frame a step (4 segments of 2 frames after 1 s of lead-in each)
+    assert "evaluate speed: [####################] 108/108  flat / gravel  done in " in err
     assert "sift" not in calls["methods"] and "clorb" in calls["methods"]
     assert calls["conditions"] == ("flat",)
     r = res["results"]["default"]

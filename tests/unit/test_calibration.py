@@ -87,6 +87,9 @@ def test_calibrate_cli(tmp_path, boards, capsys):
     out = tmp_path / "camera.toml"
     assert main(["calibrate", *paths, "--squares", "9x7", "--square-mm", "30", "--out", str(out)]) == 0
     assert CameraCalibration.load(out).images == 5
+    o, err = capsys.readouterr()
+    assert "calibrate:" not in o and len(o.splitlines()) == 1          # the summary alone
+    assert "calibrate: [####################] 6/6  fitting  done in " in err   # 5 images + fit
     blank = tmp_path / "blank.png"
     cv2.imwrite(str(blank), np.full((480, 640), 128, np.uint8))
     assert main(["calibrate", paths[0], str(blank), "--out", str(out)]) == 2

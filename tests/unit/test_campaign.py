@@ -164,7 +164,7 @@ def test_progress_bar_counts_and_eta():
     assert line.startswith("[######    ] 6/10  ok 3  failed 1  running 2  skipped 2  ETA ")
     assert "ETA ?" not in line
     bar.update(7, 1, 0, final=True)
-    assert buf.getvalue().splitlines()[-1].endswith("ETA 0s")
+    assert buf.getvalue().splitlines()[-1].endswith("running 0  skipped 2  done in 0s")
 
 
 def test_analyze_campaign_pivots_and_best_gains(tmp_path):
