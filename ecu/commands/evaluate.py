@@ -22,6 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ecu.cli import count, number, positive
 from ecu.errors import InputError, UnsupportedError
 from ecu.progress import SILENT, Progress
 
@@ -161,7 +162,12 @@ def evaluate_speed(methods: list[str], frames: int = 400, seed: int = 1, fps: fl
     ``results`` is the first condition's (as before conditions existed).  ``progress``
     advances by one per rendered frame (all variants run on it).
     """
-    from ecu.sim.groundscene import CONDITION_SCHEDULES, CONDITIONS, SURFACES, ground_sequence
+    from ecu.sim.groundscene import (
+        CONDITION_SCHEDULES,
+        CONDITIONS,
+        SURFACES,
+        ground_sequence,
+    )
     from ecu.vision.ground_config import GroundConfig
     from ecu.vision.tracking import make_tracker
 
@@ -354,13 +360,13 @@ def register(sub: argparse._SubParsersAction) -> None:
                                      "--methods default,phase a few min; each further "
                                      "--conditions entry adds about as much. Progress and ETA "
                                      "on stderr.")
-    sp.add_argument("--frames", type=int, default=400,
+    sp.add_argument("--frames", type=count(8), default=400,
                     help="frames per surface (4 segments at 0.25 m/s^2 from 1, 2, 3, 4 m/s)")
     sp.add_argument("--quick", action="store_true", help="40 frames per surface, fewer methods")
     sp.add_argument("--methods", default=",".join(m for m in METHODS if m != "flow"),
                     help="comma-separated methods")
-    sp.add_argument("--seed", type=int, default=1)
-    sp.add_argument("--fps", type=float, default=25.0)
+    sp.add_argument("--seed", type=count(0), default=1)
+    sp.add_argument("--fps", type=positive("Hz"), default=25.0)
     sp.add_argument("--conditions", default="flat",
                     help="comma-separated conditions, or 'all' (" + ", ".join(_condition_names())
                          + ")")
@@ -372,9 +378,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                                      "(thesis appendix D). 7 heights x (gnss-s + lost-s) x 25 "
                                      "frames: about 10 min with the defaults on a 2-core "
                                      "machine. Progress and ETA on stderr.")
-    cp.add_argument("--gnss-s", type=float, default=12.0, help="seconds with GNSS")
-    cp.add_argument("--lost-s", type=float, default=60.0, help="seconds after GNSS is lost")
-    cp.add_argument("--seed", type=int, default=1)
+    cp.add_argument("--gnss-s", type=positive("s"), default=12.0, help="seconds with GNSS")
+    cp.add_argument("--lost-s", type=number(float, 0, unit="s"), default=60.0,
+                    help="seconds after GNSS is lost")
+    cp.add_argument("--seed", type=count(0), default=1)
     cp.set_defaults(func=_run_canopy)
 
 
