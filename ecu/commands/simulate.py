@@ -13,7 +13,11 @@ from ecu.commands.campaign import add_execution_options
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("simulate", help="closed-loop field trial in simulation")
+    p = sub.add_parser("simulate", help="closed-loop field trial in simulation",
+                       description="A closed-loop field trial in simulation. The default 20 s "
+                                   "trial takes about 10-20 s on a 2-core machine (rendering and "
+                                   "vision; --vision truth about 3x faster); --matrix runs 16 "
+                                   "trials per seed. Progress goes to stderr.")
     add_config_option(p)
     p.add_argument("--speed-kmh", type=positive("km/h"), default=None, help="set speed (default 6)")
     p.add_argument("--crop", choices=("soy", "corn"), default=None)
@@ -150,7 +154,10 @@ def summary_text(r) -> str:
     lines.append(f"  latency frame capture -> hitch command: mean {_fmt(lat['mean_ms'], 1)} ms, "
                  f"95th pct {_fmt(lat['p95_ms'], 1)} ms (simulated clock)")
     bad = [e for e in r.health_events if e["state"] != "ok"]
-    lines.append(f"  health events: {len(r.health_events)} ({len(bad)} not ok)")
+    older = r.health_events_total - len(r.health_events)
+    lines.append(f"  health events: {r.health_events_total} ({len(bad)} not ok"
+                 + (f" of the last {len(r.health_events)}; {older} older ones not kept)"
+                    if older > 0 else ")"))
     for e in r.health_events[:12]:
         lines.append(f"    {e['t_s']:7.3f} s {e['component']:<14} {e['state']:<9} {e['reason']}")
     if len(r.health_events) > 12:
@@ -177,6 +184,7 @@ def run(args: argparse.Namespace) -> int:
                 f"no {opt.split('_')[1]} in another process could ever be on it")
     from ecu.analysis import trial_writer
     from ecu.outputs import check_output_file
+    from ecu.progress import Progress
     from ecu.signals import StopOnSignal
 
     for opt, path in (("--trial-csv", args.trial_csv), ("--bus-log", args.bus_log)):
@@ -191,9 +199,11 @@ def run(args: argparse.Namespace) -> int:
     server = None
     if ui_wanted(args, cfg):
         simulation.ui, server = start_ui(args, simulation.ecu_cfg)
-    with StopOnSignal() as stop:
+    field_s = int(round(sim.duration_s))
+    with StopOnSignal() as stop, Progress("simulate (field s)", field_s) as bar:
         try:
-            r = simulation.run(should_stop=stop)
+            r = simulation.run(should_stop=stop,
+                               progress=lambda f: bar.update(int(f * field_s)))
         finally:
             if server is not None:
                 server.stop()
