@@ -7,6 +7,7 @@ import sys
 import time
 from pathlib import Path
 
+from ecu.cli import count
 from ecu.errors import InputError, SourceError
 
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp", ".ppm", ".pgm"}
@@ -30,7 +31,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--camera", choices=("left", "right"), default="left",
                    help="whose [rows.left|right] settings (cm/px, mount offset) the overlay's "
                         "row offset uses (default left)")
-    p.add_argument("--max-frames", type=int, default=0,
+    p.add_argument("--max-frames", type=count(0), default=0,
                    help="video / pattern: stop after N frames (0 = all)")
     add_config_option(p)
     p.set_defaults(func=run)
@@ -70,12 +71,11 @@ def run(args: argparse.Namespace) -> int:
     import cv2
 
     from ecu.cli import config_from_args
+    from ecu.progress import Progress
     from ecu.vision.overlay import draw_overlay
     from ecu.vision.plants import plant_mask
     from ecu.vision.rows import estimate_camera
 
-    if args.max_frames < 0:
-        raise InputError(f"--max-frames: expected 0 (all) or more, got {args.max_frames}")
     cfg = config_from_args(args)
     out = Path(args.out)
     try:
@@ -85,7 +85,9 @@ def run(args: argparse.Namespace) -> int:
     cam = cfg.rows.left if args.camera == "left" else cfg.rows.right
     n = empty = 0
     t_seg = 0.0
+    bar = Progress("segment", unit="frames")
     for stem, frame in _frames(args.inputs, args.max_frames):
+        bar.advance()
         t0 = time.perf_counter()
         mask = plant_mask(frame, cfg.plants)
         t_seg += time.perf_counter() - t0
@@ -99,6 +101,7 @@ def run(args: argparse.Namespace) -> int:
             vis = draw_overlay(frame, mask, est, cfg.rows.travel_axis)
             if not cv2.imwrite(str(out / f"{stem}_overlay.jpg"), vis):
                 raise SourceError(f"{out / (stem + '_overlay.jpg')}: cannot write the overlay")
+    bar.close()
     if n == 0:
         raise SourceError(f"{args.inputs[0]}: no frame could be read")
     print(f"ecu segment: {n} frames -> {out}/ (method {cfg.plants.method}, channels "

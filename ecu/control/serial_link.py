@@ -33,10 +33,12 @@ from ecu.control import linecodec
 from ecu.control.config import SerialConfig
 from ecu.errors import LinkError, ProtocolError
 from ecu.health import Health
+from ecu.ratelog import RepeatLimiter
 
 log = logging.getLogger(__name__)
 
 WRITE_TIMEOUT_S = 0.005  # a line is 1.3 ms at 115200 bit/s; a full OS buffer must not stall us
+ECHO_REASON = "our own line came back: the port echoes (loop:// or a loopback), not a firmware"
 RECENT_ERROR_S = 1.0  # a NAK or bad reply keeps the link DEGRADED for this long
 
 
@@ -60,6 +62,7 @@ class LinkCounters:
     io_errors: int = 0
     connects: int = 0
     connect_failures: int = 0
+    echoes: int = 0           # our own line came back (loop:// or a loopback, not a firmware)
 
     def as_dict(self) -> dict[str, int]:
         return dict(self.__dict__)
@@ -125,6 +128,8 @@ class SerialLink:
         self._consecutive_missed = 0
         self._pending: collections.deque[_Pending] = collections.deque()
         self._rx = bytearray()
+        self._last_tx = b""
+        self._warn = RepeatLimiter(log)      # a garbage line: one warning per kind per 5 s
 
     # -- public -----------------------------------------------------------------------------
     @property
@@ -161,6 +166,7 @@ class SerialLink:
 
     def tick(self, now: float) -> None:
         """Read replies, check reply timeouts, (re)connect. Call at least at the control rate."""
+        self._warn.flush(now)
         if self.state is LinkState.DOWN:
             if self._last_attempt is None or now - self._last_attempt >= self.cfg.reconnect_s:
                 self._connect(now)
@@ -182,10 +188,12 @@ class SerialLink:
         self.last_error = "closed"
 
     # -- internals --------------------------------------------------------------------------
-    def _note_error(self, now: float, msg: str) -> None:
+    def _note_error(self, now: float, msg: str, kind: str | None = None) -> None:
+        """Record ``msg`` as the last error; warn (rate-limited per ``kind``, default the
+        message itself)."""
         self.last_error = msg
         self._last_error_at = now
-        log.warning("serial link: %s", msg)
+        self._warn.warn(now, kind or msg, f"serial link: {msg}")
 
     def _close_port(self) -> None:
         port, self.port = self.port, None
@@ -246,6 +254,7 @@ class SerialLink:
             self._fail(now, f"write: only {n} of {len(data)} bytes went out")
             return False
         self.counters.sent += 1
+        self._last_tx = data.rstrip(b"\r\n")
         self._pending.append(_Pending(kind, arg, now))
         return True
 
@@ -282,7 +291,7 @@ class SerialLink:
                 continue  # the board may still be booting: $CFG is simply sent again
             self.counters.missed_replies += 1
             self._consecutive_missed += 1
-            self._note_error(now, f"no reply to ${p.kind}")
+            self._note_error(now, f"no reply to ${p.kind}", "no reply")
             if self._consecutive_missed >= self.cfg.max_missed_replies:
                 self._fail(now, f"{self._consecutive_missed} replies missing")
                 return
@@ -290,7 +299,7 @@ class SerialLink:
     def _on_line(self, raw: bytes, now: float) -> None:
         if not self._pending:
             self.counters.unexpected_replies += 1
-            self._note_error(now, f"unexpected reply {raw!r}")
+            self._note_error(now, f"unexpected reply {raw!r}", "unexpected reply")
             return
         p = self._pending.popleft()
         self._consecutive_missed = 0
@@ -299,11 +308,15 @@ class SerialLink:
             self._check_reply(p, line)
         except ProtocolError as e:
             self.counters.bad_replies += 1
-            self._note_error(now, f"bad reply to ${p.kind}: {e}")
+            echo = ""
+            if raw == self._last_tx:
+                self.counters.echoes += 1
+                echo = f" ({ECHO_REASON})"
+            self._note_error(now, f"bad reply to ${p.kind}: {e}{echo}", "bad reply")
             return
         except _Nak as e:
             self.counters.naks += 1
-            self._note_error(now, f"${p.kind} refused: NAK,{e}")
+            self._note_error(now, f"${p.kind} refused: NAK,{e}", "NAK")
             return
         self.counters.acked += 1
         if p.kind == "CFG" and self.state is LinkState.CONNECTING:

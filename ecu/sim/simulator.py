@@ -127,6 +127,8 @@ class SimResult:
     duration_s: float
     wall_s: float
     steps: int
+    warmup_s: float          # the start not scored (ecu.analysis.warmup_s), s
+    scored_steps: int        # control steps after it, the ones every score is over
     lateral_rmse_cm: float
     lateral_p95_cm: float
     lateral_max_cm: float
@@ -139,8 +141,9 @@ class SimResult:
     speed_valid_pct: float
     gnss_speed_p95_mps: float | None
     bus: dict
-    health_events: list[dict]
+    health_events: list[dict]   # the last ones kept (ecu.runtime.EVENTS_KEPT)
     runtime: dict
+    health_events_total: int = 0   # every health event of the trial, kept or not
     trial: list[dict] = field(default_factory=list, repr=False)
 
     def as_dict(self) -> dict:
@@ -199,6 +202,19 @@ class _BusStats(can.Listener):
                 "load_pct_250k": load_pct, "per_message": per}
 
 
+def _check_modes(firmware: str, vision: str, faults: tuple[Fault, ...]) -> None:
+    """:class:`Simulation`'s firmware and vision modes and fault kinds, or InputError."""
+    from ecu.errors import InputError
+
+    if firmware not in ("emu", "simavr"):
+        raise InputError(f"firmware: expected one of emu, simavr, got {firmware!r}")
+    if vision not in ("render", "truth"):
+        raise InputError(f"vision: expected one of render, truth, got {vision!r}")
+    for f in faults:
+        if f.kind not in FAULT_KINDS:
+            raise InputError(f"fault: expected one of {', '.join(FAULT_KINDS)}, got {f.kind!r}")
+
+
 class Simulation:
     """One closed-loop trial (see the module docstring).
 
@@ -230,14 +246,7 @@ class Simulation:
                  external_hitch: bool = False,
                  trial_sink: Callable[[dict], None] | None = None,
                  keep_trial: bool = True) -> None:
-        if firmware not in ("emu", "simavr"):
-            from ecu.errors import InputError
-
-            raise InputError(f"firmware: expected one of emu, simavr, got {firmware!r}")
-        if vision not in ("render", "truth"):
-            from ecu.errors import InputError
-
-            raise InputError(f"vision: expected one of render, truth, got {vision!r}")
+        _check_modes(firmware, vision, faults)
         self.realtime = realtime
         self.firmware_kind = firmware
         self.vision = vision
@@ -257,11 +266,6 @@ class Simulation:
 
             raise InputError("external hitch: expected hitch output j1939 or canopen, got "
                              f"{self.ecu_cfg.hitch.output!r} (the PWM path has no bus device)")
-        for f in faults:
-            if f.kind not in FAULT_KINDS:
-                from ecu.errors import InputError
-
-                raise InputError(f"fault: expected one of {', '.join(FAULT_KINDS)}, got {f.kind!r}")
         self.faults = tuple(faults)
         self.t = 0.0
         s = self.sim
@@ -295,7 +299,9 @@ class Simulation:
         kw: dict[str, Any] = {}
         if self.interface == "virtual":
             kw["receive_own_messages"] = False
-        return can.Bus(interface=self.interface, channel=self.channel, **kw)
+        from ecu.isobus.runner import open_bus
+
+        return open_bus(self.interface, self.channel, **kw)
 
     def clock(self) -> float:
         return self.t
@@ -333,11 +339,7 @@ class Simulation:
             tracker = TruthGroundTracker(self.path.speed_mps, noise_mps=0.005,
                                          rng=random.Random(s.seed + 1))
         if s.row_sensor == "rods":
-            from ecu.sim.rods import GuidingRods
-
-            rf = self.row_left or _row_field(fc.crop, fc.crop_height_cm, fc.weeds, s.seed * 2 + 11,
-                                             fc.row_spacing_cm, cfg.rows.left.cm_per_px, scatter)
-            self.rods = GuidingRods(s.rods, s.analog, rf, fc.crop_height_cm, s.seed)
+            self._make_rods(scatter)
         hitch_transport, self._hitch_sim = self._make_hitch()
         self.bus_stats = _BusStats()
         listeners: list[can.Listener] = [self.bus_stats]
@@ -353,18 +355,35 @@ class Simulation:
                           bus_clock=time.monotonic if self.realtime else None,
                           listeners=listeners, rng=random.Random(s.seed))
         self.ecu = EcuRuntime(parts, on_step=self._on_step)
-        self._barrier = None
-        if getattr(self, "_canopen_spy", None) is not None:
-            ecu_net = getattr(getattr(self.ecu.hitch, "network", None), "notifier", None)
-            emu_net = getattr(getattr(self.hitch_emu, "network", None), "notifier", None)
-            if ecu_net is not None and emu_net is not None:
-                self._barrier = CanopenBarrier(self._canopen_spy, ecu_net, emu_net,
-                                               self.ecu_cfg.hitch.canopen_node_id)
+        self._barrier = self._make_barrier()
         self.tractor = None
         self._tractor_runner = None
         if not self.external_tractor:
             self.tractor, self._tractor_runner = self._make_tractor()
         self._rogue = None
+
+    def _make_barrier(self) -> "CanopenBarrier | None":
+        """The CANopen path's barrier between the ECU's and the valve's notifiers, else None."""
+        if getattr(self, "_canopen_spy", None) is None:
+            return None
+        ecu_net = getattr(getattr(self.ecu.hitch, "network", None), "notifier", None)
+        emu_net = getattr(getattr(self.hitch_emu, "network", None), "notifier", None)
+        if ecu_net is None or emu_net is None:
+            return None
+        return CanopenBarrier(self._canopen_spy, ecu_net, emu_net,
+                              self.ecu_cfg.hitch.canopen_node_id,
+                              settle=getattr(self.ecu.hitch, "wait_setup", None))
+
+    def _make_rods(self, scatter_cm: float) -> None:
+        """The guiding rods on the left camera's row (its plants and weeds; a field of its own
+        with ``--vision truth``, which renders none)."""
+        from ecu.sim.rods import GuidingRods
+
+        s, fc = self.sim, self.sim.field
+        rf = self.row_left or _row_field(fc.crop, fc.crop_height_cm, fc.weeds, s.seed * 2 + 11,
+                                         fc.row_spacing_cm, self.ecu_cfg.rows.left.cm_per_px,
+                                         scatter_cm)
+        self.rods = GuidingRods(s.rods, s.analog, rf, fc.crop_height_cm, s.seed)
 
     def _make_hitch(self) -> tuple[Any, Callable[[float, float, float], float]]:
         """The hitch transport the ECU gets (:func:`ecu.build.build_ecu`'s ``hitch``: the
@@ -810,16 +829,17 @@ class Simulation:
             b.shutdown()
 
     def _result(self, wall: float) -> SimResult:
-        from ecu.analysis import p95_abs, rmse
+        from ecu.analysis import p95_abs, scored, scores
 
         rows = self.records
-        # skip the start (address claim, first estimates): the first 2 s are not scored
+        # the warm-up (address claim, first estimates) is not scored: the same definition
+        # (ecu.analysis.scores) as `ecu analyze` on this trial's CSV
         cols = {k: np.frombuffer(v, dtype=float) if len(v) else np.zeros(0)
                 for k, v in self._scored.items()}
-        keep = cols["t_s"] >= min(2.0, 0.3 * self.sim.duration_s)
-        e, opt, tru, gn, est, off = (cols[k][keep] for k in (
-            "true_error_cm", "optical_speed_mps", "true_speed_mps", "gnss_speed_mps",
-            "est_valid", "est_offset_cm"))
+        sc = scores(cols["t_s"], cols["true_error_cm"], cols["est_valid"],
+                    cols["optical_speed_mps"], cols["true_speed_mps"], cols["est_offset_cm"])
+        keep = scored(cols["t_s"])
+        gn, tru = cols["gnss_speed_mps"][keep], cols["true_speed_mps"][keep]
         fc = self.sim.field
         settings = {"speed_kmh": self.sim.driver.speed_kmh, "crop": fc.crop,
                     "crop_height_cm": fc.crop_height_cm, "crop_stage": crop_stage(fc.crop_height_cm),
@@ -837,20 +857,22 @@ class Simulation:
         ran_s = self.stopped_at_s if self.stopped_at_s is not None else self.sim.duration_s
         bus = self.bus_stats.summary(ran_s)
         bus.update(self.ecu.stats().get("bus", {}))
-        finite = np.isfinite(opt)
+        def opt_(v: float) -> float | None:
+            return v if math.isfinite(v) else None
+
         return SimResult(
             settings=settings, duration_s=ran_s, wall_s=wall, steps=self.steps,
-            lateral_rmse_cm=rmse(e), lateral_p95_cm=p95_abs(e),
-            lateral_max_cm=float(np.max(np.abs(e))) if e.size else math.nan,
-            est_rmse_cm=rmse(off), est_p95_cm=p95_abs(off),
-            row_valid_pct=100.0 * float(est.mean()) if est.size else 0.0,
-            speed_rmse_mps=rmse(opt - tru) if finite.any() else None,
-            speed_p95_mps=p95_abs(opt - tru) if finite.any() else None,
-            speed_valid_pct=100.0 * float(finite.mean()) if finite.size else 0.0,
+            warmup_s=sc["warmup_s"], scored_steps=sc["scored_steps"],
+            lateral_rmse_cm=sc["lateral_rmse_cm"], lateral_p95_cm=sc["lateral_p95_cm"],
+            lateral_max_cm=sc["lateral_max_cm"], row_valid_pct=sc["row_valid_pct"],
+            est_rmse_cm=sc["est_rmse_cm"], est_p95_cm=sc["est_p95_cm"],
+            speed_rmse_mps=opt_(sc["speed_rmse_mps"]), speed_p95_mps=opt_(sc["speed_p95_mps"]),
+            speed_valid_pct=sc["speed_valid_pct"],
             gnss_speed_p95_mps=p95_abs(gn - tru) if np.isfinite(gn).any() else None,
             bus=bus,
             health_events=[{"t_s": round(ev.t_s, 3), "component": ev.component,
                             "state": ev.state, "reason": ev.reason} for ev in self.ecu.events],
+            health_events_total=self.ecu.events.total,
             runtime=self.ecu.stats(), trial=rows)
 
 
@@ -878,13 +900,16 @@ class CanopenBarrier:
     11-bit frame each side has sent so far and waits until the other side's notifier has
     dispatched as many (counting listeners are added after the canopen listeners, so a count
     means "handled").  The wait is on a condition with a generous timeout, never a fixed sleep.
+    ``settle(timeout_s)`` (the valve output's ``wait_setup``) is waited for first: the output's
+    SDO set-up runs in a thread of its own, and in the simulation it takes no simulated time.
     """
 
     TIMEOUT_S = 5.0
 
     def __init__(self, spy: can.BusABC, ecu_notifier: can.Notifier, emu_notifier: can.Notifier,
-                 node_id: int) -> None:
+                 node_id: int, settle: Callable[[float], bool] | None = None) -> None:
         self.spy = spy
+        self.settle = settle
         self.node_id = node_id
         self.cond = threading.Condition()
         self.at_ecu = _Counter(self.cond)
@@ -901,6 +926,10 @@ class CanopenBarrier:
 
     def sync(self) -> None:
         """Wait until both notifiers have handled every CANopen frame sent so far."""
+        if self.settle is not None and not self.settle(self.TIMEOUT_S):
+            self.timeouts += 1
+            log.warning("CANopen barrier: the valve set-up did not end within %.0f s",
+                        self.TIMEOUT_S)
         while (m := self.spy.recv(0)) is not None:
             if m.is_extended_id:
                 continue
