@@ -40,7 +40,6 @@ NOT_REACHED: dict[str, str] = {
     "ground.standstill_hold": "the standstill detector holding 0 (issue 11)",
     "orientation.crab_gain": "orientation estimator on a pivot run with rows (issue 15)",
     "orientation.filter_gain": "orientation estimator on a pivot run with rows (issue 15)",
-    "orientation.max_deg": "orientation estimator on a pivot run with rows (issue 15)",
     "orientation.tool_forward_cm": "orientation estimator on a pivot run with rows (issue 15)",
 }
 
