@@ -91,6 +91,14 @@ class SimCamera:
 
 _GROUND_CACHE: dict[tuple, Any] = {}
 _ROW_CACHE: dict[tuple, Any] = {}
+#: scenes this process rendered (cache misses of the two caches below) and their CPU seconds;
+#: read by campaigns to tell per-run scene set-up from the run itself
+SCENE_STATS = {"renders": 0, "cpu_s": 0.0}
+
+
+def _count_render(t0: float) -> None:
+    SCENE_STATS["renders"] += 1
+    SCENE_STATS["cpu_s"] += time.thread_time() - t0
 
 
 def _ground_scene(surface: str, seed: int, mm_per_px: float, size: tuple[int, int]):
@@ -100,7 +108,9 @@ def _ground_scene(surface: str, seed: int, mm_per_px: float, size: tuple[int, in
     if key not in _GROUND_CACHE:
         if len(_GROUND_CACHE) > 4:
             _GROUND_CACHE.clear()
+        t0 = time.thread_time()
         _GROUND_CACHE[key] = GroundScene(surface, seed, mm_per_px, size)
+        _count_render(t0)
     return _GROUND_CACHE[key]
 
 
@@ -112,9 +122,11 @@ def _row_field(crop: str, height_cm: float, weeds: str, seed: int, spacing_cm: f
     if key not in _ROW_CACHE:
         if len(_ROW_CACHE) > 16:
             _ROW_CACHE.clear()
+        t0 = time.thread_time()
         _ROW_CACHE[key] = RowField(crop, height_cm, weeds, seed=seed, row_spacing_cm=spacing_cm,
                                    cm_per_px=cm_per_px, lateral_range_cm=ROW_CAMERA_LATERAL_RANGE_CM,
                                    meander_phase=0.7)
+        _count_render(t0)
     return _ROW_CACHE[key]
 
 
@@ -277,6 +289,7 @@ class Simulation:
         self.health_log: list[dict] = []
         self._rogue = None
         self.ui: Any = None     # an ecu.ui.bridge.UiBridge the runtime publishes to (--ui)
+        self.build_cpu_s = self.teardown_cpu_s = 0.0    # set by run()
 
     # ------------------------------------------------------------------ setup
     def _open(self) -> can.BusABC:
@@ -703,7 +716,11 @@ class Simulation:
         last_prog = 0.0
         self._buses = []
         try:
+            c0 = time.thread_time()
             self._build()
+            #: CPU s of this thread spent building the run (scenes, ECU, emulators) and
+            #: tearing it down (campaign overhead accounting)
+            self.build_cpu_s = time.thread_time() - c0
             self.ecu.ui = self.ui       # the operator UI's bridge (--ui), or None
             pace0 = time.perf_counter()      # --realtime: simulated t=0 is now
             for i in range(1, n + 1):
@@ -733,7 +750,9 @@ class Simulation:
             if self._tractor_runner is not None:
                 self._tractor_runner.pump()
         finally:
+            c0 = time.thread_time()
             self._teardown()
+            self.teardown_cpu_s = time.thread_time() - c0
         wall = time.perf_counter() - wall0
         return self._result(wall)
 
@@ -750,12 +769,16 @@ class Simulation:
         return pace0
 
     def _pump_others(self) -> None:
-        """The other nodes on the bus: tractor, rogue claimant, hitch emulators; then the
-        CANopen barrier."""
+        """The other nodes on the bus: tractor, rogue claimant, hitch emulators, with the
+        CANopen barrier before and after them: before, so that the valve emulator's tick sees
+        every frame the ECU sent in this step (its notifier thread writes the set-point),
+        after, so that the ECU's next step sees every frame the emulator sent."""
         if self._tractor_runner is not None:
             self._tractor_runner.pump()
         if self._rogue is not None:
             self._rogue[1].pump()
+        if self._barrier is not None:
+            self._barrier.sync()
         for r in getattr(self, "_extra_runners", ()):
             r.pump()
         if self._barrier is not None:
@@ -862,22 +885,33 @@ class CanopenBarrier:
         self.from_emu = 0      # boot-up / heartbeat, SDO responses, TPDOs
         self.timeouts = 0
 
+    def _count_new(self) -> int:
+        """Count the 11-bit frames the spy got since the last call (by sender); how many."""
+        n = 0
+        while (m := self.spy.recv(0)) is not None:
+            if m.is_extended_id:
+                continue
+            n += 1
+            if self._from_emu(m.arbitration_id):
+                self.from_emu += 1
+            else:
+                self.from_ecu += 1
+        return n
+
     def _from_emu(self, can_id: int) -> bool:
         fn = can_id - self.node_id     # function code of a CiA 301 default COB-ID
         return fn in (0x700, 0x580, 0x180, 0x280, 0x380, 0x480)
 
     def sync(self) -> None:
-        """Wait until both notifiers have handled every CANopen frame sent so far."""
-        while (m := self.spy.recv(0)) is not None:
-            if m.is_extended_id:
-                continue
-            if self._from_emu(m.arbitration_id):
-                self.from_emu += 1
-            else:
-                self.from_ecu += 1
-        with self.cond:
-            ok = self.cond.wait_for(lambda: self.at_emu.count >= self.from_ecu and
-                                    self.at_ecu.count >= self.from_emu, self.TIMEOUT_S)
+        """Wait until both notifiers have handled every CANopen frame sent so far, including
+        those a notifier sent while handling one (an SDO response, a PDO answered at once):
+        the spy is read again after each wait until it is empty (a virtual bus queues a frame
+        to every other bus of the channel before ``send`` returns)."""
+        ok = True
+        while self._count_new() and ok:
+            with self.cond:
+                ok = self.cond.wait_for(lambda: self.at_emu.count >= self.from_ecu and
+                                        self.at_ecu.count >= self.from_emu, self.TIMEOUT_S)
         if not ok:
             self.timeouts += 1
             log.warning("CANopen barrier: notifier threads did not catch up within %.0f s "
