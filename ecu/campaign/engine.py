@@ -47,6 +47,35 @@ TABLE_COLUMNS = ("run_id", "status", *SETTING_COLUMNS, *METRIC_COLUMNS)
 POLL_S = 0.5                 # progress / hard-timeout check period of the Dask executor
 HARD_TIMEOUT_FACTOR = 2.0    # a task still running past this x timeout_s (+30 s) is given up
 BATCH_MAX = 4                # runs sharing a rendered scene per Dask task, at most
+#: Dask settings of the LocalCluster of ``--workers N``.  With as many workers as cores, every
+#: CPU second Dask spends on its own housekeeping is taken from the runs (measured on a 2-core
+#: machine with the defaults: the worker processes' other threads used ~10 % of a run's CPU,
+#: the driver with the scheduler and nannies ~5 % of a core).
+LOCAL_DASK_CONFIG = {
+    # a worker holds only the task it runs (no queue of its own): a worker that dies
+    # implicates that run alone, and a run is never stuck behind a long one
+    "distributed.scheduler.worker-saturation": 1.0,
+    # nothing waits in a worker's queue, so there is nothing to steal (the scan runs anyway)
+    "distributed.scheduler.work-stealing": False,
+    # the statistical profiler samples every thread's stack 100 times a second (for the
+    # dashboard's profile page), interrupting the run's thread for the GIL each time
+    "distributed.worker.profile.enabled": False,
+    # event-loop health tick (only warns about a blocked loop): 50/s by default
+    "distributed.admin.tick.interval": "500ms",
+    # the dashboard's CPU / memory samples (2/s by default) and GIL sampling
+    "distributed.admin.system-monitor.interval": "2s",
+    "distributed.admin.system-monitor.gil.enabled": False,
+    # the nanny's check of its worker's memory (10/s by default): a run uses < 1 GB, memory
+    # grows over seconds, not tenths
+    "distributed.worker.memory.monitor-interval": "1s",
+}
+
+
+def dask_environment() -> dict[str, str]:
+    """:data:`LOCAL_DASK_CONFIG` as the ``DASK_*`` environment variables that set it for a
+    ``dask scheduler`` / ``dask worker`` started by hand (``env $(...) dask worker ...``)."""
+    return {"DASK_" + k.upper().replace(".", "__").replace("-", "_"): str(v)
+            for k, v in LOCAL_DASK_CONFIG.items()}
 
 
 def default_workers() -> int:
@@ -97,10 +126,12 @@ class Store:
             write_trial(tmp, result["trial"])
             os.replace(tmp, d / "trial.csv")
             (d / "failed.json").unlink(missing_ok=True)
-            _write_atomic(d / "summary.json", json.dumps(result["summary"], indent=1))
+            summary = {**result["summary"], "timing": result.get("timing")}
+            _write_atomic(d / "summary.json", json.dumps(summary, indent=1))
         else:
             _write_atomic(d / "failed.json", json.dumps(
-                {k: result.get(k) for k in ("status", "error", "traceback")}, indent=1))
+                {k: result.get(k) for k in ("status", "error", "traceback", "timing")},
+                indent=1))
 
     def write_manifest(self, spec: CampaignSpec, runs: Sequence[RunSpec]) -> None:
         data = spec_summary(spec)
@@ -273,7 +304,8 @@ class DaskExecutor:
     """Runs as tasks on a Dask cluster (:class:`distributed.Client`).
 
     Runs that render the same scenes go together in one task of up to ``BATCH_MAX`` runs
-    (:func:`batches`), others one task each, keyed ``ecu-run-<first run id>[+N]``.  A run that
+    (:func:`batches`), others one task each, keyed ``ecu-run-<first run id>[+N]``; one task
+    per worker thread is in flight at a time (:meth:`results`).  A run that
     raises, a task that runs past ``HARD_TIMEOUT_FACTOR`` x the timeout (per run), or a run
     whose worker dies more often than the scheduler allows (``KilledWorker``) is recorded as
     failed; a batch that lost its worker is tried again run by run, so only the run that
@@ -301,9 +333,8 @@ class DaskExecutor:
         main = threading.current_thread() is threading.main_thread()
         old = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
         try:
-            # a worker holds only the task it runs (no queue of its own): a worker that dies
-            # implicates that run alone, and a run is never stuck behind a long one
-            with dask.config.set({"distributed.scheduler.worker-saturation": 1.0}):
+            # the nannies hand the settings to the worker processes they start
+            with dask.config.set(LOCAL_DASK_CONFIG):
                 cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                        host="127.0.0.1", dashboard_address=":0",
                                        silence_logs=_dask_level())
@@ -329,42 +360,55 @@ class DaskExecutor:
 
     def results(self, fn: RunFn, jobs: Sequence[Job], timeout_s: float | None,
                 on_tick: Callable[[int], None]) -> Iterator[tuple[str, dict]]:
+        """Tasks in the order of :func:`batches`, at most one per worker thread in flight: a
+        worker never holds a second task (so a worker that dies implicates only its run, and
+        the shrinking tail batches go to whichever worker is free first), whatever Dask's
+        queuing heuristics make of a few tasks of one group."""
+        import collections
+
         from distributed import wait
 
         def submit(batch: list[Job]) -> Any:
             key = f"ecu-run-{batch[0][0]}" + (f"+{len(batch) - 1}" if len(batch) > 1 else "")
-            return self.client.submit(run_batch, fn, [cfg for _, cfg in batch], timeout_s,
-                                      key=key, pure=False, retries=self.retries)
+            fut = self.client.submit(run_batch, fn, [cfg for _, cfg in batch], timeout_s,
+                                     key=key, pure=False, retries=self.retries)
+            futs[fut] = batch
+            started[fut] = time.monotonic()
+            return fut
 
-        futs = {submit(b): b for b in batches(jobs, self.threads)}
-        pending = set(futs)
-        started: dict[str, float] = {}
+        todo = collections.deque(batches(jobs, self.threads))
+        futs: dict[Any, list[Job]] = {}
+        started: dict[Any, float] = {}
+        pending: set = set()
         try:
-            while pending:
+            while todo or pending:
+                while todo and len(pending) < max(1, self.threads):
+                    pending.add(submit(todo.popleft()))
                 try:
                     done, pending = wait(pending, timeout=POLL_S, return_when="FIRST_COMPLETED")
                 except TimeoutError:
                     done = set()
-                on_tick(self._running(started))
+                on_tick(len(pending) + len(done))
                 for fut in done:
                     batch = futs.pop(fut)
+                    started.pop(fut, None)
                     outs = self._outcome(fut, len(batch))
                     if outs is None:
-                        # the batch's worker died: each run again alone, so that only the run
-                        # that kills its worker is recorded as failed
-                        for job in batch:
-                            f = submit([job])
-                            futs[f] = [job]
-                            pending.add(f)
+                        # the batch's worker died: each run again alone (first), so that only
+                        # the run that kills its worker is recorded as failed
+                        todo.extendleft([job] for job in reversed(batch))
                         continue
                     for (rid, _), out in zip(batch, outs, strict=True):
                         yield rid, out
+                if done:
+                    self.threads = self._threads()
                 if timeout_s is not None:
                     now = time.monotonic()
-                    for fut in [f for f in pending if now - started.get(f.key, now) >
+                    for fut in [f for f in pending if now - started[f] >
                                 (timeout_s * HARD_TIMEOUT_FACTOR + 30.0) * len(futs[f])]:
                         pending.discard(fut)
                         fut.cancel()
+                        started.pop(fut, None)
                         for rid, _ in futs.pop(fut):
                             yield rid, failure("timeout", "RunTimeout: no result long after "
                                                "the task started (worker hung?)")
@@ -372,16 +416,12 @@ class DaskExecutor:
             for fut in pending:
                 fut.cancel()
 
-    def _running(self, started: dict[str, float]) -> int:
+    def _threads(self) -> int:
+        """Worker threads of the cluster now (workers come and go); the last count on error."""
         try:
-            keys = {k for ks in self.client.processing().values() for k in ks}
-        except Exception:  # noqa: BLE001 - progress only
-            return 0
-        now = time.monotonic()
-        ours = {k for k in keys if str(k).startswith("ecu-run-")}
-        for k in ours:
-            started.setdefault(k, now)
-        return min(len(ours), self.threads)   # the rest wait in workers' queues
+            return sum(self.client.nthreads().values()) or self.threads
+        except Exception:  # noqa: BLE001 - keep going with the last count
+            return self.threads
 
     @staticmethod
     def _outcome(fut: Any, n: int) -> list[dict] | None:
@@ -421,17 +461,30 @@ def scene_key(config: dict) -> str | None:
 
 def batches(jobs: Sequence[Job], threads: int) -> list[list[Job]]:
     """Runs grouped by :func:`scene_key` (in order of first appearance) so that a worker renders
-    a scene once for all its runs, split so that there are at least 2 batches per worker
-    thread when the runs allow it, each at most ``BATCH_MAX`` runs.  Runs without scenes are
-    one batch each."""
+    a scene once for all the runs of a batch; runs without scenes are one batch each.
+
+    Batch sizes follow guided self-scheduling: a batch is at most ``BATCH_MAX`` runs and at
+    most ``ceil(runs left / (2 x threads))`` (a group is cut into near-equal parts under that
+    limit), so batches shrink towards the end and the last ones are single runs.  The Dask
+    executor hands them out in this order to whichever worker is free, so the workers finish
+    within about one run of each other instead of one whole batch (the runs of one scene cost
+    alike, those of different scenes do not).
+    """
     groups: dict[Any, list[Job]] = {}
     for k, job in enumerate(jobs):
         key = scene_key(job[1])
         groups.setdefault(k if key is None else key, []).append(job)
-    size = max(1, min(BATCH_MAX, len(jobs) // max(1, 2 * threads)))
+    left = len(jobs)
     out = []
     for g in groups.values():
-        out.extend(g[i:i + size] for i in range(0, len(g), size))
+        i = 0
+        while i < len(g):
+            limit = max(1, min(BATCH_MAX, math.ceil(left / max(1, 2 * threads))))
+            rest = len(g) - i
+            size = math.ceil(rest / math.ceil(rest / limit))
+            out.append(g[i:i + size])
+            i += size
+            left -= size
     return out
 
 
@@ -474,6 +527,8 @@ class CampaignReport:
     interrupted: bool = False
     tables: list[str] = field(default_factory=list)
     failures: list[dict] = field(default_factory=list)
+    #: where the time went (:func:`ecu.campaign.overhead.summarise`)
+    overhead: dict = field(default_factory=dict)
 
     def text(self) -> str:
         lines = [f"campaign: {self.total} runs, {self.skipped} already done, ran {self.ran} "
@@ -511,11 +566,16 @@ def run_campaign(spec: CampaignSpec, out: str | Path, *, workers: int | None = N
     by_id = {r.run_id: r for r in todo}
     rep = CampaignReport(str(out), "", len(runs), len(runs) - len(todo))
     timeout_s = spec.timeout_s if timeout_s is None else timeout_s
-    t0 = time.monotonic()
+    t0, epoch0, cpu0 = time.monotonic(), time.time(), time.process_time()
+    children0 = _children_cpu()
     bar = ProgressBar(len(runs), rep.skipped, stream) if progress else None
     executor = make_executor(workers, scheduler, retries) if todo else SerialExecutor()
+    startup_s = time.monotonic() - t0
     rep.executor = executor.label
     running = [0]
+    timings: list[dict] = []
+    save_cpu = 0.0
+    last = t0
 
     def tick(n: int) -> None:
         running[0] = n
@@ -528,7 +588,12 @@ def run_campaign(spec: CampaignSpec, out: str | Path, *, workers: int | None = N
         for rid, result in executor.results(fn, [(r.run_id, r.config) for r in todo],
                                             timeout_s, tick):
             run = by_id[rid]
+            last = time.monotonic()
+            c = time.thread_time()
             store.save(run, result)
+            save_cpu += time.thread_time() - c
+            if result.get("timing"):
+                timings.append(result["timing"])
             rep.ran += 1
             if result.get("status") == "ok":
                 rep.ok += 1
@@ -543,9 +608,25 @@ def run_campaign(spec: CampaignSpec, out: str | Path, *, workers: int | None = N
         rep.interrupted = True
         raise
     finally:
+        threads = getattr(executor, "threads", 1)
+        local = scheduler is None
         executor.close()
         rep.elapsed_s = time.monotonic() - t0
         if bar:
             bar.update(rep.ok, rep.failed, 0, final=True)
         rep.tables = [str(p) for p in write_table(Path(out), table_rows(spec, runs, store))]
+        from ecu.campaign.overhead import summarise
+
+        rep.overhead = summarise(
+            timings, threads=threads, t0=epoch0, elapsed_s=last - t0, startup_s=startup_s,
+            driver_cpu_s=time.process_time() - cpu0, driver_save_cpu_s=save_cpu,
+            children_cpu_s=_children_cpu() - children0 if local else None)
     return rep
+
+
+def _children_cpu() -> float:
+    """CPU s of the ended child processes of this one (a LocalCluster's workers, once closed)."""
+    import resource
+
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return ru.ru_utime + ru.ru_stime

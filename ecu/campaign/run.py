@@ -9,6 +9,8 @@ the per-step wall timings in ``runtime``) depend on the machine.
 from __future__ import annotations
 
 import logging
+import os
+import socket
 import time
 import traceback
 from typing import Any
@@ -28,12 +30,21 @@ def run(config: dict, timeout_s: float | None = None) -> dict:
     :param timeout_s: wall-clock limit (s); checked every simulated second, past it the run
         stops with :class:`RunTimeout` (its buses closed).
     :returns: ``{"summary": <SimResult.as_dict() without the private bus channel name>,
-        "trial": [<one mapping per control step>]}``.
+        "trial": [<one mapping per control step>], "timing": <CPU s of the set-up phases>}``
+        (``timing``: ``import_cpu_s`` (the simulator's modules, the first run in a process
+        only), ``config_cpu_s``, ``build_cpu_s`` (scenes, ECU, emulators), ``scene_renders`` /
+        ``scene_cpu_s`` (scenes this run rendered, not found in the process's cache),
+        ``teardown_cpu_s``).
     """
+    c0 = time.thread_time()
     from ecu.config import EcuConfig
+    from ecu.sim import simulator
     from ecu.sim.simulator import Simulation
 
+    c1 = time.thread_time()
     cfg = EcuConfig.from_dict(config["ecu"])
+    c2 = time.thread_time()
+    scenes0 = dict(simulator.SCENE_STATS)
     opts = config.get("run", {})
     start = time.monotonic()
 
@@ -46,7 +57,11 @@ def run(config: dict, timeout_s: float | None = None) -> dict:
     r = sim.run(progress=watchdog)
     summary = r.as_dict()
     summary["settings"].pop("channel", None)     # a random private name, not a result
-    return {"summary": summary, "trial": r.trial}
+    timing = {"import_cpu_s": c1 - c0, "config_cpu_s": c2 - c1, "build_cpu_s": sim.build_cpu_s,
+              "scene_renders": simulator.SCENE_STATS["renders"] - scenes0["renders"],
+              "scene_cpu_s": simulator.SCENE_STATS["cpu_s"] - scenes0["cpu_s"],
+              "teardown_cpu_s": sim.teardown_cpu_s}
+    return {"summary": summary, "trial": r.trial, "timing": timing}
 
 
 def run_safe(config: dict, timeout_s: float | None = None,
@@ -57,7 +72,13 @@ def run_safe(config: dict, timeout_s: float | None = None,
     :param log_level: level of the ``ecu`` loggers during the run (a campaign keeps the
         warnings every run logs at start-up, such as "no address claimed", out of the way:
         they are in each run's health events), restored afterwards.
+
+    Either way the result has a ``timing`` mapping (machine-dependent, not a result of the
+    run): ``worker`` (``host:pid``), ``start`` / ``end`` (epoch s), ``wall_s``, ``cpu_s`` (CPU
+    of the thread that ran it), ``process_cpu_s`` (of its whole process meanwhile: the rest is
+    what else the process did, e.g. a Dask worker's own threads), and :func:`run`'s phases.
     """
+    t0, c0, p0 = time.time(), time.thread_time(), time.process_time()
     import cv2
 
     # one run is one CPU-bound thread; a campaign's parallelism is across runs (processes)
@@ -68,12 +89,16 @@ def run_safe(config: dict, timeout_s: float | None = None,
         logger.setLevel(log_level)
     try:
         out = run(config, timeout_s)
+        out["status"] = "ok"
     except Exception as e:  # noqa: BLE001 - any failure of one run is that run's result
-        return {"status": "timeout" if isinstance(e, RunTimeout) else "failed",
-                "error": f"{type(e).__name__}: {e}", "traceback": traceback.format_exc()}
+        out = {"status": "timeout" if isinstance(e, RunTimeout) else "failed",
+               "error": f"{type(e).__name__}: {e}", "traceback": traceback.format_exc()}
     finally:
         logger.setLevel(before)
-    out["status"] = "ok"
+    t1 = time.time()
+    out["timing"] = {"worker": f"{socket.gethostname()}:{os.getpid()}", "start": t0, "end": t1,
+                     "wall_s": t1 - t0, "cpu_s": time.thread_time() - c0,
+                     "process_cpu_s": time.process_time() - p0, **out.get("timing", {})}
     return out
 
 

@@ -88,6 +88,31 @@ def test_two_local_workers_match_one_process(spec_and_serial, tmp_path, capsys):
     assert rep["executor"].startswith("Dask, 2 worker thread(s), local processes")
     assert (rep["ran"], rep["ok"], rep["failed"]) == (8, 6, 2)
     _same_as_serial(tmp_path, serial)
+    o = rep["overhead"]      # every run reported its worker; the workers' CPU was counted
+    assert o["threads"] == 2 and o["runs"] == 8 and 1 <= len(o["per_worker"]) <= 2
+    assert sum(w["runs"] for w in o["per_worker"].values()) == 8
+    assert not any(w.endswith(f":{os.getpid()}") for w in o["per_worker"])
+    assert o["children_cpu_s"] > o["run_cpu_s"] > 0 and o["startup_s"] > 0
+
+
+def test_local_workers_run_without_dask_housekeeping():
+    """The LocalCluster's workers get the campaign's Dask settings (no profiler sampling the
+    run's stack, slow health ticks), and its scheduler has no work stealing."""
+    from ecu.campaign.engine import LOCAL_DASK_CONFIG, DaskExecutor
+
+    def settings():
+        import dask
+        return {k: dask.config.get(k) for k in LOCAL_DASK_CONFIG}
+
+    ex = DaskExecutor.local(2)
+    try:
+        got = ex.client.run(settings)
+        assert len(got) == 2 and all(v == LOCAL_DASK_CONFIG for v in got.values())
+        assert LOCAL_DASK_CONFIG["distributed.worker.profile.enabled"] is False
+        assert "stealing" not in ex.client.run_on_scheduler(
+            lambda dask_scheduler: list(dask_scheduler.extensions))
+    finally:
+        ex.close()
 
 
 def test_local_cluster_over_tcp_matches_one_process(spec_and_serial, tmp_path, capsys):
@@ -113,6 +138,8 @@ def test_local_cluster_over_tcp_matches_one_process(spec_and_serial, tmp_path, c
         assert rep["executor"].startswith(f"Dask, 2 worker thread(s), {address}")
         assert (rep["ran"], rep["ok"], rep["failed"]) == (8, 6, 2)
         _same_as_serial(tmp_path, serial)
+        # the workers are not this process's children: their CPU is not known here
+        assert rep["overhead"]["children_cpu_s"] is None and rep["overhead"]["runs"] == 8
     finally:
         proc.stdin.close()
         try:
@@ -189,9 +216,9 @@ def _dies_at_10_kmh(config: dict, timeout_s: float | None = None) -> dict:
 
 def test_a_run_that_kills_its_worker_is_recorded_and_the_rest_go_on(spec_and_serial, tmp_path,
                                                                      monkeypatch):
-    """Batched as if the runs of a seed shared one scene (2 runs a task: the 10 km/h run with
-    the bogus-interface one), so the batch that loses its worker is split and its other run
-    gets its own result."""
+    """Batched as if the runs of a seed shared one scene (seed 1: 2 runs a task, the 10 km/h
+    run with the bogus-interface one; seed 2, the tail: one run a task), so the batch that
+    loses its worker is split and its other run gets its own result."""
     import cloudpickle
     import dask
 
@@ -201,7 +228,7 @@ def test_a_run_that_kills_its_worker_is_recorded_and_the_rest_go_on(spec_and_ser
     spec, serial = spec_and_serial
     monkeypatch.setattr(engine, "scene_key", lambda config: config["ecu"]["sim"]["seed"])
     assert [len(b) for b in engine.batches([(r.run_id, r.config) for r in
-                                            load_spec(spec).runs()], 2)] == [2, 2, 2, 2]
+                                            load_spec(spec).runs()], 2)] == [2, 2, 1, 1, 1, 1]
     cloudpickle.register_pickle_by_value(sys.modules[__name__])   # the workers lack tests/
     try:
         with dask.config.set({"distributed.scheduler.allowed-failures": 0}):

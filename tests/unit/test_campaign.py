@@ -10,6 +10,7 @@ import csv
 import io
 import json
 import math
+import os
 
 import numpy as np
 import pytest
@@ -149,8 +150,12 @@ def test_batches_group_runs_of_one_scene():
     got = batches(jobs, threads=2)
     assert sorted(j for b in got for j, _ in b) == sorted(r.run_id for r in runs)
     assert all(len({scene_key(c) for _, c in b}) == 1 for b in got)   # one scene a batch
-    assert max(len(b) for b in got) == BATCH_MAX == 4 and len(got) == 8  # 4 scenes x 6 runs
-    assert len(batches(jobs[:8], threads=2)) == 4                        # >= 2 per worker
+    # 4 scenes x 6 runs: a scene's 6 runs in two halves (at most BATCH_MAX = 4 a task), then
+    # smaller towards the end (at most runs left / (2 x threads)), the last 2 x threads single
+    assert BATCH_MAX == 4
+    assert [len(b) for b in got] == [3, 3, 3, 3, 3, 3, 2, 1, 1, 1, 1]
+    assert [len(b) for b in batches(jobs[:8], threads=2)] == [2, 2, 1, 1, 1, 1]
+    assert [len(b) for b in batches(jobs, threads=6)] == [2] * 6 + [1] * 12
     truth = [(r.run_id, r.config) for r in _spec({"speed_kmh": [6, 8]}).runs()]
     assert scene_key(truth[0][1]) is None and [len(b) for b in batches(truth, 2)] == [1, 1]
 
@@ -272,3 +277,65 @@ def test_parquet_table_matches_the_csv(tmp_path):
             assert got["seed"] == int(want["seed"]) == 1
         else:
             assert got["lateral_p95_cm"] is None and "bogus" in got["error"]
+
+
+def test_overhead_report_of_a_serial_campaign(tmp_path):
+    """Every run reports where its time went; the campaign sums it per worker."""
+    spec = _spec({"speed_kmh": [6, 10]}, runs=[{"interface": "virtual"}, {"interface": "bogus"}])
+    rep = run_campaign(spec, tmp_path, workers=1, progress=False)
+    o = rep.overhead
+    assert (o["threads"], o["runs"]) == (1, 4)          # the failed runs report their time too
+    (wid, w), = o["per_worker"].items()                 # all in this process
+    assert w["runs"] == 4 and wid.endswith(f":{os.getpid()}")
+    assert 0 < o["run_cpu_s"] <= o["run_process_cpu_s"] and o["build_cpu_s"] > 0
+    assert o["setup_cpu_s"] >= o["build_cpu_s"] + o["config_cpu_s"]
+    assert o["scene_renders"] == 0 and o["scene_cpu_s"] == 0     # truth-based sensors
+    assert o["tail_s"] == 0 and 0 < o["utilisation"] <= 1.0
+    assert o["children_cpu_s"] == 0 and o["driver_cpu_s"] >= o["run_cpu_s"]
+    ok = [r for r in _rows(tmp_path / "results.csv") if r["status"] == "ok"]
+    timing = json.loads((tmp_path / "runs" / ok[0]["run_id"] / "summary.json").read_text())[
+        "timing"]
+    assert timing["worker"] == wid and timing["end"] >= timing["start"]
+
+
+def test_overhead_explains_the_speedup():
+    """speed-up = N x utilisation ratio x per-run wall ratio, exactly, for the same runs."""
+    from ecu.campaign.overhead import explain, summarise
+
+    def t(worker, start, wall, cpu):
+        return {"worker": worker, "start": start, "end": start + wall, "wall_s": wall,
+                "cpu_s": cpu, "process_cpu_s": cpu * 1.1, "build_cpu_s": 0.5}
+
+    kw = dict(t0=0.0, startup_s=0.0, driver_save_cpu_s=0.0)
+    ser = summarise([t("a", 2.0 * i, 2.0, 2.0) for i in range(4)], threads=1, elapsed_s=8.0,
+                    driver_cpu_s=8.0, children_cpu_s=0.0, **kw)
+    par = summarise([t("b", 1.0, 2.2, 2.1), t("b", 3.2, 2.2, 2.1), t("c", 1.0, 2.2, 2.1),
+                     t("c", 3.2, 1.8, 1.7)], threads=2, elapsed_s=5.4, driver_cpu_s=0.5,
+                    children_cpu_s=9.0, **kw)
+    assert par["tail_s"] == pytest.approx(0.4) and par["first_run_start_s"] == 1.0
+    assert par["utilisation"] == pytest.approx(8.4 / 10.8)
+    assert par["worker_threads_cpu_s"] == pytest.approx(0.8)
+    assert {k: w["runs"] for k, w in par["per_worker"].items()} == {"b": 2, "c": 2}
+    e = explain(ser, par)
+    assert e["speedup"] == pytest.approx(8.0 / 5.4) == pytest.approx(e["predicted"])
+    assert e["run_slowdown"] == pytest.approx(2.1 / 2.0)      # mean run wall 2.1 s vs 2.0 s
+    assert e["run_cpu_factor"] == pytest.approx(1.0)          # mean run CPU 2.0 s on both
+    assert e["utilisation_factor"] == pytest.approx(8.4 / 10.8)
+    assert e["cpu_total_parallel_s"] == 9.5 and e["cpu_total_serial_s"] == 8.0
+    # a worker thread that never got a run idles the whole campaign
+    one = summarise([t("b", 0.0, 3.0, 3.0)], threads=2, elapsed_s=3.0, driver_cpu_s=0.1,
+                    children_cpu_s=None, **kw)
+    assert one["tail_s"] == 3.0 and one["utilisation"] == pytest.approx(0.5)
+
+
+def test_scene_renders_are_counted_once_per_scene(monkeypatch):
+    import ecu.sim.groundscene as groundscene
+    import ecu.sim.simulator as simulator
+
+    monkeypatch.setattr(groundscene, "GroundScene", lambda *a: object())
+    monkeypatch.setattr(simulator, "_GROUND_CACHE", {})
+    before = simulator.SCENE_STATS["renders"]
+    a = simulator._ground_scene("asphalt", 1, 0.5, (64, 48))
+    assert simulator._ground_scene("asphalt", 1, 0.5, (64, 48)) is a     # from the cache
+    simulator._ground_scene("asphalt", 2, 0.5, (64, 48))
+    assert simulator.SCENE_STATS["renders"] - before == 2
