@@ -1,9 +1,15 @@
 """`ecu bench campaign`: the thesis matrix as a campaign on 1 process, then on N workers.
 
-Both passes run the same built-in ``matrix`` spec (16 cells x ``--seeds`` x ``--duration``)
-into fresh temporary directories; the result is each pass's wall time, the speed-up, whether
-the two results tables agree (every column but the wall time), and the 1-minute load average
-before and after each pass (on a shared machine: what else was running).
+The passes run the same built-in ``matrix`` spec (16 cells x ``--seeds`` x ``--duration``)
+into fresh temporary directories: ``serial`` (this process), ``parallel`` (``--workers N``: a
+LocalCluster started by the campaign, or ``--scheduler ADDRESS``) and with ``--cluster`` also
+``cluster`` (a LocalCluster of N workers started in another process and reached over TCP on
+127.0.0.1, as a real cluster is).  For each pass: the wall time, the speed-up over serial,
+whether its results table equals the serial one (every column but the wall time), the
+1-minute load average before and after (on a shared machine: what else was running), the
+overhead report of :mod:`ecu.campaign.overhead` (per-run set-up CPU, run and driver CPU,
+worker utilisation, the tail) and the speed-up explained as utilisation x per-run slow-down,
+with the speed-up that model predicts for the full thesis matrix (80 runs) of such runs.
 """
 
 from __future__ import annotations
@@ -12,6 +18,8 @@ import argparse
 
 NAME = "campaign"
 HELP = "thesis matrix campaign: 1 process vs --workers N (speed-up, identical results)"
+CLUSTER_WAIT_S = 120.0     # for the --cluster LocalCluster to print its address
+THESIS_RUNS = 16 * 5       # the thesis matrix: 16 cells x 5 seeds
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -25,6 +33,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="a subset: the first N of the 4 crop cells (default all)")
     p.add_argument("--scheduler", default=None,
                    help="the parallel pass on this Dask scheduler instead of local workers")
+    p.add_argument("--cluster", action="store_true",
+                   help="a third pass on a LocalCluster of --workers processes started in "
+                        "another process, reached over TCP")
 
 
 def run(args: argparse.Namespace) -> dict:
@@ -35,6 +46,7 @@ def run(args: argparse.Namespace) -> dict:
     from pathlib import Path
 
     from ecu.campaign import builtin_spec, run_campaign
+    from ecu.campaign.overhead import explain
 
     spec = builtin_spec("matrix")
     spec.seeds = tuple(range(1, args.seeds + 1))
@@ -47,25 +59,90 @@ def run(args: argparse.Namespace) -> dict:
             return {r["run_id"]: {k: v for k, v in r.items() if k != "wall_s"}
                     for r in csv.DictReader(fh)}
 
-    passes = {}
+    plan = [("serial", {"workers": 1}),
+            ("parallel", {"workers": args.workers, "scheduler": args.scheduler})]
+    if args.cluster:
+        plan.append(("cluster", {"cluster": True}))
+    passes: dict[str, dict] = {}
+    tables: dict[str, dict] = {}
     with tempfile.TemporaryDirectory(prefix="ecu-bench-campaign-") as tmp:
-        for name, kw in (("serial", {"workers": 1}),
-                         ("parallel", {"workers": args.workers, "scheduler": args.scheduler})):
+        for name, kw in plan:
             out = Path(tmp) / name
             load0 = os.getloadavg()[0]
-            t0 = time.perf_counter()
-            rep = run_campaign(spec, out, progress=False, **kw)
-            wall = time.perf_counter() - t0
+            cluster = _start_cluster(args.workers) if kw.pop("cluster", False) else None
+            try:
+                if cluster is not None:
+                    kw["scheduler"] = cluster[1]
+                t0 = time.perf_counter()
+                rep = run_campaign(spec, out, progress=False, **kw)
+                wall = time.perf_counter() - t0
+            finally:
+                if cluster is not None:
+                    _stop_cluster(cluster[0])
             passes[name] = {"wall_s": wall, "runs": rep.ran, "failed": rep.failed,
                             "executor": rep.executor, "load1_before": load0,
                             "load1_after": os.getloadavg()[0],
-                            "runs_per_min": rep.ran / wall * 60.0}
-            passes[name]["table"] = table(out)
-        same = passes["serial"].pop("table") == passes["parallel"].pop("table")
-    return {"runs": passes["serial"]["runs"],
+                            "runs_per_min": rep.ran / wall * 60.0, "overhead": rep.overhead}
+            tables[name] = table(out)
+    serial = passes["serial"]
+    for name in passes:
+        if name == "serial":
+            continue
+        p = passes[name]
+        p["speedup"] = serial["wall_s"] / p["wall_s"]
+        p["identical_results"] = tables[name] == tables["serial"]
+        # and what the same model predicts for the full thesis matrix (16 cells x 5 seeds) of
+        # runs like these (same duration and vision)
+        p["explained"] = explain(serial["overhead"], p["overhead"], runs=THESIS_RUNS)
+    return {"runs": serial["runs"],
             "cells": len(spec.axes["speed_kmh"]) * len(spec.axes["cell"]), "seeds": args.seeds,
             "duration_s": args.duration, "vision": args.vision, "workers": args.workers,
-            "serial": passes["serial"], "parallel": passes["parallel"],
-            "speedup": passes["serial"]["wall_s"] / passes["parallel"]["wall_s"],
-            "identical_results": same}
+            **passes,
+            "speedup": passes["parallel"]["speedup"],
+            "identical_results": all(p.get("identical_results", True) for p in passes.values())}
 
+
+def _start_cluster(workers: int):
+    """A LocalCluster of ``workers`` one-thread processes in a child process, with the
+    campaign's recommended Dask settings (:data:`ecu.campaign.engine.LOCAL_DASK_CONFIG`, as
+    ``DASK_*`` environment variables); returns (process, scheduler address)."""
+    import os
+    import subprocess
+    import sys
+    import threading
+
+    from ecu.campaign.engine import dask_environment
+    from ecu.errors import InputError
+
+    code = ("import sys\n"
+            "from distributed import LocalCluster\n"
+            f"c = LocalCluster(n_workers={workers}, threads_per_worker=1, processes=True,\n"
+            "                 host='127.0.0.1', scheduler_port=0, dashboard_address=None,\n"
+            "                 protocol='tcp')\n"
+            "print(c.scheduler_address, flush=True)\n"
+            "sys.stdin.read()\n"
+            "c.close()\n")
+    proc = subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.PIPE,
+                            stdout=subprocess.PIPE, text=True,
+                            env={**os.environ, **dask_environment()})
+    line: list[str] = []
+    reader = threading.Thread(target=lambda: line.append(proc.stdout.readline()), daemon=True)
+    reader.start()
+    reader.join(CLUSTER_WAIT_S)
+    address = line[0].strip() if line else ""
+    if not address.startswith("tcp://"):
+        _stop_cluster(proc)
+        raise InputError(f"--cluster: the LocalCluster did not start within "
+                         f"{CLUSTER_WAIT_S:g} s (printed {address!r})")
+    return proc, address
+
+
+def _stop_cluster(proc) -> None:
+    import subprocess
+
+    try:
+        proc.stdin.close()
+        proc.wait(timeout=CLUSTER_WAIT_S)
+    except (OSError, subprocess.TimeoutExpired):
+        proc.kill()
+        proc.wait()

@@ -84,9 +84,15 @@ def summarise(timings: Iterable[dict], *, threads: int, t0: float, elapsed_s: fl
     return out
 
 
-def explain(serial: dict, parallel: dict) -> dict[str, Any]:
+def explain(serial: dict, parallel: dict, runs: int | None = None) -> dict[str, Any]:
     """The speed-up of ``parallel`` over ``serial`` (two :func:`summarise` reports of the same
-    runs) as the product of its factors (see the module docstring)."""
+    runs) as the product of its factors (see the module docstring).
+
+    With ``runs``: the speed-up this model predicts for a campaign of that many runs of the
+    same kind (duration, vision): each pass's wall time as its fixed part (``elapsed x (1 -
+    utilisation)``: start-up, gaps, tail, which do not grow with the runs) plus the runs'
+    wall time / threads.  From a small campaign this errs low: its share of runs that render
+    a scene again on another worker is larger than a big campaign's."""
     n = parallel["threads"]
     u1, un = serial["utilisation"], parallel["utilisation"]
     w1, wn = serial["mean_run_wall_s"], parallel["mean_run_wall_s"]
@@ -95,7 +101,7 @@ def explain(serial: dict, parallel: dict) -> dict[str, Any]:
         return {}
     cpu_total_1 = serial["driver_cpu_s"] + (serial["children_cpu_s"] or 0.0)
     cpu_total_n = parallel["driver_cpu_s"] + (parallel["children_cpu_s"] or 0.0)
-    return {
+    out = {
         "speedup": serial["elapsed_s"] / parallel["elapsed_s"],
         "ideal": n,
         # N x (un / u1) x (w1 / wn) == speedup (up to the driver's work after the last run)
@@ -104,6 +110,12 @@ def explain(serial: dict, parallel: dict) -> dict[str, Any]:
         "run_cpu_factor": cn / c1,             # the same run's CPU, parallel / serial
         "run_wait_factor": (wn / cn) / (w1 / c1),   # waiting for a core, parallel / serial
         "predicted": n * (un / u1) * (w1 / wn),
+        "fixed_s": parallel["elapsed_s"] * (1.0 - un),
         "cpu_total_serial_s": cpu_total_1,
         "cpu_total_parallel_s": cpu_total_n if parallel["children_cpu_s"] is not None else None,
     }
+    if runs:
+        fixed_1, fixed_n = serial["elapsed_s"] * (1.0 - u1), parallel["elapsed_s"] * (1.0 - un)
+        out["runs"] = runs
+        out["predicted_for_runs"] = (fixed_1 + runs * w1) / (fixed_n + runs * wn / n)
+    return out

@@ -321,6 +321,12 @@ def test_overhead_explains_the_speedup():
     assert e["run_slowdown"] == pytest.approx(2.1 / 2.0)      # mean run wall 2.1 s vs 2.0 s
     assert e["run_cpu_factor"] == pytest.approx(1.0)          # mean run CPU 2.0 s on both
     assert e["utilisation_factor"] == pytest.approx(8.4 / 10.8)
+    assert e["fixed_s"] == pytest.approx(5.4 - 8.4 / 2)      # start-up, gaps and the tail
+    # the same model for the same number of runs gives the measured speed-up back; for many
+    # more runs the fixed part weighs less
+    assert explain(ser, par, runs=4)["predicted_for_runs"] == pytest.approx(8.0 / 5.4)
+    assert explain(ser, par, runs=400)["predicted_for_runs"] == pytest.approx(
+        800.0 / (1.2 + 400 * 2.1 / 2))
     assert e["cpu_total_parallel_s"] == 9.5 and e["cpu_total_serial_s"] == 8.0
     # a worker thread that never got a run idles the whole campaign
     one = summarise([t("b", 0.0, 3.0, 3.0)], threads=2, elapsed_s=3.0, driver_cpu_s=0.1,
