@@ -7,7 +7,7 @@ import json
 import sys
 from pathlib import Path
 
-from ecu.cli import add_config_option
+from ecu.cli import add_config_option, count, number, positive
 from ecu.commands._ui import add_ui_options, start_ui, ui_wanted
 from ecu.commands.campaign import add_execution_options
 
@@ -15,17 +15,19 @@ from ecu.commands.campaign import add_execution_options
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("simulate", help="closed-loop field trial in simulation")
     add_config_option(p)
-    p.add_argument("--speed-kmh", type=float, default=None, help="set speed (default 6)")
+    p.add_argument("--speed-kmh", type=positive("km/h"), default=None, help="set speed (default 6)")
     p.add_argument("--crop", choices=("soy", "corn"), default=None)
-    p.add_argument("--height-cm", type=float, default=None, help="crop height (default 8)")
+    p.add_argument("--height-cm", type=number(float, 0, unit="cm"), default=None,
+                   help="crop height (default 8)")
     p.add_argument("--weeds", choices=("none", "low", "medium", "high"), default=None)
     p.add_argument("--hitch", choices=("pwm", "j1939", "canopen"), default=None)
     p.add_argument("--implement", choices=("stabilizer", "pivot", "sideshift"), default=None)
     p.add_argument("--orientation", choices=("none", "row_cameras", "ground_camera"),
                    default=None, help="pivot hitch orientation compensation (orientation.source"
                    "; default: row_cameras with --implement pivot, else the config's)")
-    p.add_argument("--duration", type=float, default=None, help="field time in s (default 20)")
-    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--duration", type=positive("s"), default=None,
+                   help="field time in s (default 20)")
+    p.add_argument("--seed", type=count(0), default=None)
     p.add_argument("-i", "--interface", default="virtual", help="python-can interface")
     p.add_argument("-c", "--channel", default=None, help="python-can channel (private default)")
     p.add_argument("--bus-log", metavar="FILE", help="can-utils .log of the ECU's bus traffic")
@@ -43,7 +45,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="thesis trial matrix (6-12 km/h x soy <10, 10-15, >15 cm, corn >15 cm)")
     p.add_argument("--out", metavar="DIR", default="sim-matrix",
                    help="--matrix output directory (runs, results table, tables, plots)")
-    p.add_argument("--seeds", type=int, default=1, metavar="N",
+    p.add_argument("--seeds", type=count(1), default=1, metavar="N",
                    help="--matrix: N seeds per cell, from --seed on (default 1)")
     p.add_argument("--external-tractor", action="store_true",
                    help="do not emulate the tractor (one runs on the bus, e.g. `ecu tractor`)")
@@ -125,11 +127,15 @@ def _fmt(v, nd=2, unit=""):
 
 
 def summary_text(r) -> str:
+    from ecu.analysis import warmup_text
+
     s = r.settings
     lines = [
         f"Simulated trial: {s['crop']} {s['crop_stage']} cm ({s['crop_height_cm']:g} cm), "
         f"weeds {s['weeds']}, {s['speed_kmh']:g} km/h, hitch {s['hitch']} ({s['implement']}), "
         f"{r.duration_s:g} s field time in {r.wall_s:.1f} s wall",
+        f"  {warmup_text([r.warmup_s])} ({r.scored_steps} of {r.steps} control steps; "
+        f"`ecu analyze` scores its trial CSV the same way)",
         f"  lateral error of the tool-bar: RMSE {_fmt(r.lateral_rmse_cm)} cm, "
         f"95th pct {_fmt(r.lateral_p95_cm)} cm, max {_fmt(r.lateral_max_cm)} cm, "
         f"row seen {r.row_valid_pct:.0f} % of steps",
@@ -162,6 +168,13 @@ def run(args: argparse.Namespace) -> int:
                          f"{cfg.hitch.output!r} (the PWM path has no bus device to command)")
     if args.matrix:
         return _matrix(args, cfg)
+    for opt in ("external_tractor", "external_hitch"):
+        if getattr(args, opt) and args.interface == "virtual":
+            # python-can's virtual bus lives inside one process: no other one can join it
+            raise InputError(
+                f"--{opt.replace('_', '-')}: expected a bus other processes share (e.g. -i "
+                f"socketcan -c vcan0), got -i virtual, which lives inside this process, so "
+                f"no {opt.split('_')[1]} in another process could ever be on it")
     from ecu.analysis import trial_writer
     from ecu.outputs import check_output_file
     from ecu.signals import StopOnSignal
@@ -195,6 +208,11 @@ def run(args: argparse.Namespace) -> int:
         print(summary_text(r))
         if stop.signum is not None:
             print(f"  stopped by {stop.name} at {r.duration_s:.3f} s")
+    if args.external_tractor and r.gnss_speed_p95_mps is None:
+        print(f"ecu simulate: warning: --external-tractor: no tractor was heard on "
+              f"{args.interface} {simulation.channel} (no GNSS speed reached the ECU); start "
+              f"one first, e.g. `ecu tractor -i {args.interface} -c {simulation.channel}`",
+              file=sys.stderr)
     errors = list(r.runtime.get("write_errors", []))
     if sink is not None and sink.error:
         errors.append(f"{sink.error} ({sink.lost} trial rows not written)")
@@ -220,8 +238,6 @@ def _matrix(args, cfg) -> int:
     for opt in ("external_tractor", "external_hitch", "realtime", "bus_log", "trial_csv"):
         if getattr(args, opt):
             raise InputError(f"--matrix: --{opt.replace('_', '-')} is for a single run")
-    if args.seeds < 1:
-        raise InputError(f"--seeds: expected 1 or more, got {args.seeds}")
     from ecu.outputs import check_output_dir
 
     check_output_dir(args.out, "--out")
