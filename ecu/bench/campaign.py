@@ -19,7 +19,8 @@ import argparse
 from ecu.cli import count, positive
 
 NAME = "campaign"
-HELP = "thesis matrix campaign: 1 process vs --workers N (speed-up, identical results)"
+HELP = ("thesis matrix campaign: 1 process vs --workers N (speed-up, identical results; the "
+        "defaults run 80 trials of 60 s twice: an hour or more, --vision truth --seeds 1 minutes)")
 CLUSTER_WAIT_S = 120.0     # for the --cluster LocalCluster to print its address
 THESIS_RUNS = 16 * 5       # the thesis matrix: 16 cells x 5 seeds
 
@@ -66,6 +67,8 @@ def run(args: argparse.Namespace) -> dict:
             ("parallel", {"workers": args.workers, "scheduler": args.scheduler})]
     if args.cluster:
         plan.append(("cluster", {"cluster": True}))
+    # each pass draws its own campaign bar on stderr (from code: none)
+    bar_on = hasattr(args, "progress")
     passes: dict[str, dict] = {}
     tables: dict[str, dict] = {}
     with tempfile.TemporaryDirectory(prefix="ecu-bench-campaign-") as tmp:
@@ -77,7 +80,7 @@ def run(args: argparse.Namespace) -> dict:
                 if cluster is not None:
                     kw["scheduler"] = cluster[1]
                 t0 = time.perf_counter()
-                rep = run_campaign(spec, out, progress=False, **kw)
+                rep = run_campaign(spec, out, progress=bar_on, **kw)
                 wall = time.perf_counter() - t0
             finally:
                 if cluster is not None:

@@ -20,7 +20,7 @@ from ecu.cli import count, positive
 
 NAME = "isobus"
 HELP = ("ground-based speed period/jitter over simulated time (virtual bus, irregular ticks); "
-        "--flood MIX: on the real clock under a hostile bus load (about 20 s)")
+        "--flood MIX: on the real clock under a hostile bus load (2 x --duration: 20 s)")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -83,7 +83,8 @@ def run_sim(duration_s: float = 60.0, tick_ms: tuple[float, float] = (1.0, 7.0),
         node.add_app(sender)
         ecu_runner.add(node)
         tr_runner = BusRunner(tr_bus, clock=clock, loopback=True)
-        tractor = tr_runner.add(Tractor(tr_runner.send, lambda t: speed_mps, random.Random(seed + 1)))
+        tractor = tr_runner.add(Tractor(tr_runner.send, lambda t: speed_mps, random.Random(seed + 1),
+                                        max_records=int(duration_s * 20) + 100))   # every period
         node.start(0.0)
         wall0 = time.perf_counter()
         ticks = 0
@@ -108,10 +109,16 @@ def run_sim(duration_s: float = 60.0, tick_ms: tuple[float, float] = (1.0, 7.0),
 
 
 def run(args: argparse.Namespace) -> dict:
+    from ecu.bench import progress_of
+
     if args.flood is not None:
         from ecu.bench._flood import run_flood
 
-        return run_flood(args.flood, args.duration or 10.0, args.rate, args.seed)
+        bar = progress_of(args, 2)
+        bar.update(note=f"idle, then {args.flood} flood, {args.duration or 10.0:g} s each")
+        res = run_flood(args.flood, args.duration or 10.0, args.rate, args.seed)
+        bar.advance(2)
+        return res
     res = run_sim(args.duration or 60.0, (args.min_tick_ms, args.max_tick_ms), args.seed)
     res["pass"] = bool(abs(res.get("mean_period_ms", 0) - 100.0) <= 1.0
                        and res.get("jitter_max_ms", 99) <= 10.0)
