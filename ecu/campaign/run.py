@@ -13,22 +13,28 @@ import os
 import socket
 import time
 import traceback
+import uuid
 from typing import Any
 
 from ecu.errors import EcuError
+
+
+#: what a failed run's error says instead of its private bus channel's random name
+PRIVATE_CHANNEL = "<private>"
 
 
 class RunTimeout(EcuError):
     """A run took longer than its wall-clock limit."""
 
 
-def run(config: dict, timeout_s: float | None = None) -> dict:
+def run(config: dict, timeout_s: float | None = None, channel: str | None = None) -> dict:
     """Simulate one trial of a resolved campaign config.
 
     :param config: ``{"ecu": <EcuConfig mapping, with its sim section>, "run": {"vision",
         "firmware", "interface"}}`` as :meth:`ecu.campaign.spec.CampaignSpec.runs` makes it.
     :param timeout_s: wall-clock limit (s); checked every simulated second, past it the run
         stops with :class:`RunTimeout` (its buses closed).
+    :param channel: the run's private bus channel (default: a random name).
     :returns: ``{"summary": <SimResult.as_dict() without the private bus channel name>,
         "trial": [<one mapping per control step>], "timing": <CPU s of the set-up phases>}``
         (``timing``: ``import_cpu_s`` (the simulator's modules, the first run in a process
@@ -53,6 +59,7 @@ def run(config: dict, timeout_s: float | None = None) -> dict:
             raise RunTimeout(f"run: exceeded timeout_s {timeout_s:g} s of wall time")
 
     sim = Simulation(cfg.sim, cfg, interface=opts.get("interface", "virtual"),
+                     channel=channel,
                      firmware=opts.get("firmware", "emu"), vision=opts.get("vision", "render"))
     r = sim.run(progress=watchdog)
     summary = r.as_dict()
@@ -79,6 +86,7 @@ def run_safe(config: dict, timeout_s: float | None = None,
     what else the process did, e.g. a Dask worker's own threads), and :func:`run`'s phases.
     """
     t0, c0, p0 = time.time(), time.thread_time(), time.process_time()
+    channel = f"sim-{uuid.uuid4().hex[:8]}"      # as ecu.sim.simulator names its own
     import cv2
 
     # one run is one CPU-bound thread; a campaign's parallelism is across runs (processes)
@@ -88,11 +96,14 @@ def run_safe(config: dict, timeout_s: float | None = None,
     if log_level is not None:
         logger.setLevel(log_level)
     try:
-        out = run(config, timeout_s)
+        out = run(config, timeout_s, channel)
         out["status"] = "ok"
     except Exception as e:  # noqa: BLE001 - any failure of one run is that run's result
+        # the bus channel is a random private name: not part of the result (an error that
+        # names it reads the same on every worker)
         out = {"status": "timeout" if isinstance(e, RunTimeout) else "failed",
-               "error": f"{type(e).__name__}: {e}", "traceback": traceback.format_exc()}
+               "error": f"{type(e).__name__}: {e}".replace(channel, PRIVATE_CHANNEL),
+               "traceback": traceback.format_exc().replace(channel, PRIVATE_CHANNEL)}
     finally:
         logger.setLevel(before)
     t1 = time.time()
