@@ -112,6 +112,10 @@ class ReopeningCamera:
             cam.close()
 
 
+PROBE_S = 1.0
+"""`--check`: how long the J1939 hitch controller or the CANopen valve has to answer (s).  A
+J1939 node answers a Request for Address Claimed within 250 ms (J1939-81), a CANopen server an
+SDO upload within tens of ms; 1 s leaves room for a loaded controller."""
 VIRTUAL_BUS = ("a bus inside this process: no tractor or hitch controller can be on it (on the "
                "implement: isobus.bus.interface = \"socketcan\", channel = \"can0\")")
 
@@ -141,10 +145,9 @@ def _check(cfg) -> list[tuple[str, str, str]]:
             out.append((f"{name} [{key}]", "FAIL", str(e)))
     b = cfg.isobus.bus
     bus_item = "CAN bus [isobus.bus]"
-    bus_ok = False
+    bus = None
     try:
-        open_bus(b.interface, b.channel, bitrate=b.bitrate).shutdown()
-        bus_ok = True
+        bus = open_bus(b.interface, b.channel, bitrate=b.bitrate)
         if b.interface == "virtual":
             out.append((bus_item, "WARN", f"virtual {b.channel} opened, but it is {VIRTUAL_BUS}"))
         else:
@@ -152,6 +155,12 @@ def _check(cfg) -> list[tuple[str, str, str]]:
     except EcuError as e:
         out.append((bus_item, "FAIL", str(e)))
     hitch_item = f"hitch [hitch.output = {cfg.hitch.output}]"
+    try:
+        if cfg.hitch.output != "pwm":
+            out.append(_check_can_hitch(cfg, bus, hitch_item))
+    finally:
+        if bus is not None:
+            bus.shutdown()
     if cfg.hitch.output == "pwm":
         from ecu.commands.firmware import connect, ping
 
@@ -167,15 +176,68 @@ def _check(cfg) -> list[tuple[str, str, str]]:
                                     f"{pong.uptime_ms} ms)"))
         except EcuError as e:
             out.append((item, "FAIL", str(e)))
-    elif not bus_ok:
-        out.append((hitch_item, "--", "not tried: its CAN bus did not open"))
-    elif b.interface == "virtual":
-        out.append((hitch_item, "FAIL", f"the {cfg.hitch.output} controller is to be on the "
-                                        f"CAN bus, and virtual {b.channel} is {VIRTUAL_BUS}"))
-    else:
-        out.append((hitch_item, "ok", f"{cfg.hitch.output} over {b.interface} {b.channel} "
-                                      f"(the controller itself is not probed)"))
     return out
+
+
+def _check_can_hitch(cfg, bus, item: str) -> tuple[str, str, str]:
+    """Ask the hitch device on the bus (:func:`probe_hitch`); the check line."""
+    b = cfg.isobus.bus
+    if bus is None:
+        return (item, "--", "not tried: its CAN bus did not open")
+    found = probe_hitch(bus, cfg.hitch)
+    if found:
+        return (item, "ok", found)
+    what = (f"no J1939 hitch controller (NAME function {cfg.hitch.controller_name_function}, "
+            f"hitch.controller_name_function) answered a Request for Address Claimed"
+            if cfg.hitch.output == "j1939" else
+            f"no CANopen valve at node {cfg.hitch.canopen_node_id} (hitch.canopen_node_id) "
+            f"answered an SDO upload of 0x1000")
+    why = f"; virtual {b.channel} is {VIRTUAL_BUS}" if b.interface == "virtual" else \
+        f" on {b.interface} {b.channel}: is it powered and on this bus?"
+    return (item, "FAIL", f"{what} within {PROBE_S:g} s{why}")
+
+
+def probe_hitch(bus, hitch, wait_s: float = PROBE_S) -> str | None:
+    """Ask the CAN hitch device whether it is there: J1939, a global Request for Address
+    Claimed from the null address (allowed before we claim one) and an AddressClaimed back
+    with the controller's NAME function; CANopen, an SDO upload of 0x1000 (device type) and
+    the node's SDO response.  Returns what answered, or None after ``wait_s``."""
+    import can
+
+    from ecu import dbc
+    from ecu.dbc import NULL_ADDRESS
+    from ecu.isobus.name import Name
+    from ecu.isobus.node import PGN_ADDRESS_CLAIMED
+
+    if hitch.output == "j1939":
+        db = dbc.load("isobus")
+        bus.send(db.encode("Request", {"RequestedPGN": PGN_ADDRESS_CLAIMED}, source=NULL_ADDRESS))
+
+        def answer(m: can.Message) -> str | None:
+            if m.is_extended_id and dbc.pgn_of(m.arbitration_id) == PGN_ADDRESS_CLAIMED \
+                    and len(m.data) == 8 and \
+                    Name.from_bytes(bytes(m.data)).function == hitch.controller_name_function:
+                return (f"J1939 hitch controller answered from address "
+                        f"{m.arbitration_id & 0xFF} (NAME function "
+                        f"{hitch.controller_name_function})")
+            return None
+    else:
+        node = hitch.canopen_node_id
+        bus.send(can.Message(arbitration_id=0x600 + node, is_extended_id=False,
+                             data=[0x40, 0x00, 0x10, 0x00, 0, 0, 0, 0]))
+
+        def answer(m: can.Message) -> str | None:
+            if not m.is_extended_id and m.arbitration_id == 0x580 + node and m.data[:4] == \
+                    bytes([0x43, 0x00, 0x10, 0x00]):
+                return (f"CANopen valve node {node} answered (device type "
+                        f"0x{int.from_bytes(bytes(m.data[4:8]), 'little'):08X})")
+            return None
+    end = time.monotonic() + wait_s
+    while (left := end - time.monotonic()) > 0:
+        m = bus.recv(left)
+        if m is not None and (found := answer(m)):
+            return found
+    return None
 
 
 def _print_check(lines: list[tuple[str, str, str]]) -> int:
@@ -203,6 +265,9 @@ def run(args: argparse.Namespace) -> int:
     from ecu.signals import StopOnSignal
 
     b = cfg.isobus.bus
+    if b.interface == "virtual":
+        print(f"ecu run: warning: isobus.bus.interface = virtual: {b.channel} is {VIRTUAL_BUS}",
+              file=sys.stderr)
     for opt, path in (("--trial-csv", args.trial_csv), ("isobus.bus.log_file", b.log_file)):
         if path:
             check_output_file(path, opt)

@@ -216,10 +216,11 @@ VCAN_HINT = ("this kernel has no SocketCAN (Errno 97, address family not support
              "command inside tools/vcan-vm, a small VM where vcan0 is up")
 
 
-def open_bus(interface: str, channel: str | None, **kw: Any) -> can.BusABC:
+def open_bus(interface: str, channel: str | None, *, name: str | None = None,
+             **kw: Any) -> can.BusABC:
     """``can.Bus(interface=..., channel=..., **kw)``, or a :class:`BusError` of one line that
-    names the interface and the channel, with a hint where the cause is known: no SocketCAN in
-    the kernel (:data:`VCAN_HINT`), no such network interface."""
+    names the bus (``name``, default "INTERFACE CHANNEL"), with a hint where the cause is
+    known: no SocketCAN in the kernel (:data:`VCAN_HINT`), no such network interface."""
     import errno
 
     try:
@@ -232,4 +233,5 @@ def open_bus(interface: str, channel: str | None, **kw: Any) -> can.BusABC:
         elif code == errno.ENODEV:
             why = (f"no network interface {channel!r} (for a virtual one: ip link add dev "
                    f"{channel} type vcan && ip link set up {channel})")
-        raise BusError(f"cannot open CAN bus {interface} {channel}: {why}") from None
+        raise BusError(f"cannot open CAN bus {name or f'{interface} {channel}'}: {why}") \
+            from None

@@ -247,6 +247,7 @@ class Simulation:
             self.ecu_cfg = self.ecu_cfg.replace(
                 rows=self.ecu_cfg.rows.replace(crop=self.sim.field.crop))
         self.interface = interface
+        self._own_channel = channel is not None
         self.channel = channel or f"sim-{uuid.uuid4().hex[:8]}"
         self.bus_log = bus_log
         self.external_tractor = external_tractor
@@ -288,7 +289,9 @@ class Simulation:
             kw["receive_own_messages"] = False
         from ecu.isobus.runner import open_bus
 
-        return open_bus(self.interface, self.channel, **kw)
+        # a made-up private channel is left out of the error (the same run, the same text)
+        return open_bus(self.interface, self.channel, name=None if self._own_channel
+                        else self.interface, **kw)
 
     def clock(self) -> float:
         return self.t

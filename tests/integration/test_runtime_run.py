@@ -73,7 +73,52 @@ def test_check_on_a_virtual_bus_warns_that_nothing_else_can_be_on_it(tmp_path, c
     out = capsys.readouterr().out
     assert "WARN CAN bus [isobus.bus]: virtual vcan0 opened, but it is a bus inside this " \
            "process" in out
-    assert "FAIL hitch [hitch.output = j1939]: the j1939 controller is to be on the CAN bus" in out
+    assert "FAIL hitch [hitch.output = j1939]: no J1939 hitch controller (NAME function 130, " \
+           "hitch.controller_name_function) answered a Request for Address Claimed within 1 s; " \
+           "virtual vcan0 is a bus inside this process" in out
+
+
+@pytest.mark.parametrize("device", ["hitch", "valve"])
+def test_check_asks_the_can_hitch_device(tmp_path, capsys, device):
+    """--check asks the J1939 controller (Request for Address Claimed) or the CANopen valve
+    (SDO upload) on the bus; here an emulator on a virtual channel of this process."""
+    import threading
+    import time
+    import uuid
+
+    import can
+
+    from ecu.commands.emulate import _Hitch, _Valve
+
+    channel = f"probe-{uuid.uuid4().hex[:8]}"
+    bus = can.Bus(interface="virtual", channel=channel)
+    dev = _Hitch(bus, 0x90, 1) if device == "hitch" else _Valve(bus, 16)
+    stop = threading.Event()
+
+    def loop() -> None:
+        while not stop.is_set():
+            dev.tick(time.monotonic())
+            time.sleep(0.002)
+    th = threading.Thread(target=loop, daemon=True)
+    th.start()
+    try:
+        if device == "hitch":     # claimed before we ask (a real controller is up long before)
+            deadline = time.monotonic() + 10.0
+            while not dev.emu.node.claimed and time.monotonic() < deadline:
+                time.sleep(0.01)
+        p = tmp_path / "c.toml"
+        p.write_text(f'[isobus.bus]\ninterface = "virtual"\nchannel = "{channel}"\n'
+                     f'[hitch]\noutput = "{"j1939" if device == "hitch" else "canopen"}"\n')
+        assert main(["run", "--config", str(p), "--check"]) == 0
+    finally:
+        stop.set()
+        th.join(2.0)
+        dev.close()
+        bus.shutdown()
+    out = capsys.readouterr().out
+    want = ("J1939 hitch controller answered from address 144 (NAME function 130)"
+            if device == "hitch" else "CANopen valve node 16 answered (device type 0x")
+    assert want in out and "check passed with 1 warning(s)" in out
 
 
 @pytest.mark.skipif(sys.platform != "linux", reason="pseudo terminals need Linux")
@@ -115,3 +160,13 @@ def test_shutdown_sends_heartbeat_255_and_no_crash_without_sources(bus_factory):
     assert hb and hb[-1].data[0] == 255
     assert ecu.errors == 0
     spy.shutdown()
+
+
+def test_run_on_the_virtual_bus_warns_that_it_is_alone(tmp_path, capsys):
+    p = tmp_path / "v.toml"
+    p.write_text('[isobus.bus]\ninterface = "virtual"\nchannel = "alone-1"\n'
+                 '[hitch]\noutput = "j1939"\n')
+    assert main(["run", "--config", str(p), "--duration", "0.2"]) == 0
+    err = capsys.readouterr().err
+    assert "ecu run: warning: isobus.bus.interface = virtual: alone-1 is a bus inside this " \
+           "process: no tractor or hitch controller can be on it" in err
