@@ -61,3 +61,21 @@ def test_external_nodes_are_refused_on_the_private_virtual_bus(capsys, argv):
     err = capsys.readouterr().err
     assert f"{argv[0]}: expected a bus other processes share" in err
     assert "got -i virtual, which lives inside this process" in err
+
+
+def test_external_tractor_that_never_speaks_is_warned(monkeypatch, capsys):
+    """On a shared bus (here python-can's virtual bus under another name, so that it is not
+    refused) with no tractor on it, the run says that no tractor was heard."""
+    import can.interfaces
+    import can.util
+
+    monkeypatch.setitem(can.interfaces.BACKENDS, "shared-test",
+                        ("can.interfaces.virtual", "VirtualBus"))
+    monkeypatch.setattr(can.util, "VALID_INTERFACES",
+                        frozenset(can.util.VALID_INTERFACES) | {"shared-test"})
+    assert main(["simulate", "--external-tractor", "-i", "shared-test", "-c", "nobody-here",
+                 "--vision", "truth", "--duration", "2", "--json"]) == 0
+    err = capsys.readouterr().err
+    assert "warning: --external-tractor: no tractor was heard on shared-test nobody-here (no " \
+           "GNSS speed reached the ECU); start one first, e.g. `ecu tractor -i shared-test -c " \
+           "nobody-here`" in err
