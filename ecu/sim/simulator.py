@@ -233,6 +233,10 @@ class Simulation:
         for bus-level runs on slow machines such as the vcan VM).
     """
 
+    #: CPU s of run()'s thread building the trial (scenes, ECU, emulators) and tearing it
+    #: down (set by run(); for the campaign overhead report)
+    build_cpu_s = teardown_cpu_s = 0.0
+
     def __init__(self, sim: SimConfig | None = None, ecu: EcuConfig | None = None, *,
                  interface: str = "virtual", channel: str | None = None,
                  bus_log: str | None = None, external_tractor: bool = False,
@@ -293,7 +297,6 @@ class Simulation:
         self.health_log: list[dict] = []
         self._rogue = None
         self.ui: Any = None     # an ecu.ui.bridge.UiBridge the runtime publishes to (--ui)
-        self.build_cpu_s = self.teardown_cpu_s = 0.0    # set by run()
 
     # ------------------------------------------------------------------ setup
     def _open(self) -> can.BusABC:
@@ -727,8 +730,6 @@ class Simulation:
         try:
             c0 = time.thread_time()
             self._build()
-            #: CPU s of this thread spent building the run (scenes, ECU, emulators) and
-            #: tearing it down (campaign overhead accounting)
             self.build_cpu_s = time.thread_time() - c0
             self.ecu.ui = self.ui       # the operator UI's bridge (--ui), or None
             pace0 = time.perf_counter()      # --realtime: simulated t=0 is now
