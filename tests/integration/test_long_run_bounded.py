@@ -35,27 +35,28 @@ def _sizes(root, max_depth: int = 9) -> dict[str, int]:
         if id(obj) in seen or depth > max_depth:
             continue
         seen.add(id(obj))
-        if isinstance(obj, (bytearray, array.array)):
+        cls = type(obj)        # not isinstance: some objects (canopen's unset network) raise
+        if issubclass(cls, (bytearray, array.array)):
             out[path] = len(obj)
             continue
-        if isinstance(obj, collections.deque):
+        if issubclass(cls, collections.deque):
             if obj.maxlen is None:
                 out[path] = len(obj)
             items = list(obj)[:20]
-        elif isinstance(obj, (list, set, frozenset, tuple)):
-            if not isinstance(obj, tuple):
+        elif issubclass(cls, (list, set, frozenset, tuple)):
+            if not issubclass(cls, tuple):
                 out[path] = len(obj)
             items = list(obj)[:20]
-        elif isinstance(obj, dict):
+        elif issubclass(cls, dict):
             out[path] = len(obj)
             items = []
             for i, (k, v) in enumerate(obj.items()):
                 if i >= 20:
                     break
                 stack.append((v, f"{path}[{k!r}]", depth + 1))
-        elif hasattr(obj, "__dict__") and not isinstance(obj, type) and \
-                type(obj).__module__.split(".")[0] in ("ecu", "can", "canopen", "cantools"):
-            for k, v in vars(obj).items():
+        elif not issubclass(cls, type) and cls.__module__.split(".")[0] in (
+                "ecu", "can", "canopen", "cantools") and "__dict__" in dir(cls):
+            for k, v in object.__getattribute__(obj, "__dict__").items():
                 stack.append((v, f"{path}.{k}", depth + 1))
             items = []
         else:
@@ -65,7 +66,9 @@ def _sizes(root, max_depth: int = 9) -> dict[str, int]:
     return out
 
 
-def test_nothing_grows_without_a_bound_in_a_long_run_with_every_fault(monkeypatch, channel):
+@pytest.mark.parametrize("output", ["pwm", "j1939", "canopen"])
+def test_nothing_grows_without_a_bound_in_a_long_run_with_every_fault(monkeypatch, channel,
+                                                                      output):
     # shrink every bound so it fills within the first few simulated seconds
     monkeypatch.setattr(ecu.runtime, "EVENTS_KEPT", 8)
     monkeypatch.setattr(ecu.sim.tractor, "RECENT_RECORDS", 20)
@@ -74,7 +77,9 @@ def test_nothing_grows_without_a_bound_in_a_long_run_with_every_fault(monkeypatc
     faults = tuple(Fault(k, t0 + 1.5 * i, t0 + 0.8 + 1.5 * i, "both" if "frame" in k else "left")
                    for t0 in (2.0, 18.0) for i, k in enumerate(FAULT_KINDS))
     snaps: dict[float, dict[str, int]] = {}
-    sim = Simulation(SimConfig(duration_s=34.0, seed=2), EcuConfig(), channel=channel,
+    cfg = EcuConfig()
+    cfg = cfg.replace(hitch=cfg.hitch.replace(output=output))
+    sim = Simulation(SimConfig(duration_s=34.0, seed=2), cfg, channel=channel,
                      vision="truth", faults=faults, keep_trial=False)   # as ecu simulate
 
     def progress(frac: float) -> None:
@@ -93,7 +98,8 @@ def test_nothing_grows_without_a_bound_in_a_long_run_with_every_fault(monkeypatc
     assert len(r.health_events) == 8 and r.health_events_total > 16
     assert "older ones not kept" in summary_text(r)
     assert len(sim.tractor.records) == 20 and sim.tractor.stats.frames > 200
-    assert len(sim.serial_port.written) <= 1024 < sim.serial_port.written_total
+    if output == "pwm":
+        assert len(sim.serial_port.written) <= 1024 < sim.serial_port.written_total
 
 
 def test_tractor_summary_is_over_every_frame_not_only_the_kept_ones(bus_factory):
