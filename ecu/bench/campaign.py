@@ -75,7 +75,7 @@ def run(args: argparse.Namespace) -> dict:
         for name, kw in plan:
             out = Path(tmp) / name
             load0 = os.getloadavg()[0]
-            cluster = _start_cluster(args.workers) if kw.pop("cluster", False) else None
+            cluster = start_cluster(args.workers) if kw.pop("cluster", False) else None
             try:
                 if cluster is not None:
                     kw["scheduler"] = cluster[1]
@@ -84,7 +84,7 @@ def run(args: argparse.Namespace) -> dict:
                 wall = time.perf_counter() - t0
             finally:
                 if cluster is not None:
-                    _stop_cluster(cluster[0])
+                    stop_cluster(cluster[0])
             passes[name] = {"wall_s": wall, "runs": rep.ran, "failed": rep.failed,
                             "executor": rep.executor, "load1_before": load0,
                             "load1_after": os.getloadavg()[0],
@@ -108,10 +108,11 @@ def run(args: argparse.Namespace) -> dict:
             "identical_results": all(p.get("identical_results", True) for p in passes.values())}
 
 
-def _start_cluster(workers: int):
-    """A LocalCluster of ``workers`` one-thread processes in a child process, with the
-    campaign's recommended Dask settings (:data:`ecu.campaign.engine.LOCAL_DASK_CONFIG`, as
-    ``DASK_*`` environment variables); returns (process, scheduler address)."""
+def start_cluster(workers: int):
+    """A LocalCluster of ``workers`` one-thread processes in a child process (scheduler and
+    workers apart from this process, as on a real cluster), with the campaign's recommended
+    Dask settings (:data:`ecu.campaign.engine.LOCAL_DASK_CONFIG` as ``DASK_*`` environment
+    variables); returns (process, scheduler address)."""
     import os
     import subprocess
     import sys
@@ -137,13 +138,14 @@ def _start_cluster(workers: int):
     reader.join(CLUSTER_WAIT_S)
     address = line[0].strip() if line else ""
     if not address.startswith("tcp://"):
-        _stop_cluster(proc)
+        stop_cluster(proc)
         raise InputError(f"--cluster: the LocalCluster did not start within "
                          f"{CLUSTER_WAIT_S:g} s (printed {address!r})")
     return proc, address
 
 
-def _stop_cluster(proc) -> None:
+def stop_cluster(proc) -> None:
+    """Close the LocalCluster of :func:`start_cluster` (kill it if it does not end)."""
     import subprocess
 
     try:

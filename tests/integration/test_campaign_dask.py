@@ -117,20 +117,13 @@ def test_local_workers_run_without_dask_housekeeping():
 
 def test_local_cluster_over_tcp_matches_one_process(spec_and_serial, tmp_path, capsys):
     """Scheduler and workers in their own processes (a LocalCluster started by another Python
-    process), the campaign a client over TCP on 127.0.0.1, as on a real cluster."""
+    process, as `ecu bench campaign --cluster` starts it), the campaign a client over TCP on
+    127.0.0.1, as on a real cluster."""
+    from ecu.bench.campaign import start_cluster, stop_cluster
+
     spec, serial = spec_and_serial
-    code = ("import sys\n"
-            "from distributed import LocalCluster\n"
-            "c = LocalCluster(n_workers=2, threads_per_worker=1, processes=True,\n"
-            "                 host='127.0.0.1', scheduler_port=0, dashboard_address=None,\n"
-            "                 protocol='tcp')\n"
-            "print(c.scheduler_address, flush=True)\n"
-            "sys.stdin.read()\n"
-            "c.close()\n")
-    proc = subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.PIPE,
-                            stdout=subprocess.PIPE, text=True)
+    proc, address = start_cluster(2)
     try:
-        address = proc.stdout.readline().strip()
         assert address.startswith("tcp://127.0.0.1:"), address
         assert main(["campaign", str(spec), "--out", str(tmp_path), "--scheduler", address,
                      "--json"]) == 1
@@ -141,12 +134,7 @@ def test_local_cluster_over_tcp_matches_one_process(spec_and_serial, tmp_path, c
         # the workers are not this process's children: their CPU is not known here
         assert rep["overhead"]["children_cpu_s"] is None and rep["overhead"]["runs"] == 8
     finally:
-        proc.stdin.close()
-        try:
-            proc.wait(timeout=WAIT_S)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+        stop_cluster(proc)
 
 
 def test_unreachable_scheduler_is_a_clear_error(tmp_path, spec_and_serial, capsys):
