@@ -38,6 +38,7 @@ from ecu.errors import SourceError
 from ecu.build import build_ecu, make_ground_tracker
 from ecu.runtime import CapturedFrame, EcuRuntime, ErrorInjectingBus, StepRecord
 from ecu.sim.config import SimConfig
+from ecu.sim.disturbance import FieldDisturbances, plant_scatter_cm
 from ecu.sim.dynamics import HitchRig
 from ecu.sim.field import Field, TractorPath, crop_stage
 
@@ -47,7 +48,7 @@ ROW_CAMERA_LATERAL_RANGE_CM = 30.0
 EXPOSURE_S = 0.003
 #: per-step values kept (compactly) for the summary
 _SCORED = ("t_s", "true_error_cm", "optical_speed_mps", "true_speed_mps", "gnss_speed_mps",
-           "est_valid")
+           "est_valid", "est_offset_cm")
 REALTIME_SLIP_S = 0.02       # --realtime: further behind wall time than this -> resynchronise
 FAULT_KINDS = ("camera_dead", "camera_frozen", "black_frame", "saturated_frame", "row_lost",
                "bus_off", "send_fail", "serial_unplug", "claim_lost")
@@ -115,17 +116,17 @@ def _ground_scene(surface: str, seed: int, mm_per_px: float, size: tuple[int, in
 
 
 def _row_field(crop: str, height_cm: float, weeds: str, seed: int, spacing_cm: float,
-               cm_per_px: float):
+               cm_per_px: float, plant_scatter_cm: float):
     from ecu.sim.rowscene import RowField
 
-    key = (crop, height_cm, weeds, seed, spacing_cm, cm_per_px)
+    key = (crop, height_cm, weeds, seed, spacing_cm, cm_per_px, plant_scatter_cm)
     if key not in _ROW_CACHE:
         if len(_ROW_CACHE) > 16:
             _ROW_CACHE.clear()
         t0 = time.thread_time()
         _ROW_CACHE[key] = RowField(crop, height_cm, weeds, seed=seed, row_spacing_cm=spacing_cm,
                                    cm_per_px=cm_per_px, lateral_range_cm=ROW_CAMERA_LATERAL_RANGE_CM,
-                                   meander_phase=0.7)
+                                   meander_phase=0.7, plant_jitter_cm=plant_scatter_cm)
         _count_render(t0)
     return _ROW_CACHE[key]
 
@@ -143,6 +144,9 @@ class SimResult:
     lateral_rmse_cm: float
     lateral_p95_cm: float
     lateral_max_cm: float
+    #: the thesis's metric: |row offset the vision estimated| (valid steps), same warm-up
+    est_rmse_cm: float
+    est_p95_cm: float
     row_valid_pct: float
     speed_rmse_mps: float | None
     speed_p95_mps: float | None
@@ -210,6 +214,19 @@ class _BusStats(can.Listener):
                 "load_pct_250k": load_pct, "per_message": per}
 
 
+def _check_modes(firmware: str, vision: str, faults: tuple[Fault, ...]) -> None:
+    """:class:`Simulation`'s firmware and vision modes and fault kinds, or InputError."""
+    from ecu.errors import InputError
+
+    if firmware not in ("emu", "simavr"):
+        raise InputError(f"firmware: expected one of emu, simavr, got {firmware!r}")
+    if vision not in ("render", "truth"):
+        raise InputError(f"vision: expected one of render, truth, got {vision!r}")
+    for f in faults:
+        if f.kind not in FAULT_KINDS:
+            raise InputError(f"fault: expected one of {', '.join(FAULT_KINDS)}, got {f.kind!r}")
+
+
 class Simulation:
     """One closed-loop trial (see the module docstring).
 
@@ -245,14 +262,7 @@ class Simulation:
                  external_hitch: bool = False,
                  trial_sink: Callable[[dict], None] | None = None,
                  keep_trial: bool = True) -> None:
-        if firmware not in ("emu", "simavr"):
-            from ecu.errors import InputError
-
-            raise InputError(f"firmware: expected one of emu, simavr, got {firmware!r}")
-        if vision not in ("render", "truth"):
-            from ecu.errors import InputError
-
-            raise InputError(f"vision: expected one of render, truth, got {vision!r}")
+        _check_modes(firmware, vision, faults)
         self.realtime = realtime
         self.firmware_kind = firmware
         self.vision = vision
@@ -273,16 +283,19 @@ class Simulation:
 
             raise InputError("external hitch: expected hitch output j1939 or canopen, got "
                              f"{self.ecu_cfg.hitch.output!r} (the PWM path has no bus device)")
-        for f in faults:
-            if f.kind not in FAULT_KINDS:
-                from ecu.errors import InputError
-
-                raise InputError(f"fault: expected one of {', '.join(FAULT_KINDS)}, got {f.kind!r}")
         self.faults = tuple(faults)
         self.t = 0.0
         s = self.sim
         self.field = Field(s.field)
         self.path = TractorPath(s.driver, s.duration_s + 1.0, s.seed)
+        self.disturb = FieldDisturbances(s.disturbance, self.path.distance_m(s.duration_s + 1.0)
+                                         + 1.0, s.duration_s + 1.0, s.seed)
+        if s.row_sensor == "rods" and self.ecu_cfg.hitch.output != "pwm":
+            from ecu.errors import InputError
+
+            raise InputError(f"sim.row_sensor: rods drive the analog controller: expected hitch "
+                             f"output pwm, got {self.ecu_cfg.hitch.output!r}")
+        self.rods = None
         self.rig = HitchRig(s.implement, s.analog)
         self.rig.implement.state.y_m = self.path.lateral_m(0.0)
         #: every trial row while ``keep_trial`` (else []); ``trial_sink`` sees each row as it
@@ -323,12 +336,13 @@ class Simulation:
         fc = s.field
         self._rng = np.random.default_rng([s.seed, 5])
         detector = tracker = None
+        scatter = plant_scatter_cm(s.disturbance, fc.crop_height_cm)
         if self.vision == "render":
             cpp_l, cpp_r = cfg.rows.left.cm_per_px, cfg.rows.right.cm_per_px
             self.row_left = _row_field(fc.crop, fc.crop_height_cm, fc.weeds, s.seed * 2 + 11,
-                                       fc.row_spacing_cm, cpp_l)
+                                       fc.row_spacing_cm, cpp_l, scatter)
             self.row_right = _row_field(fc.crop, fc.crop_height_cm, fc.weeds, s.seed * 2 + 12,
-                                        fc.row_spacing_cm, cpp_r)
+                                        fc.row_spacing_cm, cpp_r, scatter)
             size = (s.ground_width_px, s.ground_height_px)
             self.ground_scene = _ground_scene(fc.surface, s.seed, cfg.ground.mm_per_px, size)
             tracker = make_ground_tracker(cfg.ground)
@@ -338,10 +352,13 @@ class Simulation:
             self.row_left = self.row_right = self.ground_scene = None
             # the row offset from the cameras (row - camera, cm) is minus the tool-bar's
             # lateral position: the row is at y = 0
-            detector = TruthRowDetector(lambda t: -self.rig.implement.y_m * 100.0, self.clock,
-                                        noise_cm=0.3, rng=random.Random(s.seed))
+            detector = TruthRowDetector(
+                lambda t: -self._true_error_cm() - self.disturb.view_cm(t), self.clock,
+                noise_cm=0.3, rng=random.Random(s.seed))
             tracker = TruthGroundTracker(self.path.speed_mps, noise_mps=0.005,
                                          rng=random.Random(s.seed + 1))
+        if s.row_sensor == "rods":
+            self._make_rods(scatter)
         hitch_transport, self._hitch_sim = self._make_hitch()
         self.bus_stats = _BusStats()
         listeners: list[can.Listener] = [self.bus_stats]
@@ -357,19 +374,35 @@ class Simulation:
                           bus_clock=time.monotonic if self.realtime else None,
                           listeners=listeners, rng=random.Random(s.seed))
         self.ecu = EcuRuntime(parts, on_step=self._on_step)
-        self._barrier = None
-        if getattr(self, "_canopen_spy", None) is not None:
-            ecu_net = getattr(getattr(self.ecu.hitch, "network", None), "notifier", None)
-            emu_net = getattr(getattr(self.hitch_emu, "network", None), "notifier", None)
-            if ecu_net is not None and emu_net is not None:
-                self._barrier = CanopenBarrier(
-                    self._canopen_spy, ecu_net, emu_net, self.ecu_cfg.hitch.canopen_node_id,
-                    settle=getattr(self.ecu.hitch, "wait_setup", None))
+        self._barrier = self._make_barrier()
         self.tractor = None
         self._tractor_runner = None
         if not self.external_tractor:
             self.tractor, self._tractor_runner = self._make_tractor()
         self._rogue = None
+
+    def _make_barrier(self) -> "CanopenBarrier | None":
+        """The CANopen path's barrier between the ECU's and the valve's notifiers, else None."""
+        if getattr(self, "_canopen_spy", None) is None:
+            return None
+        ecu_net = getattr(getattr(self.ecu.hitch, "network", None), "notifier", None)
+        emu_net = getattr(getattr(self.hitch_emu, "network", None), "notifier", None)
+        if ecu_net is None or emu_net is None:
+            return None
+        return CanopenBarrier(self._canopen_spy, ecu_net, emu_net,
+                              self.ecu_cfg.hitch.canopen_node_id,
+                              settle=getattr(self.ecu.hitch, "wait_setup", None))
+
+    def _make_rods(self, scatter_cm: float) -> None:
+        """The guiding rods on the left camera's row (its plants and weeds; a field of its own
+        with ``--vision truth``, which renders none)."""
+        from ecu.sim.rods import GuidingRods
+
+        s, fc = self.sim, self.sim.field
+        rf = self.row_left or _row_field(fc.crop, fc.crop_height_cm, fc.weeds, s.seed * 2 + 11,
+                                         fc.row_spacing_cm, self.ecu_cfg.rows.left.cm_per_px,
+                                         scatter_cm)
+        self.rods = GuidingRods(s.rods, s.analog, rf, fc.crop_height_cm, s.seed)
 
     def _make_hitch(self) -> tuple[Any, Callable[[float, float, float], float]]:
         """The hitch transport the ECU gets (:func:`ecu.build.build_ecu`'s ``hitch``: the
@@ -421,6 +454,8 @@ class Simulation:
         def step_pwm(dt: float, ty: float, v: float) -> float:
             self.firmware.tick(self.t)
             volts = self.firmware.duty * supply / 255.0
+            if self.rods is not None:     # the rods' potentiometer is wired to the controller
+                volts = self.rods.step(dt, rig.implement.state.x_m * 100.0, self._row_lateral_cm())
             return rig.step(dt, volts, ty, v)
 
         return opener, step_pwm
@@ -562,8 +597,14 @@ class Simulation:
         return tractor, runner
 
     # ------------------------------------------------------------------ per-step hooks
+    def _row_lateral_cm(self) -> float:
+        """The tool-bar's lateral position (cm) from the straight row line the renderer draws:
+        its field position less the row's wander (:meth:`FieldDisturbances.row_m`) there."""
+        imp = self.rig.implement.state
+        return (imp.y_m - self.disturb.row_m(imp.x_m)) * 100.0
+
     def _true_error_cm(self) -> float:
-        y_cm = self.rig.implement.y_m * 100.0
+        y_cm = self._row_lateral_cm()
         if self.vision == "truth":
             return y_cm
         x = self.rig.implement.state.x_m
@@ -610,13 +651,14 @@ class Simulation:
                    for f in self.faults)
 
     def _camera_lateral_cm(self, name: str) -> float:
-        """The lateral position (cm, from its row) of row camera ``name``: the tool-bar's, plus,
-        when the pivot model has turned the tool-bar, the camera's sideways move about the
-        pin relative to the tool-bar (C.1, the cameras where ``rows.<name>.pivot_*`` says, the
+        """The lateral position (cm, from its row) that row camera ``name`` looks at: the
+        tool-bar's from the (wandering) row line, plus the bounce's move of the view
+        (:meth:`FieldDisturbances.view_cm`), plus, when the pivot model has turned the tool-bar,
+        the camera's sideways move about the pin relative to the tool-bar (C.1, the cameras where ``rows.<name>.pivot_*`` says, the
         tool-bar ``implement.pivot_distance_m`` behind the pin); clamped to the render range."""
         from ecu.vision.orientation import false_lateral_cm
 
-        c = self.rig.implement.y_m * 100.0
+        c = self._row_lateral_cm() + self.disturb.view_cm(self.t)
         yaw = self.rig.implement.state.yaw_rad
         if yaw:
             cam = getattr(self.ecu_cfg.rows, name)
@@ -737,6 +779,7 @@ class Simulation:
                 self.t = t = i * dt
                 ty = self.path.lateral_m(t)
                 v = self.path.speed_mps(t)
+                self.rig.side_m = self.disturb.soil_m(self.rig.implement.state.x_m)
                 self._apply_bus_faults()
                 self._hitch_sim(dt, ty, v)
                 if t + 1e-9 >= next_row:
@@ -821,7 +864,7 @@ class Simulation:
         cols = {k: np.frombuffer(v, dtype=float) if len(v) else np.zeros(0)
                 for k, v in self._scored.items()}
         sc = scores(cols["t_s"], cols["true_error_cm"], cols["est_valid"],
-                    cols["optical_speed_mps"], cols["true_speed_mps"])
+                    cols["optical_speed_mps"], cols["true_speed_mps"], cols["est_offset_cm"])
         keep = scored(cols["t_s"])
         gn, tru = cols["gnss_speed_mps"][keep], cols["true_speed_mps"][keep]
         fc = self.sim.field
@@ -835,7 +878,9 @@ class Simulation:
                     "tractor": "external" if self.external_tractor else "emulated",
                     "hitch_device": "external" if self.external_hitch else "emulated",
                     "realtime": self.realtime, "firmware": self.firmware_kind
-                    if self.ecu_cfg.hitch.output == "pwm" else None}
+                    if self.ecu_cfg.hitch.output == "pwm" else None,
+                    "row_sensor": self.sim.row_sensor,
+                    "field_difficulty": self.sim.disturbance.difficulty}
         ran_s = self.stopped_at_s if self.stopped_at_s is not None else self.sim.duration_s
         bus = self.bus_stats.summary(ran_s)
         bus.update(self.ecu.stats().get("bus", {}))
@@ -847,6 +892,7 @@ class Simulation:
             warmup_s=sc["warmup_s"], scored_steps=sc["scored_steps"],
             lateral_rmse_cm=sc["lateral_rmse_cm"], lateral_p95_cm=sc["lateral_p95_cm"],
             lateral_max_cm=sc["lateral_max_cm"], row_valid_pct=sc["row_valid_pct"],
+            est_rmse_cm=sc["est_rmse_cm"], est_p95_cm=sc["est_p95_cm"],
             speed_rmse_mps=opt_(sc["speed_rmse_mps"]), speed_p95_mps=opt_(sc["speed_p95_mps"]),
             speed_valid_pct=sc["speed_valid_pct"],
             gnss_speed_p95_mps=p95_abs(gn - tru) if np.isfinite(gn).any() else None,
