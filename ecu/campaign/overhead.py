@@ -97,7 +97,7 @@ def explain(serial: dict, parallel: dict, runs: int | None = None) -> dict[str, 
     u1, un = serial["utilisation"], parallel["utilisation"]
     w1, wn = serial["mean_run_wall_s"], parallel["mean_run_wall_s"]
     c1, cn = serial["mean_run_cpu_s"], parallel["mean_run_cpu_s"]
-    if not (u1 and un and w1 and wn and c1 and cn):
+    if not (u1 and un and w1 and wn and c1 and cn and _loop_cpu(serial)):
         return {}
     cpu_total_1 = serial["driver_cpu_s"] + (serial["children_cpu_s"] or 0.0)
     cpu_total_n = parallel["driver_cpu_s"] + (parallel["children_cpu_s"] or 0.0)
@@ -108,6 +108,11 @@ def explain(serial: dict, parallel: dict, runs: int | None = None) -> dict[str, 
         "utilisation_factor": un / u1,
         "run_slowdown": wn / w1,
         "run_cpu_factor": cn / c1,             # the same run's CPU, parallel / serial
+        # the same without set-up (scenes a worker rendered again, imports): what sharing the
+        # machine's cores, caches and memory costs the simulation itself
+        "loop_cpu_factor": _loop_cpu(parallel) / _loop_cpu(serial),
+        "extra_setup_cpu_s": parallel["setup_cpu_s"] - serial["setup_cpu_s"],
+        "extra_scene_renders": parallel["scene_renders"] - serial["scene_renders"],
         "run_wait_factor": (wn / cn) / (w1 / c1),   # waiting for a core, parallel / serial
         "predicted": n * (un / u1) * (w1 / wn),
         "fixed_s": parallel["elapsed_s"] * (1.0 - un),
@@ -119,3 +124,8 @@ def explain(serial: dict, parallel: dict, runs: int | None = None) -> dict[str, 
         out["runs"] = runs
         out["predicted_for_runs"] = (fixed_1 + runs * w1) / (fixed_n + runs * wn / n)
     return out
+
+
+def _loop_cpu(rep: dict) -> float:
+    """Mean CPU s of a run without its set-up (imports, config, scenes, ECU)."""
+    return (rep["run_cpu_s"] - rep["setup_cpu_s"]) / rep["runs"] if rep["runs"] else 0.0

@@ -320,6 +320,7 @@ def test_overhead_explains_the_speedup():
     assert e["speedup"] == pytest.approx(8.0 / 5.4) == pytest.approx(e["predicted"])
     assert e["run_slowdown"] == pytest.approx(2.1 / 2.0)      # mean run wall 2.1 s vs 2.0 s
     assert e["run_cpu_factor"] == pytest.approx(1.0)          # mean run CPU 2.0 s on both
+    assert e["loop_cpu_factor"] == pytest.approx(1.0) and e["extra_setup_cpu_s"] == 0
     assert e["utilisation_factor"] == pytest.approx(8.4 / 10.8)
     assert e["fixed_s"] == pytest.approx(5.4 - 8.4 / 2)      # start-up, gaps and the tail
     # the same model for the same number of runs gives the measured speed-up back; for many
