@@ -49,9 +49,11 @@ POLL_S = 0.5                 # progress / hard-timeout check period of the Dask 
 HARD_TIMEOUT_FACTOR = 2.0    # a task still running past this x timeout_s (+30 s) is given up
 BATCH_MAX = 4                # runs sharing a rendered scene per Dask task, at most
 #: Dask settings of the LocalCluster of ``--workers N``.  With as many workers as cores, every
-#: CPU second Dask spends on its own housekeeping is taken from the runs (measured on a 2-core
-#: machine with the defaults: the worker processes' other threads used ~10 % of a run's CPU,
-#: the driver with the scheduler and nannies ~5 % of a core).
+#: CPU second Dask spends on its own housekeeping is taken from the runs.  Measured on the
+#: 2-core build machine (8 rendered 10 s runs on 2 workers, load 8, CPU seconds): the workers'
+#: Dask threads used 5.4 s in 88 s with the defaults (~3 % of each core, 17 % on top of the
+#: runs' CPU at that load), 0.7 s with these; the driver with scheduler and nannies 4.4 s vs
+#: 1.8 s.
 LOCAL_DASK_CONFIG = {
     # a worker holds only the task it runs (no queue of its own): a worker that dies
     # implicates that run alone, and a run is never stuck behind a long one
