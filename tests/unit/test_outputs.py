@@ -179,10 +179,12 @@ def test_firmware_port_option_parses_before_and_after_the_action(argv):
     assert args.port == "/dev/x"
 
 
-def test_firmware_error_names_the_port_it_opened(capsys):
+@pytest.mark.parametrize("argv", [["firmware", "ping", "--port", "/dev/nonexistent-tty"],
+                                  ["firmware", "--port", "/dev/nonexistent-tty", "ping"]])
+def test_firmware_error_names_the_port_it_opened(argv, capsys):
     from ecu.cli import main
 
-    assert main(["firmware", "ping", "--port", "/dev/nonexistent-tty", "--wait", "0.2"]) == 2
+    assert main(argv + ["--wait", "0.2"]) == 2
     err = capsys.readouterr().err
     assert "cannot open /dev/nonexistent-tty" in err and "loop://" not in err
 
