@@ -9,7 +9,7 @@ from ecu.cli import count
 
 NAME = "rows"
 HELP = ("row detection: per-stage ms/frame (mask + offset), single camera and two-camera fused "
-        "(about 1 min)")
+        "(about 20 s)")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -7,8 +7,8 @@ import argparse
 from ecu.cli import positive
 
 NAME = "simulate"
-HELP = ("closed-loop simulator throughput with all three cameras at 25 fps (about 30-60 s for "
-        "the default 60 field s)")
+HELP = ("closed-loop simulator throughput with all three cameras at 25 fps (about 30 s for the "
+        "default 60 field s on a quiet machine)")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

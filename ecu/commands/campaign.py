@@ -23,7 +23,7 @@ def add_execution_options(p: argparse.ArgumentParser) -> None:
                    help="wall-clock limit of one run in s (default: the spec's, else none)")
     p.add_argument("--retries", type=count(0), default=0, metavar="N",
                    help="Dask: retry a failed task N times (default 0: runs are deterministic)")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    p.add_argument("--no-progress", action="store_true", help="no progress on stderr")
 
 
 def register(sub: argparse._SubParsersAction) -> None:

@@ -15,8 +15,9 @@ from ecu.commands.campaign import add_execution_options
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("simulate", help="closed-loop field trial in simulation",
                        description="A closed-loop field trial in simulation. The default 20 s "
-                                   "trial takes about 10-20 s on a 2-core machine (rendering and "
-                                   "vision; --vision truth about 3x faster); --matrix runs 16 "
+                                   "trial takes about 10 s on a quiet 2-core machine, several "
+                                   "times that under load (rendering and vision; --vision truth "
+                                   "is faster); --matrix runs 16 "
                                    "trials per seed. Progress goes to stderr.")
     add_config_option(p)
     p.add_argument("--speed-kmh", type=positive("km/h"), default=None, help="set speed (default 6)")
@@ -184,7 +185,7 @@ def run(args: argparse.Namespace) -> int:
                 f"no {opt.split('_')[1]} in another process could ever be on it")
     from ecu.analysis import trial_writer
     from ecu.outputs import check_output_file
-    from ecu.progress import Progress
+    from ecu.progress import SILENT, Progress
     from ecu.signals import StopOnSignal
 
     for opt, path in (("--trial-csv", args.trial_csv), ("--bus-log", args.bus_log)):
@@ -200,7 +201,8 @@ def run(args: argparse.Namespace) -> int:
     if ui_wanted(args, cfg):
         simulation.ui, server = start_ui(args, simulation.ecu_cfg)
     field_s = int(round(sim.duration_s))
-    with StopOnSignal() as stop, Progress("simulate (field s)", field_s) as bar:
+    bar = SILENT if args.no_progress else Progress("simulate (field s)", field_s)
+    with StopOnSignal() as stop, bar:
         try:
             r = simulation.run(should_stop=stop,
                                progress=lambda f: bar.update(int(f * field_s)))

@@ -125,3 +125,9 @@ def test_progress_goes_to_stderr_and_stdout_stays_json(capsys, argv, label):
     assert label not in out
     last = [line for line in err.splitlines() if line.startswith(label + ": [")][-1]
     assert "done in " in last
+
+
+def test_simulate_no_progress_is_quiet(capsys):
+    assert main(["simulate", "--vision", "truth", "--duration", "2", "--json",
+                 "--no-progress"]) == 0
+    assert "simulate (field s)" not in capsys.readouterr().err
