@@ -34,7 +34,7 @@ import can
 import numpy as np
 
 from ecu.config import EcuConfig
-from ecu.errors import SourceError
+from ecu.errors import InputError, SourceError
 from ecu.build import build_ecu, make_ground_tracker
 from ecu.runtime import CapturedFrame, EcuRuntime, ErrorInjectingBus, StepRecord
 from ecu.sim.config import SimConfig
@@ -242,12 +242,8 @@ class Simulation:
                  trial_sink: Callable[[dict], None] | None = None,
                  keep_trial: bool = True) -> None:
         if firmware not in ("emu", "simavr"):
-            from ecu.errors import InputError
-
             raise InputError(f"firmware: expected one of emu, simavr, got {firmware!r}")
         if vision not in ("render", "truth"):
-            from ecu.errors import InputError
-
             raise InputError(f"vision: expected one of render, truth, got {vision!r}")
         self.realtime = realtime
         self.firmware_kind = firmware
@@ -259,20 +255,16 @@ class Simulation:
             self.ecu_cfg = self.ecu_cfg.replace(
                 rows=self.ecu_cfg.rows.replace(crop=self.sim.field.crop))
         self.interface = interface
-        self._own_channel = channel is not None
+        self._given_channel = channel is not None
         self.channel = channel or f"sim-{uuid.uuid4().hex[:8]}"
         self.bus_log = bus_log
         self.external_tractor = external_tractor
         self.external_hitch = external_hitch
         if external_hitch and self.ecu_cfg.hitch.output not in ("j1939", "canopen"):
-            from ecu.errors import InputError
-
             raise InputError("external hitch: expected hitch output j1939 or canopen, got "
                              f"{self.ecu_cfg.hitch.output!r} (the PWM path has no bus device)")
         for f in faults:
             if f.kind not in FAULT_KINDS:
-                from ecu.errors import InputError
-
                 raise InputError(f"fault: expected one of {', '.join(FAULT_KINDS)}, got {f.kind!r}")
         self.faults = tuple(faults)
         self.t = 0.0
@@ -303,7 +295,7 @@ class Simulation:
         from ecu.isobus.runner import open_bus
 
         # a made-up private channel is left out of the error (the same run, the same text)
-        return open_bus(self.interface, self.channel, name=None if self._own_channel
+        return open_bus(self.interface, self.channel, name=None if self._given_channel
                         else self.interface, **kw)
 
     def clock(self) -> float:
