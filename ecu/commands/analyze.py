@@ -66,20 +66,26 @@ def _failed(error: str | None) -> int:
 
 
 def _campaign(args: argparse.Namespace, out) -> int:
-    from ecu.campaign.report import analyze_campaign, format_campaign
+    from ecu.analysis import format_thesis_comparison
+    from ecu.campaign.report import analyze_campaign, format_campaign, thesis_matrix_comparison
 
     try:
         a = analyze_campaign(out, args.plot or out / "plots", args.criterion)
+        thesis = thesis_matrix_comparison(out)      # a thesis matrix: beside Table 3.2
     except OSError as e:
         return _failed(f"{out}: {_why(e)}")
     text = format_campaign(a)
+    for rows in thesis:
+        text += "\n\n" + format_thesis_comparison(rows)
     try:
         (out / "analysis.txt").write_text(text + "\n", encoding="utf-8")
     except OSError as e:
         print(text)
         return _failed(f"cannot write {str(out / 'analysis.txt')!r}: {_why(e)}")
     if args.json:
-        print(json.dumps(_clean(dataclasses.asdict(a)), indent=2, default=str))
+        d = dataclasses.asdict(a)
+        d["thesis_table_3_2"] = [[dataclasses.asdict(r) for r in rows] for rows in thesis]
+        print(json.dumps(_clean(d), indent=2, default=str))
     else:
         print(text)
     return 0
