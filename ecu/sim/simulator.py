@@ -216,7 +216,6 @@ class _BusStats(can.Listener):
 
 def _check_modes(firmware: str, vision: str, faults: tuple[Fault, ...]) -> None:
     """:class:`Simulation`'s firmware and vision modes and fault kinds, or InputError."""
-
     if firmware not in ("emu", "simavr"):
         raise InputError(f"firmware: expected one of emu, simavr, got {firmware!r}")
     if vision not in ("render", "truth"):
