@@ -41,7 +41,9 @@ def main() -> int:
     try:
         dump = L.candump()
         probe = L.call("probe", clock_probe)
-        node = L.call("j1939", guest_j1939_node.run, CHANNEL, a.ecu_seconds + 2.0)
+        # the node's own give-up limit is far beyond the ECU's run (it is stopped by SIGTERM
+        # when the ECU has ended): a loaded guest runs the --realtime ECU slower than real time
+        node = L.call("j1939", guest_j1939_node.run, CHANNEL, max(60.0, 5 * a.ecu_seconds))
         ecu = L.ecu("ecu", ecu_argv(a.ecu_seconds, speed_kmh=a.tractor_kmh,
                                     bus_log=str(Path(a.outdir) / "ecu-bus.log")))
         # the tractor joins a running bus: once the ECU has claimed (its request for address

@@ -10,9 +10,9 @@ ground-based speed (PGN 65097) from the raw bytes per ISO 11783-7 itself.
    destination-specific request for a PGN the ECU does not produce (expects a NACK), then one
    for Address Claimed (expects the ECU's claim).
 
-Its ``duration_s`` starts when the camera ECU's first claim is heard (it waits up to
-``START_WAIT_S`` for it): a loaded guest takes many seconds to start the ECU, and that time is
-not the scenario's.  Everything it sees or does is one JSON line on stdout (``wall`` = epoch s,
+Its ``duration_s`` (a give-up limit: the scenario stops it with SIGTERM once the ECU ended)
+starts when the camera ECU's first claim is heard (it waits up to ``START_WAIT_S`` for it): a
+loaded guest takes many seconds to start the ECU, and that time is not the scenario's.  Everything it sees or does is one JSON line on stdout (``wall`` = epoch s,
 as candump).
 """
 
