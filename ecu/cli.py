@@ -58,6 +58,15 @@ def number(kind: type, lo: float | None = None, hi: float | None = None, *,
     return parse
 
 
+def config_number(section: type, name: str) -> Callable[[str], float]:
+    """``number`` with the range and unit of the config key ``name`` of ``section`` (a field made
+    by ``configlib.bounded``): an option that overrides a config key accepts what the key does."""
+    import dataclasses
+    f = next(f for f in dataclasses.fields(section) if f.name == name)
+    kind = f.type if isinstance(f.type, type) else (int if f.type == "int" else float)
+    return number(kind, f.metadata["lo"], f.metadata["hi"], unit=f.metadata.get("unit", ""))
+
+
 def positive(unit: str = "") -> Callable[[str], float]:
     """``number(float, 0, above=True, unit=unit)``: a duration, a rate, a scale."""
     return number(float, 0, above=True, unit=unit)

@@ -7,7 +7,8 @@ import csv
 import logging
 import math
 
-from ecu.cli import number, positive
+from ecu.cli import config_number, number
+from ecu.vision.ground_config import GroundConfig
 from ecu.errors import SourceError
 
 log = logging.getLogger(__name__)
@@ -29,9 +30,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                                    + ", ".join(METHODS) + ".")
     p.add_argument("video", help="anything cv2.VideoCapture opens (file, image pattern like "
                                  "img_%%04d.png, device index)")
-    p.add_argument("--fps", type=positive("Hz"), default=None,
+    p.add_argument("--fps", type=config_number(GroundConfig, "fps"), default=None,
                    help="frame rate (Hz); default config")
-    p.add_argument("--mm-per-px", type=positive("mm/px"), default=None,
+    p.add_argument("--mm-per-px", type=config_number(GroundConfig, "mm_per_px"), default=None,
                    help="ground sampling (mm/px)")
     p.add_argument("--csv", required=True, metavar="OUT", help="output CSV path")
     p.add_argument("--method", choices=METHODS, default=None)

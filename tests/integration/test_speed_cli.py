@@ -47,7 +47,9 @@ def test_speed_errors_exit_2(tmp_path, capsys):
     assert main(["speed", str(tmp_path / "none_%03d.png"), "--csv", str(tmp_path / "o.csv")]) == 2
     assert "none_%03d.png: cannot open video" in capsys.readouterr().err
     assert main(["speed", "x.avi", "--csv", str(tmp_path / "o.csv"), "--fps", "0"]) == 2
-    assert "fps: expected 1..1000" in capsys.readouterr().err
+    assert "argument --fps: expected a number 1..1000 Hz, got 0" in capsys.readouterr().err
+    assert main(["speed", "x.avi", "--csv", str(tmp_path / "o.csv"), "--fps", "5000"]) == 2
+    assert "argument --fps: expected a number 1..1000 Hz, got 5000" in capsys.readouterr().err
 
 
 def test_evaluate_quick_json(capsys, monkeypatch):
