@@ -34,7 +34,7 @@ import can
 import numpy as np
 
 from ecu.config import EcuConfig
-from ecu.errors import SourceError
+from ecu.errors import InputError, SourceError
 from ecu.build import build_ecu, make_ground_tracker
 from ecu.runtime import CapturedFrame, EcuRuntime, ErrorInjectingBus, StepRecord
 from ecu.sim.config import SimConfig
@@ -216,8 +216,6 @@ class _BusStats(can.Listener):
 
 def _check_modes(firmware: str, vision: str, faults: tuple[Fault, ...]) -> None:
     """:class:`Simulation`'s firmware and vision modes and fault kinds, or InputError."""
-    from ecu.errors import InputError
-
     if firmware not in ("emu", "simavr"):
         raise InputError(f"firmware: expected one of emu, simavr, got {firmware!r}")
     if vision not in ("render", "truth"):
@@ -273,14 +271,12 @@ class Simulation:
             self.ecu_cfg = self.ecu_cfg.replace(
                 rows=self.ecu_cfg.rows.replace(crop=self.sim.field.crop))
         self.interface = interface
-        self._own_channel = channel is not None
+        self._given_channel = channel is not None
         self.channel = channel or f"sim-{uuid.uuid4().hex[:8]}"
         self.bus_log = bus_log
         self.external_tractor = external_tractor
         self.external_hitch = external_hitch
         if external_hitch and self.ecu_cfg.hitch.output not in ("j1939", "canopen"):
-            from ecu.errors import InputError
-
             raise InputError("external hitch: expected hitch output j1939 or canopen, got "
                              f"{self.ecu_cfg.hitch.output!r} (the PWM path has no bus device)")
         self.faults = tuple(faults)
@@ -291,8 +287,6 @@ class Simulation:
         self.disturb = FieldDisturbances(s.disturbance, self.path.distance_m(s.duration_s + 1.0)
                                          + 1.0, s.duration_s + 1.0, s.seed)
         if s.row_sensor == "rods" and self.ecu_cfg.hitch.output != "pwm":
-            from ecu.errors import InputError
-
             raise InputError(f"sim.row_sensor: rods drive the analog controller: expected hitch "
                              f"output pwm, got {self.ecu_cfg.hitch.output!r}")
         self.rods = None
@@ -319,7 +313,7 @@ class Simulation:
         from ecu.isobus.runner import open_bus
 
         # a made-up private channel is left out of the error (the same run, the same text)
-        return open_bus(self.interface, self.channel, name=None if self._own_channel
+        return open_bus(self.interface, self.channel, name=None if self._given_channel
                         else self.interface, **kw)
 
     def clock(self) -> float:
