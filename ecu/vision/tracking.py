@@ -670,9 +670,10 @@ class GroundTracker(Tracker):
     filtered motion) seeds pyramidal Lucas-Kanade on a grid of points; a similarity (shift,
     rotation, scale) is fitted by iterated trimmed least squares whose inlier band grows with
     the shift (``flow_parallax`` x |shift|), because relief makes the flow non-rigid but
-    consistent: points on a clod move a few % faster, in a furrow slower, and the least-squares
-    shift is that of the mean ground plane.  Static content (shadow edge, lens dirt, implement
-    parts) falls out as outliers.  The accumulated shift is filtered by :class:`_MotionFilter`
+    consistent: points on a clod move a few % faster, in a furrow slower.  Static content
+    (shadow edge, lens dirt, implement parts) falls out as outliers.  On the inliers, zoom and
+    rotation are measured from the flow across the travel only, which parallax does not touch,
+    and the shift along it is the mean of the surface in view (:func:`_cross_travel_fit`).  The accumulated shift is filtered by :class:`_MotionFilter`
     (vibration averages out; acceleration is tracked), and a standstill detector declares 0.00
     m/s when the image position has stayed within the vibration band over
     ``standstill_window`` frames.  The sign comes from the configured ``forward_image_deg``
@@ -850,44 +851,55 @@ class GroundTracker(Tracker):
         band = max(1.0, self._parallax * mag)
         dev = np.hypot(*(flow - med).T)
         inl = dev <= band + 2.0
-        params = None
         for _ in range(3):
             if inl.sum() < self._min_inliers:
                 return None
-            params, res = similarity_fit(pa, pb, inl)
+            _params, res = similarity_fit(pa, pb, inl)
             mad = float(np.median(res[inl]))
             new = res <= max(band, 3.0 * 1.4826 * mad, 0.75)
             if np.array_equal(new, inl):
                 break
             inl = new
-        assert params is not None
-        tx, ty, sc, r = params
         n_in = int(inl.sum())
         if n_in < self._min_inliers or n_in < 0.3 * len(ok):
             return None
-        ratio = _pair_scale(pa[inl], pb[inl], math.atan2(r, sc))
-        if not (0.85 < ratio < 1.18) or abs(math.degrees(math.atan2(r, sc))) > 10.0:
+        t, ratio, rot = _cross_travel_fit(pa[inl], pb[inl], med)
+        if not (0.85 < ratio < 1.18) or abs(math.degrees(rot)) > 10.0:
             return None
-        return np.array([tx, ty]), ratio, n_in
+        return t, ratio, n_in
 
 
-def _pair_scale(a: np.ndarray, b: np.ndarray, rot_rad: float = 0.0, min_px: float = 30.0
-                ) -> float:
-    """Scale between two point sets: the median over all point pairs (apart by >= ``min_px``
-    in ``a``) of the length of the pair in ``b`` (rotated back by ``rot_rad``) projected on its
-    direction in ``a``, over its length in ``a``.  Robust to a minority of wrong points (a
-    shadow edge that biases some flows) and, being linear in the point errors, unbiased by the
-    random parallax of relief; 1.0 when there are too few pairs."""
-    c, s = math.cos(rot_rad), math.sin(rot_rad)
-    b = np.stack([c * b[:, 0] + s * b[:, 1], -s * b[:, 0] + c * b[:, 1]], axis=1)
-    i, j = np.triu_indices(len(a), 1)
-    da = a[i] - a[j]
-    db = b[i] - b[j]
-    n2 = np.einsum("ij,ij->i", da, da)
-    far = n2 >= min_px * min_px
-    if far.sum() < 10:
-        return 1.0
-    return float(np.median(np.einsum("ij,ij->i", db[far], da[far]) / n2[far]))
+def _cross_travel_fit(a: np.ndarray, b: np.ndarray, travel: np.ndarray
+                      ) -> tuple[np.ndarray, float, float]:
+    """Similarity ``b = t + s R(rot) a`` of matched points (px, (n, 2), relative to the optical
+    centre) split by the direction of travel ``travel`` (px, the median flow): returns
+    (t px, s, rot rad).
+
+    Relief parallax moves a point only along the travel (its flow is T f / (H - z): the same
+    direction, a length that depends on its height z), so the flow component *across* the travel
+    carries only the zoom (bounce: a change of camera height), the rotation (yaw) and the
+    cross-travel shift.  Those three are fitted there, free of parallax; the along-travel shift
+    is then the mean along-travel flow with zoom and rotation taken out -- the motion of the mean
+    surface in view.  Fitting the zoom on both components instead lets relief (a slope, a ridge
+    crossed at an angle) pass for zoom, and an error in the zoom integrates into the bounce
+    correction.  The cross fit is Tukey-biweighted (c = 4.685 robust sigma, the usual 95 %
+    efficiency constant; sigma from the MAD, at least 0.05 px, LK's precision) so that points the
+    trim left on static content (a lens blotch the flow half follows) do not tilt it.
+    """
+    n = math.hypot(float(travel[0]), float(travel[1]))
+    e = (np.array([float(travel[0]), float(travel[1])]) / n if n > 1e-6 else np.array([0.0, 1.0]))
+    q = np.array([-e[1], e[0]])
+    ap, aq, bp, bq = a @ e, a @ q, b @ e, b @ q
+    m = np.stack([np.ones_like(ap), ap, aq], axis=1)  # bq = tq + s sin(rot) ap + s cos(rot) aq
+    w = np.ones(len(ap))
+    for _ in range(4):
+        sw = np.sqrt(w)
+        (tq, sr, sc), *_ = np.linalg.lstsq(m * sw[:, None], bq * sw, rcond=None)
+        res = bq - (tq + sr * ap + sc * aq)
+        c = 4.685 * max(1.4826 * float(np.median(np.abs(res))), 0.05)
+        w = np.clip(1.0 - (res / c) ** 2, 0.0, None) ** 2
+    tp = float(np.mean(bp - sc * ap + sr * aq))  # bp = tp + s cos(rot) ap - s sin(rot) aq
+    return tp * e + tq * q, math.hypot(sc, sr), math.atan2(sr, sc)
 
 
 # ------------------------------------------------------------------ factory

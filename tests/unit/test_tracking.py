@@ -220,13 +220,24 @@ def test_default_on_a_reduced_decode_gives_the_same_speed():
         red.update(grey, 1.0, px_scale=3)
 
 
-def test_pair_scale_is_robust_and_unbiased():
-    from ecu.vision.tracking import _pair_scale
+def test_cross_travel_fit_reads_zoom_and_rotation_free_of_relief_parallax():
+    from ecu.vision.tracking import _cross_travel_fit
 
     rng = np.random.default_rng(1)
     a = rng.uniform(-150, 150, (80, 2))
     th = np.radians(1.5)
     rot = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
-    b = 1.01 * a @ rot.T + rng.normal(0, 0.7, a.shape)  # parallax-like noise
-    b[:5] = a[:5]  # a few static points (shadow edge)
-    assert _pair_scale(a, b, th) == pytest.approx(1.01, abs=0.002)
+    travel = np.array([3.0, 80.0])
+    e = travel / np.linalg.norm(travel)
+    # a ground slope along the travel: points further along are higher, move up to 3 % faster
+    # (parallax, along the travel only) -- read as zoom by a fit on both components
+    along = (a @ e) / 150.0 * 0.03 * np.linalg.norm(travel)
+    b = travel + 1.01 * a @ rot.T + along[:, None] * e + rng.normal(0, 0.1, a.shape)
+    b[:6, 0] += 3.0  # a few points half-following a lens blotch
+    t, s, r = _cross_travel_fit(a, b, travel)
+    assert s == pytest.approx(1.01, abs=0.001)
+    assert np.degrees(r) == pytest.approx(1.5, abs=0.05)
+    assert t @ e == pytest.approx(np.linalg.norm(travel) + along.mean(), abs=0.15)
+    # no travel (standstill): still a similarity fit
+    t0, s0, _ = _cross_travel_fit(a, 1.01 * a @ rot.T, np.zeros(2))
+    assert s0 == pytest.approx(1.01, abs=1e-6) and np.allclose(t0, 0.0, atol=1e-6)
