@@ -42,6 +42,9 @@ class GroundConfig(Section):
     vibration_deg: float = bounded(0.3, 0.0, 2.0, "deg",
                                    "camera pitch/roll jitter amplitude (motion filter noise, "
                                    "standstill band)")
+    vibration_line: bool = flag(True, "default method: model the vibration's strongest line "
+                                      "(engine, PTO; aliased by the frame rate) as an "
+                                      "oscillator in the motion filter")
     standstill_window: int = bounded(4, 2, 100, "frames",
                                      "standstill: image position within the vibration band "
                                      "this long")

@@ -616,50 +616,130 @@ class FlowTracker(Tracker):
 
 # ------------------------------------------------------------------ default: field ground tracker
 
-class _MotionFilter:
-    """Constant-acceleration Kalman filter of the accumulated image position (one per axis).
+LINE_WINDOW_S = 2.5
+"""Vibration line: the residual spectrum is taken over this long (s); a line is steady over
+seconds (engine speed, PTO), and 2.5 s resolves lines 0.4 Hz apart."""
+LINE_MIN_HZ = 2.0
+"""Vibration line: lowest (aliased) frequency modelled (Hz).  Below it lie the vehicle's own
+speed changes (stop-and-go at 1-2 m/s^2 over a second or more); a line aliased that low is
+left to the motion filter, where it costs little (velocity error 2 pi f x amplitude)."""
+LINE_BROADBAND = 0.3
+"""Vibration line on: position noise as a fraction of the vibration amplitude -- the broadband
+rest (soil contact) that no line takes."""
+LINE_DRIFT = 0.2
+"""Vibration line on: the line's amplitude and phase may change by this fraction of the
+vibration amplitude per frame (engine speed changes, the rest of the spectrum)."""
 
-    State (position mm, velocity mm/s, acceleration mm/s^2) for x and y; the measurement is
-    the accumulated frame-to-frame displacement, whose error is the camera's vibration (a
-    rotation that shifts the image without travel, bounded, not accumulated) -- so averaging
-    positions over a few frames removes it, while the acceleration state follows
-    stop-and-go without lag.  ``sigma_mm`` is the position noise (vibration), ``jerk`` the
-    white-jerk spectral density (mm/s^3)^2 s.
+
+class _MotionFilter:
+    """Kalman filter of the accumulated image position, per axis: constant acceleration plus,
+    optionally, the camera's vibration line.
+
+    State per axis: position mm, velocity mm/s, acceleration mm/s^2 and the two quadratures
+    (mm) of a vibration oscillator; the measurement is the accumulated frame-to-frame
+    displacement = position + oscillator + noise.  Vibration is a camera rotation: it shifts
+    the image without travel, bounded and not accumulated.  Its strongest part is a line at a
+    steady frequency (engine firing, PTO: 8-30 Hz), which the frame rate aliases to a steady
+    frequency below fps / 2; with ``line`` on, that frequency is found per axis as the peak of
+    the spectrum of the filter's residual (measured minus filtered position) over
+    :data:`LINE_WINDOW_S`, and the oscillator (rotating by 2 pi f dt per frame) takes the line
+    out of the position, so that the rest of the filter only averages the broadband remainder
+    and can follow stop-and-go faster.  Without a line (``line`` off, the first second, or
+    the peak below :data:`LINE_MIN_HZ`) the oscillator is held at zero and the position noise is
+    the whole vibration (``sigma_mm``).  ``jerk`` is the white-jerk spectral density
+    (mm/s^3)^2 s.
     """
 
-    def __init__(self, sigma_mm: float, jerk: float) -> None:
-        self.r = float(sigma_mm) ** 2
+    def __init__(self, sigma_mm: float, jerk: float, vib_mm: float = 0.0, line: bool = False
+                 ) -> None:
+        self.r_off = float(sigma_mm) ** 2
+        self.r_on = max(0.3, LINE_BROADBAND * float(vib_mm)) ** 2
+        self.q_line = (LINE_DRIFT * float(vib_mm)) ** 2
         self.q = float(jerk)
+        self.line = bool(line) and vib_mm > 0
+        self.vib_var = float(vib_mm) ** 2
         self.reset()
 
     def reset(self, pos: np.ndarray | None = None) -> None:
-        self.x = np.zeros((3, 2))
+        self.x = np.zeros((5, 2))
         if pos is not None:
             self.x[0] = pos
-        self.p = np.diag([self.r, 1e6, 1e7])
+        self.p = np.zeros((2, 5, 5))
+        self.p[:, 0, 0] = self.r_off
+        self.p[:, 1, 1] = 1e6
+        self.p[:, 2, 2] = 1e7
         self.started = pos is not None
+        self.freq_hz = np.full(2, np.nan)
+        self._resid: deque[np.ndarray] = deque()
+        self._t: deque[float] = deque()
 
     def predict(self, dt: float) -> None:
-        f = np.array([[1.0, dt, 0.5 * dt * dt], [0.0, 1.0, dt], [0.0, 0.0, 1.0]])
-        q = self.q * np.array([[dt ** 5 / 20, dt ** 4 / 8, dt ** 3 / 6],
-                               [dt ** 4 / 8, dt ** 3 / 3, dt ** 2 / 2],
-                               [dt ** 3 / 6, dt ** 2 / 2, dt]])
-        self.x = f @ self.x
-        self.p = f @ self.p @ f.T + q
+        f = np.zeros((2, 5, 5))
+        f[:, :3, :3] = [[1.0, dt, 0.5 * dt * dt], [0.0, 1.0, dt], [0.0, 0.0, 1.0]]
+        q = np.zeros((2, 5, 5))
+        q[:, :3, :3] = self.q * np.array([[dt ** 5 / 20, dt ** 4 / 8, dt ** 3 / 6],
+                                          [dt ** 4 / 8, dt ** 3 / 3, dt ** 2 / 2],
+                                          [dt ** 3 / 6, dt ** 2 / 2, dt]])
+        for ax in range(2):
+            fr = self.freq_hz[ax]
+            if math.isfinite(fr):
+                c, s = math.cos(2 * math.pi * fr * dt), math.sin(2 * math.pi * fr * dt)
+                f[ax, 3:, 3:] = [[c, -s], [s, c]]
+                q[ax, 3, 3] = q[ax, 4, 4] = self.q_line
+        self.x = np.einsum("aij,ja->ia", f, self.x)
+        self.p = f @ self.p @ f.transpose(0, 2, 1) + q
 
-    def correct(self, pos: np.ndarray) -> None:
-        s = self.p[0, 0] + self.r
-        k = self.p[:, 0] / s
-        self.x += np.outer(k, pos - self.x[0])
-        self.p -= np.outer(k, self.p[0])
+    def correct(self, pos: np.ndarray, t_s: float | None = None) -> None:
+        on = np.isfinite(self.freq_hz)
+        r = np.where(on, self.r_on, self.r_off)
+        hp = self.p[:, 0, :] + self.p[:, 3, :]  # H P with H = [1, 0, 0, 1, 0]
+        s = hp[:, 0] + hp[:, 3] + r
+        k = hp / s[:, None]  # (axis, state)
+        innov = pos - self.x[0] - self.x[3]
+        self.x += (k * innov[:, None]).T
+        self.p -= k[:, :, None] * hp[:, None, :]
+        if self.line and t_s is not None:
+            self._find_line(pos - self.x[0], t_s)
+
+    def _find_line(self, resid: np.ndarray, t_s: float) -> None:
+        """Peak of the residual spectrum per axis -> the line's frequency (NaN when too few
+        frames or below :data:`LINE_MIN_HZ`)."""
+        self._resid.append(resid)
+        self._t.append(t_s)
+        while self._t[-1] - self._t[0] > LINE_WINDOW_S:
+            self._resid.popleft()
+            self._t.popleft()
+        n = len(self._t)
+        span = self._t[-1] - self._t[0]
+        if span < 0.4 * LINE_WINDOW_S or n < 16:
+            return
+        fps = (n - 1) / span
+        r = np.array(self._resid)
+        r = (r - r.mean(axis=0)) * np.hanning(n)[:, None]
+        power = np.abs(np.fft.rfft(r, 512, axis=0)) ** 2
+        freq = np.fft.rfftfreq(512, 1.0 / fps)
+        power[freq < LINE_MIN_HZ] = 0.0
+        peak = freq[np.argmax(power, axis=0)]
+        for ax in range(2):
+            fr = float(peak[ax]) if peak[ax] >= LINE_MIN_HZ else math.nan
+            if math.isfinite(fr) and not math.isfinite(self.freq_hz[ax]):
+                self.x[3:, ax] = 0.0  # a new oscillator: start at zero, amplitude unknown
+                self.p[ax, 3:, :] = 0.0
+                self.p[ax, :, 3:] = 0.0
+                self.p[ax, 3, 3] = self.p[ax, 4, 4] = self.vib_var
+            elif not math.isfinite(fr):
+                self.x[3:, ax] = 0.0
+                self.p[ax, 3:, :] = 0.0
+                self.p[ax, :, 3:] = 0.0
+            self.freq_hz[ax] = fr
 
     def hold(self) -> None:
         """Standing still: velocity and acceleration are zero (and known to be)."""
-        self.x[1:] = 0.0
-        self.p[1:, :] = 0.0
-        self.p[:, 1:] = 0.0
-        self.p[1, 1] = 1.0
-        self.p[2, 2] = 10.0
+        self.x[1:3] = 0.0
+        self.p[:, 1:3, :] = 0.0
+        self.p[:, :, 1:3] = 0.0
+        self.p[:, 1, 1] = 1.0
+        self.p[:, 2, 2] = 10.0
 
 
 class GroundTracker(Tracker):
@@ -694,7 +774,8 @@ class GroundTracker(Tracker):
         self._parallax = float(cfg.flow_parallax)
         f_px = cfg.subject_depth_cm * 10.0 / cfg.mm_per_px  # focal length, px (full size)
         self._vib_mm = f_px * math.tan(math.radians(cfg.vibration_deg)) * cfg.mm_per_px
-        self._filter = _MotionFilter(max(0.3, 0.6 * self._vib_mm), float(cfg.ground_jerk))
+        self._filter = _MotionFilter(max(0.3, 0.6 * self._vib_mm), float(cfg.ground_jerk),
+                                     self._vib_mm, bool(cfg.vibration_line))
         self._fwd = math.radians(cfg.forward_image_deg)
         self._cal_at: dict[tuple[int, int], object] = {}
         self._reset_state()
@@ -789,7 +870,7 @@ class GroundTracker(Tracker):
                 self._hist.clear()
                 self.stats.no_estimate += 1
                 return SpeedSample(t_s, NAN, NAN, NAN, 0, False, False)
-            self._pos = f.x[0].copy()  # coast on the prediction
+            self._pos = f.x[0] + f.x[3]  # coast on the prediction (vibration line included)
             n_in = 0
         else:
             d_px, ratio, n_in = shift
@@ -805,7 +886,7 @@ class GroundTracker(Tracker):
                 f.reset(self._pos - d_px * mm)
                 f.x[1] = d_px * mm / dt
                 f.predict(dt)
-            f.correct(self._pos)
+            f.correct(self._pos, t_s)
         self._hist.append(self._pos.copy())
         v = f.x[1] - 0.5 * dt * f.x[2]  # mean velocity over the last frame interval (mm/s)
         speed = float(math.hypot(v[0], v[1])) / 1000.0

@@ -241,3 +241,41 @@ def test_cross_travel_fit_reads_zoom_and_rotation_free_of_relief_parallax():
     # no travel (standstill): still a similarity fit
     t0, s0, _ = _cross_travel_fit(a, 1.01 * a @ rot.T, np.zeros(2))
     assert s0 == pytest.approx(1.01, abs=1e-6) and np.allclose(t0, 0.0, atol=1e-6)
+
+
+def _filter_run(line, accel=2.0, vib_mm=3.14, f_hz=18.0, seconds=4.0, seed=3):
+    """Feed the motion filter the accumulated position of a vehicle accelerating at ``accel``
+    (m/s^2) from 0.5 m/s, plus a vibration line at ``f_hz`` (aliased by 25 fps) and broadband
+    jitter; returns (time s, true speed m/s, filtered speed m/s) per frame."""
+    from ecu.vision.tracking import _MotionFilter
+
+    rng = np.random.default_rng(seed)
+    dt = 0.04
+    f = _MotionFilter(0.6 * vib_mm, 1e7, vib_mm, line)
+    out = []
+    for k in range(int(seconds / dt)):
+        t = k * dt
+        pos_mm = 1000.0 * (0.5 * t + 0.5 * accel * t * t)
+        vib = vib_mm * (0.8 * np.sin(2 * np.pi * f_hz * t + 0.3) + 0.2 * rng.uniform(-1, 1))
+        z = np.array([0.3 * vib, pos_mm + vib])
+        if not f.started:
+            f.reset(z)
+            f.x[1] = [0.0, 500.0]
+            continue
+        f.predict(dt)
+        f.correct(z, t)
+        v = f.x[1] - 0.5 * dt * f.x[2]
+        out.append((t, 0.5 + accel * (t - 0.5 * dt), float(np.hypot(*v)) / 1000.0))
+    return np.array(out)
+
+
+def test_vibration_line_is_taken_out_and_a_2_mps2_ramp_is_followed():
+    on, off = _filter_run(True), _filter_run(False)
+    late = on[:, 0] > 2.0  # the line is found within the first ~1-2 s
+    err_on = np.abs(on[late, 2] - on[late, 1])
+    err_off = np.abs(off[late, 2] - off[late, 1])
+    assert np.percentile(err_on, 95) < 0.02  # m/s, while accelerating at 2 m/s^2
+    assert np.percentile(err_on, 95) < 0.5 * np.percentile(err_off, 95)
+    # no line in the signal (broadband only): modelling one costs nothing much
+    flat = _filter_run(True, f_hz=0.0)
+    assert np.percentile(np.abs(flat[late, 2] - flat[late, 1]), 95) < 0.015
