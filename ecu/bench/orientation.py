@@ -6,17 +6,19 @@ from __future__ import annotations
 import argparse
 import math
 
+from ecu.cli import count, positive
+
 NAME = "orientation"
 HELP = ("pivot hitch: orientation from the row cameras' ground motion, ms per 320 x 240 frame "
-        "and error p95 on rendered +-5 / +-10 deg swings at 6 and 12 km/h")
+        "and error p95 on rendered +-5 / +-10 deg swings at 6 and 12 km/h (about 30 s)")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--repeat", type=int, default=400, help="timed frames")
-    parser.add_argument("--seed", type=int, default=3)
-    parser.add_argument("--duration", type=float, default=8.0,
+    parser.add_argument("--repeat", type=count(1), default=400, help="timed frames")
+    parser.add_argument("--seed", type=count(0), default=3)
+    parser.add_argument("--duration", type=positive("s"), default=8.0,
                         help="field time of each rendered swing, s")
-    parser.add_argument("--period", type=float, default=4.0, help="swing period, s")
+    parser.add_argument("--period", type=positive("s"), default=4.0, help="swing period, s")
 
 
 def swing_error(amplitude_deg: float, speed_kmh: float, duration_s: float, period_s: float,
@@ -73,7 +75,7 @@ def swing_error(amplitude_deg: float, speed_kmh: float, duration_s: float, perio
 
 
 def run(args: argparse.Namespace) -> dict:
-    from ecu.bench import time_ms
+    from ecu.bench import progress_of, time_ms
     from ecu.sim.rowscene import RowField
     from ecu.vision.config import OrientationConfig
     from ecu.vision.orientation import MotionOrientation
@@ -89,8 +91,13 @@ def run(args: argparse.Namespace) -> dict:
         k[0] ^= 1
         est.update(frames[k[0]], 0.0)
 
+    bar = progress_of(args, 5)
     per_frame = time_ms(one, args.repeat)
-    swings = [swing_error(amp, kmh, args.duration, args.period, args.seed)
-              for amp in (5.0, 10.0) for kmh in (6.0, 12.0)]
+    swings = []
+    for amp in (5.0, 10.0):
+        for kmh in (6.0, 12.0):
+            bar.advance(note=f"swing +-{amp:g} deg at {kmh:g} km/h")
+            swings.append(swing_error(amp, kmh, args.duration, args.period, args.seed))
+    bar.advance()
     return {"frame_320x240": per_frame, "budget_ms": 0.3, "swings": swings,
             "swing_period_s": args.period, "swing_duration_s": args.duration}

@@ -29,15 +29,19 @@ from typing import Any
 
 import numpy as np
 
+from ecu.cli import count, positive
+
 NAME = "ui"
-HELP = "control latency and rate with and without two streaming UI clients (wall clock)"
+HELP = ("control latency and rate with and without two streaming UI clients (wall clock; "
+        "about 2 x pairs x (segment + 1 s) + 5 s: 75 s with the defaults)")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--segment-s", type=float, default=10.0, help="length of one segment (10 s)")
-    p.add_argument("--pairs", type=int, default=3,
+    p.add_argument("--segment-s", type=positive("s"), default=10.0,
+                   help="length of one segment (10 s)")
+    p.add_argument("--pairs", type=count(1), default=3,
                    help="segment pairs (each mode runs this many segments; default 3)")
-    p.add_argument("--clients", type=int, default=2, help="streaming clients (default 2)")
+    p.add_argument("--clients", type=count(1), default=2, help="streaming clients (default 2)")
 
 
 def stream_clients(url: str, n: int, seconds: float) -> None:
@@ -84,6 +88,7 @@ def _summary(lat: list[float], step: list[float], steps: int, loops: int,
 
 
 def run(args: argparse.Namespace) -> dict:
+    from ecu.bench import progress_of
     from ecu.config import EcuConfig
     from ecu.sim.wallclock import WallClockEcu
     from ecu.ui.bridge import UiBridge
@@ -106,7 +111,9 @@ def run(args: argparse.Namespace) -> dict:
         order = []
         for k in range(args.pairs):
             order += ["without_clients", "with_clients"][:: 1 if k % 2 == 0 else -1]
+        bar = progress_of(args, len(order))
         for mode in order:
+            bar.advance(0, note=mode.replace("_", " "))
             clients = None
             if mode == "with_clients":
                 rt.ui = bridge
@@ -132,6 +139,7 @@ def run(args: argparse.Namespace) -> dict:
             if clients is not None:
                 out, _ = clients.communicate(timeout=30)
                 a["clients"].append(json.loads(out.strip().splitlines()[-1]))
+            bar.advance()
     finally:
         rt.ui = None
         server.stop()

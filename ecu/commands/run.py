@@ -7,7 +7,7 @@ import logging
 import sys
 import time
 
-from ecu.cli import add_config_option, config_from_args
+from ecu.cli import add_config_option, config_from_args, positive
 from ecu.commands._ui import add_ui_options, start_ui, ui_wanted
 
 log = logging.getLogger(__name__)
@@ -18,7 +18,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_config_option(p)
     p.add_argument("--check", action="store_true",
                    help="validate the config and open the hardware it names, then exit")
-    p.add_argument("--duration", type=float, default=None, help="stop after this many s")
+    p.add_argument("--duration", type=positive("s"), default=None, help="stop after this many s")
     p.add_argument("--trial-csv", metavar="FILE", help="trial log (one line per control step)")
     add_ui_options(p)
     p.set_defaults(func=run)
@@ -112,70 +112,166 @@ class ReopeningCamera:
             cam.close()
 
 
-def _check(cfg) -> list[tuple[str, bool, str]]:
-    """Open everything the config names; return (item, ok, detail) lines."""
-    import can
+PROBE_S = 1.0
+"""`--check`: how long the J1939 hitch controller or the CANopen valve has to answer (s).  A
+J1939 node answers a Request for Address Claimed within 250 ms (J1939-81), a CANopen server an
+SDO upload within tens of ms; 1 s leaves room for a loaded controller."""
+VIRTUAL_BUS = ("a bus inside this process: no tractor or hitch controller can be on it (on the "
+               "implement: isobus.bus.interface = \"socketcan\", channel = \"can0\")")
 
-    out: list[tuple[str, bool, str]] = [("config", True, "valid")]
-    for name, spec in (("left camera", cfg.rows.left.source),
-                       ("right camera", cfg.rows.right.source),
-                       ("ground camera", cfg.ground.source)):
+
+def _check(cfg) -> list[tuple[str, str, str]]:
+    """Open everything the config names, as ``ecu run`` would; return (item, status, detail)
+    lines, status ``ok``, ``WARN``, ``FAIL`` or ``--`` (not tried).  The serial port gets the firmware handshake
+    (``$CFG`` then ``$PNG``, within ``hitch.serial.connect_grace_s`` + 0.5 s); the CAN bus is
+    opened (a virtual one is only a warning: nothing else can be on it)."""
+    from ecu.errors import EcuError
+    from ecu.isobus.runner import open_bus
+
+    out: list[tuple[str, str, str]] = [("config", "ok", "valid")]
+    for name, key, spec in (("left camera", "rows.left.source", cfg.rows.left.source),
+                            ("right camera", "rows.right.source", cfg.rows.right.source),
+                            ("ground camera", "ground.source", cfg.ground.source)):
         if not spec:
-            out.append((name, True, "not fitted (no source)"))
+            out.append((f"{name} [{key}]", "ok", "not fitted (no source)"))
             continue
         try:
             from ecu.vision.camera import open_source
 
             src = open_source(spec)     # raises SourceError unless a first frame was read
             src.close()
-            out.append((name, True, f"{spec}: opened, frame read"))
+            out.append((f"{name} [{key}]", "ok", f"{spec}: opened, frame read"))
         except Exception as e:
-            out.append((name, False, str(e)))
+            out.append((f"{name} [{key}]", "FAIL", str(e)))
     b = cfg.isobus.bus
+    bus_item = "CAN bus [isobus.bus]"
+    bus = None
     try:
-        bus = can.Bus(interface=b.interface, channel=b.channel, bitrate=b.bitrate)
-        bus.shutdown()
-        out.append(("CAN bus", True, f"{b.interface}:{b.channel} opened"))
-    except Exception as e:
-        out.append(("CAN bus", False, f"{b.interface}:{b.channel}: {e}"))
+        bus = open_bus(b.interface, b.channel, bitrate=b.bitrate)
+        if b.interface == "virtual":
+            out.append((bus_item, "WARN", f"virtual {b.channel} opened, but it is {VIRTUAL_BUS}"))
+        else:
+            out.append((bus_item, "ok", f"{b.interface} {b.channel} opened"))
+    except EcuError as e:
+        out.append((bus_item, "FAIL", str(e)))
+    hitch_item = f"hitch [hitch.output = {cfg.hitch.output}]"
+    try:
+        if cfg.hitch.output != "pwm":
+            out.append(_check_can_hitch(cfg, bus, hitch_item))
+    finally:
+        if bus is not None:
+            bus.shutdown()
     if cfg.hitch.output == "pwm":
-        import serial
+        from ecu.commands.firmware import connect, ping
 
+        port = cfg.hitch.serial.port
+        item = "serial port [hitch.serial.port]"
         try:
-            p = serial.serial_for_url(cfg.hitch.serial.port, baudrate=cfg.hitch.serial.baudrate,
-                                      timeout=0)
-            p.close()
-            out.append(("serial port", True, f"{cfg.hitch.serial.port} opened"))
-        except Exception as e:
-            out.append(("serial port", False, f"{cfg.hitch.serial.port}: {e}"))
-    else:
-        out.append(("hitch", True, f"{cfg.hitch.output} over the CAN bus"))
+            link = connect(cfg.hitch, port, cfg.hitch.serial.connect_grace_s + 0.5)
+            try:
+                pong = ping(link, port)
+            finally:
+                link.close()
+            out.append((item, "ok", f"{port}: firmware {pong.version} answered (up "
+                                    f"{pong.uptime_ms} ms)"))
+        except EcuError as e:
+            out.append((item, "FAIL", str(e)))
     return out
+
+
+def _check_can_hitch(cfg, bus, item: str) -> tuple[str, str, str]:
+    """Ask the hitch device on the bus (:func:`probe_hitch`); the check line."""
+    b = cfg.isobus.bus
+    if bus is None:
+        return (item, "--", "not tried: its CAN bus did not open")
+    found = probe_hitch(bus, cfg.hitch)
+    if found:
+        return (item, "ok", found)
+    what = (f"no J1939 hitch controller (NAME function {cfg.hitch.controller_name_function}, "
+            f"hitch.controller_name_function) answered a Request for Address Claimed"
+            if cfg.hitch.output == "j1939" else
+            f"no CANopen valve at node {cfg.hitch.canopen_node_id} (hitch.canopen_node_id) "
+            f"answered an SDO upload of 0x1000")
+    why = f"; virtual {b.channel} is {VIRTUAL_BUS}" if b.interface == "virtual" else \
+        f" on {b.interface} {b.channel}: is it powered and on this bus?"
+    return (item, "FAIL", f"{what} within {PROBE_S:g} s{why}")
+
+
+def probe_hitch(bus, hitch, wait_s: float = PROBE_S) -> str | None:
+    """Ask the CAN hitch device whether it is there: J1939, a global Request for Address
+    Claimed from the null address (allowed before we claim one) and an AddressClaimed back
+    with the controller's NAME function; CANopen, an SDO upload of 0x1000 (device type) and
+    the node's SDO response.  Returns what answered, or None after ``wait_s``."""
+    import can
+
+    from ecu import dbc
+    from ecu.dbc import NULL_ADDRESS
+    from ecu.isobus.name import Name
+    from ecu.isobus.node import PGN_ADDRESS_CLAIMED
+
+    if hitch.output == "j1939":
+        db = dbc.load("isobus")
+        bus.send(db.encode("Request", {"RequestedPGN": PGN_ADDRESS_CLAIMED}, source=NULL_ADDRESS))
+
+        def answer(m: can.Message) -> str | None:
+            if m.is_extended_id and dbc.pgn_of(m.arbitration_id) == PGN_ADDRESS_CLAIMED \
+                    and len(m.data) == 8 and \
+                    Name.from_bytes(bytes(m.data)).function == hitch.controller_name_function:
+                return (f"J1939 hitch controller answered from address "
+                        f"{m.arbitration_id & 0xFF} (NAME function "
+                        f"{hitch.controller_name_function})")
+            return None
+    else:
+        node = hitch.canopen_node_id
+        bus.send(can.Message(arbitration_id=0x600 + node, is_extended_id=False,
+                             data=[0x40, 0x00, 0x10, 0x00, 0, 0, 0, 0]))
+
+        def answer(m: can.Message) -> str | None:
+            if not m.is_extended_id and m.arbitration_id == 0x580 + node and m.data[:4] == \
+                    bytes([0x43, 0x00, 0x10, 0x00]):
+                return (f"CANopen valve node {node} answered (device type "
+                        f"0x{int.from_bytes(bytes(m.data[4:8]), 'little'):08X})")
+            return None
+    end = time.monotonic() + wait_s
+    while (left := end - time.monotonic()) > 0:
+        m = bus.recv(left)
+        if m is not None and (found := answer(m)):
+            return found
+    return None
+
+
+def _print_check(lines: list[tuple[str, str, str]]) -> int:
+    for item, status, detail in lines:
+        print(f"{status:<4} {item}: {detail}")
+    bad = sum(1 for _, st, _ in lines if st == "FAIL")
+    warn = sum(1 for _, st, _ in lines if st == "WARN")
+    if bad:
+        print(f"check failed: {bad} problem(s)" + (f", {warn} warning(s)" if warn else ""))
+        return 1
+    print("check passed" + (f" with {warn} warning(s)" if warn else ""))
+    return 0
 
 
 def run(args: argparse.Namespace) -> int:
     cfg = config_from_args(args)
     if args.check:
-        lines = _check(cfg)
-        for item, ok, detail in lines:
-            print(f"{'ok  ' if ok else 'FAIL'} {item}: {detail}")
-        bad = sum(1 for _, ok, _ in lines if not ok)
-        print("check passed" if not bad else f"check failed: {bad} problem(s)")
-        return 0 if not bad else 1
-    import can
-
+        return _print_check(_check(cfg))
     from ecu.analysis import trial_writer
     from ecu.build import build_ecu
     from ecu.control.hitch import output_class
     from ecu.outputs import check_output_file
+    from ecu.isobus.runner import open_bus
     from ecu.runtime import EcuRuntime
     from ecu.signals import StopOnSignal
 
     b = cfg.isobus.bus
+    if b.interface == "virtual":
+        print(f"ecu run: warning: isobus.bus.interface = virtual: {b.channel} is {VIRTUAL_BUS}",
+              file=sys.stderr)
     for opt, path in (("--trial-csv", args.trial_csv), ("isobus.bus.log_file", b.log_file)):
         if path:
             check_output_file(path, opt)
-    bus = can.Bus(interface=b.interface, channel=b.channel, bitrate=b.bitrate)
+    bus = open_bus(b.interface, b.channel, bitrate=b.bitrate)
     listeners = []
     if b.log_file:
         from ecu.isobus.runner import open_log
@@ -205,7 +301,7 @@ def run(args: argparse.Namespace) -> int:
     hitch_bus = None
     if output_class(cfg.hitch.output).own_bus:
         # its own bus object on the channel: one reader per socket, or the two split the frames
-        hitch_bus = can.Bus(interface=b.interface, channel=b.channel, bitrate=b.bitrate)
+        hitch_bus = open_bus(b.interface, b.channel, bitrate=b.bitrate)
     parts = build_ecu(cfg, bus, cameras=srcs, hitch=hitch_bus, listeners=listeners)
     ecu = EcuRuntime(parts, on_step=_row if trial is not None else None)
     if trial is not None:

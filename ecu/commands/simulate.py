@@ -7,25 +7,38 @@ import json
 import sys
 from pathlib import Path
 
-from ecu.cli import add_config_option
+from ecu.cli import add_config_option, count, number, positive
 from ecu.commands._ui import add_ui_options, start_ui, ui_wanted
 from ecu.commands.campaign import add_execution_options
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("simulate", help="closed-loop field trial in simulation")
+    p = sub.add_parser("simulate", help="closed-loop field trial in simulation",
+                       description="A closed-loop field trial in simulation. The default 20 s "
+                                   "trial takes about 10 s on a quiet 2-core machine, several "
+                                   "times that under load (rendering and vision; --vision truth "
+                                   "is faster); --matrix runs 16 "
+                                   "trials per seed. Progress goes to stderr.")
     add_config_option(p)
-    p.add_argument("--speed-kmh", type=float, default=None, help="set speed (default 6)")
+    p.add_argument("--speed-kmh", type=positive("km/h"), default=None, help="set speed (default 6)")
     p.add_argument("--crop", choices=("soy", "corn"), default=None)
-    p.add_argument("--height-cm", type=float, default=None, help="crop height (default 8)")
+    p.add_argument("--height-cm", type=number(float, 0, unit="cm"), default=None,
+                   help="crop height (default 8)")
     p.add_argument("--weeds", choices=("none", "low", "medium", "high"), default=None)
     p.add_argument("--hitch", choices=("pwm", "j1939", "canopen"), default=None)
     p.add_argument("--implement", choices=("stabilizer", "pivot", "sideshift"), default=None)
     p.add_argument("--orientation", choices=("none", "row_cameras", "ground_camera"),
                    default=None, help="pivot hitch orientation compensation (orientation.source"
                    "; default: row_cameras with --implement pivot, else the config's)")
-    p.add_argument("--duration", type=float, default=None, help="field time in s (default 20)")
-    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--row-sensor", choices=("vision", "rods"), default=None,
+                   help="what steers the hitch (sim.row_sensor): the ECU's vision (default) or "
+                        "guiding rods on the analog controller (pwm; the vision still logs)")
+    p.add_argument("--field-difficulty", choices=("gentle", "typical", "hard"), default=None,
+                   help="field disturbances preset (sim.disturbance.difficulty, default "
+                        "typical): soil force, row wander, plant scatter and bounce x0.5/1/1.8")
+    p.add_argument("--duration", type=positive("s"), default=None,
+                   help="field time in s (default 20)")
+    p.add_argument("--seed", type=count(0), default=None)
     p.add_argument("-i", "--interface", default="virtual", help="python-can interface")
     p.add_argument("-c", "--channel", default=None, help="python-can channel (private default)")
     p.add_argument("--bus-log", metavar="FILE", help="can-utils .log of the ECU's bus traffic")
@@ -43,7 +56,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="thesis trial matrix (6-12 km/h x soy <10, 10-15, >15 cm, corn >15 cm)")
     p.add_argument("--out", metavar="DIR", default="sim-matrix",
                    help="--matrix output directory (runs, results table, tables, plots)")
-    p.add_argument("--seeds", type=int, default=1, metavar="N",
+    p.add_argument("--seeds", type=count(1), default=1, metavar="N",
                    help="--matrix: N seeds per cell, from --seed on (default 1)")
     p.add_argument("--external-tractor", action="store_true",
                    help="do not emulate the tractor (one runs on the bus, e.g. `ecu tractor`)")
@@ -106,6 +119,10 @@ def _configs(args: argparse.Namespace):
     if args.implement:
         imp = imp.replace(hitch=args.implement)
     changes = {"field": field, "driver": driver, "implement": imp}
+    if args.row_sensor:
+        changes["row_sensor"] = args.row_sensor
+    if args.field_difficulty:
+        changes["disturbance"] = sim.disturbance.replace(difficulty=args.field_difficulty)
     changes["duration_s"] = args.duration if args.duration is not None else \
         (sim.duration_s if getattr(args, "config", None) else 20.0)
     if args.seed is not None:
@@ -125,14 +142,21 @@ def _fmt(v, nd=2, unit=""):
 
 
 def summary_text(r) -> str:
+    from ecu.analysis import warmup_text
+
     s = r.settings
     lines = [
         f"Simulated trial: {s['crop']} {s['crop_stage']} cm ({s['crop_height_cm']:g} cm), "
         f"weeds {s['weeds']}, {s['speed_kmh']:g} km/h, hitch {s['hitch']} ({s['implement']}), "
         f"{r.duration_s:g} s field time in {r.wall_s:.1f} s wall",
+        f"  {warmup_text([r.warmup_s])} ({r.scored_steps} of {r.steps} control steps; "
+        f"`ecu analyze` scores its trial CSV the same way)",
         f"  lateral error of the tool-bar: RMSE {_fmt(r.lateral_rmse_cm)} cm, "
         f"95th pct {_fmt(r.lateral_p95_cm)} cm, max {_fmt(r.lateral_max_cm)} cm, "
         f"row seen {r.row_valid_pct:.0f} % of steps",
+        f"  as the vision estimated it (|est offset|, the thesis's metric): RMSE "
+        f"{_fmt(r.est_rmse_cm)} cm, 95th pct {_fmt(r.est_p95_cm)} cm; field "
+        f"{s.get('field_difficulty')}, row sensor {s.get('row_sensor')}",
         f"  optical ground speed vs truth: RMSE {_fmt(r.speed_rmse_mps, 3)} m/s, "
         f"95th pct {_fmt(r.speed_p95_mps, 3)} m/s, valid {r.speed_valid_pct:.0f} %; "
         f"tractor GNSS 95th pct {_fmt(r.gnss_speed_p95_mps, 3)} m/s",
@@ -144,7 +168,10 @@ def summary_text(r) -> str:
     lines.append(f"  latency frame capture -> hitch command: mean {_fmt(lat['mean_ms'], 1)} ms, "
                  f"95th pct {_fmt(lat['p95_ms'], 1)} ms (simulated clock)")
     bad = [e for e in r.health_events if e["state"] != "ok"]
-    lines.append(f"  health events: {len(r.health_events)} ({len(bad)} not ok)")
+    older = r.health_events_total - len(r.health_events)
+    lines.append(f"  health events: {r.health_events_total} ({len(bad)} not ok"
+                 + (f" of the last {len(r.health_events)}; {older} older ones not kept)"
+                    if older > 0 else ")"))
     for e in r.health_events[:12]:
         lines.append(f"    {e['t_s']:7.3f} s {e['component']:<14} {e['state']:<9} {e['reason']}")
     if len(r.health_events) > 12:
@@ -162,8 +189,16 @@ def run(args: argparse.Namespace) -> int:
                          f"{cfg.hitch.output!r} (the PWM path has no bus device to command)")
     if args.matrix:
         return _matrix(args, cfg)
+    for opt in ("external_tractor", "external_hitch"):
+        if getattr(args, opt) and args.interface == "virtual":
+            # python-can's virtual bus lives inside one process: no other one can join it
+            raise InputError(
+                f"--{opt.replace('_', '-')}: expected a bus other processes share (e.g. -i "
+                f"socketcan -c vcan0), got -i virtual, which lives inside this process, so "
+                f"no {opt.split('_')[1]} in another process could ever be on it")
     from ecu.analysis import trial_writer
     from ecu.outputs import check_output_file
+    from ecu.progress import SILENT, Progress
     from ecu.signals import StopOnSignal
 
     for opt, path in (("--trial-csv", args.trial_csv), ("--bus-log", args.bus_log)):
@@ -178,9 +213,12 @@ def run(args: argparse.Namespace) -> int:
     server = None
     if ui_wanted(args, cfg):
         simulation.ui, server = start_ui(args, simulation.ecu_cfg)
-    with StopOnSignal() as stop:
+    field_s = int(round(sim.duration_s))
+    bar = SILENT if args.no_progress else Progress("simulate (field s)", field_s)
+    with StopOnSignal() as stop, bar:
         try:
-            r = simulation.run(should_stop=stop)
+            r = simulation.run(should_stop=stop,
+                               progress=lambda f: bar.update(int(f * field_s)))
         finally:
             if server is not None:
                 server.stop()
@@ -195,6 +233,11 @@ def run(args: argparse.Namespace) -> int:
         print(summary_text(r))
         if stop.signum is not None:
             print(f"  stopped by {stop.name} at {r.duration_s:.3f} s")
+    if args.external_tractor and r.gnss_speed_p95_mps is None:
+        print(f"ecu simulate: warning: --external-tractor: no tractor was heard on "
+              f"{args.interface} {simulation.channel} (no GNSS speed reached the ECU); start "
+              f"one first, e.g. `ecu tractor -i {args.interface} -c {simulation.channel}`",
+              file=sys.stderr)
     errors = list(r.runtime.get("write_errors", []))
     if sink is not None and sink.error:
         errors.append(f"{sink.error} ({sink.lost} trial rows not written)")
@@ -220,15 +263,14 @@ def _matrix(args, cfg) -> int:
     for opt in ("external_tractor", "external_hitch", "realtime", "bus_log", "trial_csv"):
         if getattr(args, opt):
             raise InputError(f"--matrix: --{opt.replace('_', '-')} is for a single run")
-    if args.seeds < 1:
-        raise InputError(f"--seeds: expected 1 or more, got {args.seeds}")
     from ecu.outputs import check_output_dir
 
     check_output_dir(args.out, "--out")
     spec = builtin_spec("matrix")
     if getattr(args, "config", None):
         spec.base_config = Path(args.config).resolve()
-    spec.fixed.update({k: getattr(args, k) for k in ("weeds", "hitch", "implement")
+    spec.fixed.update({k: getattr(args, k) for k in ("weeds", "hitch", "implement",
+                                                     "row_sensor", "field_difficulty")
                        if getattr(args, k)})
     spec.fixed.update(vision=args.vision, firmware=args.firmware, interface=args.interface,
                       duration=args.duration if args.duration is not None else
@@ -247,9 +289,14 @@ def _matrix(args, cfg) -> int:
     if not trials:
         print(rep.text())
         return 1
+    from ecu.analysis import format_thesis_comparison
+    from ecu.campaign.report import thesis_matrix_comparison
+
     out = Path(args.out)
     areport = analyze(trials)
     text = format_report(areport)
+    for rows in thesis_matrix_comparison(out):      # both metrics beside thesis Table 3.2
+        text += "\n\n" + format_thesis_comparison(rows)
     (out / "tables.txt").write_text(text + "\n", encoding="utf-8")
     plots = plot(trials, areport, out)
     if args.json:

@@ -1,7 +1,9 @@
 """A J1939 / ISO 11783 node: address claim (ISO 11783-5), requests, NACK, heartbeat.
 
 Time is an argument everywhere: :meth:`Node.on_frame` and :meth:`Node.tick` take ``now``
-(seconds, any monotonic origin) and frames go out through the injected ``send`` callable, so
+(seconds, any monotonic origin) and frames go out through the injected ``send(frame, now)``
+callable with the ``now`` of the call that sent them (one timestamp per send, never a second
+clock read), so
 tests and the simulator drive a node on a fake clock and the real runtime drives it from
 ``time.monotonic`` through :class:`ecu.isobus.runner.BusRunner`.
 
@@ -43,6 +45,7 @@ from ecu.dbc import GLOBAL_ADDRESS, NULL_ADDRESS, J1939Db, pgn_of
 from ecu.errors import BusError, EcuError, InputError, ProtocolError
 from ecu.isobus.name import Name
 from ecu.isobus.states import AckControl
+from ecu.ratelog import RepeatLimiter
 
 log = logging.getLogger(__name__)
 
@@ -242,7 +245,8 @@ class Node:
 
     :param name: our NAME.
     :param preferred_address: the address to claim first (0..253).
-    :param send: called with every frame to transmit (e.g. ``BusRunner.send``); may raise
+    :param send: ``send(frame, now)`` with every frame to transmit and the ``now`` it was sent
+        at (e.g. ``BusRunner.send``, which stamps the frame with it); may raise
         :class:`can.CanError` or :class:`BusError`, which are counted, never propagated.
     :param rng: source of the random claim delay (inject a seeded ``random.Random`` in tests).
     :param address_range: inclusive range of addresses to move to when self-configurable.
@@ -253,7 +257,8 @@ class Node:
         bus).
     """
 
-    def __init__(self, name: Name, preferred_address: int, send: Callable[[can.Message], Any],
+    def __init__(self, name: Name, preferred_address: int,
+                 send: Callable[[can.Message, float], Any],
                  rng: random.Random | None = None, *, address_range: tuple[int, int] = (128, 247),
                  heartbeat: bool = True, db: J1939Db | None = None, label: str = "node",
                  bus_clock: Callable[[], float] | None = None) -> None:
@@ -280,6 +285,7 @@ class Node:
         self._pending_answers: dict[int, float] = {}   # PGN -> when to send the answer
         self._nack_bucket = TokenBucket(NACK_BURST, NACK_RATE_HZ)
         self.stats = NodeStats()
+        self._warn = RepeatLimiter(log)     # a bus refusing every frame: a line per 5 s
         self._responders: dict[int, Responder] = {}
         self._handlers: dict[int | None, list[FrameHandler]] = {}
         self._apps: list[Any] = []
@@ -326,12 +332,12 @@ class Node:
 
     # ------------------------------------------------------------------ sending
     def _emit(self, frame: can.Message, now: float) -> bool:
-        frame.timestamp = now  # the runner's send() may restamp it for its log
+        frame.timestamp = now  # the runner's send() adds its log offset
         try:
-            self._send(frame)
+            self._send(frame, now)
         except (can.CanError, EcuError, OSError) as e:
             self.stats.send_failed += 1
-            log.warning("%s: send failed: %s", self.label, e)
+            self._warn.warn(now, "send failed", f"{self.label}: send failed: {e}")
             return False
         self.stats.sent += 1
         return True
@@ -442,6 +448,7 @@ class Node:
 
     def tick(self, now: float) -> None:
         """Advance timers: claim procedure, Cannot Claim, heartbeat, then the apps."""
+        self._warn.flush(now)
         st = self.state
         if st is ClaimState.DELAY and now >= self._deadline:  # type: ignore[operator]
             if self._emit_nm(self.db.encode("Request", {"RequestedPGN": PGN_ADDRESS_CLAIMED},

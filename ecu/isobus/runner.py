@@ -16,6 +16,7 @@ from typing import Any, Callable, Iterable
 import can
 
 from ecu.errors import BusError
+from ecu.ratelog import RepeatLimiter
 
 log = logging.getLogger(__name__)
 
@@ -41,6 +42,7 @@ class BusRunner:
                  log_offset_s: float | None = None, backlog: int = 2000) -> None:
         self.bus = bus
         self.clock = clock
+        self._warn = RepeatLimiter(log)     # a broken bus: one line per 5 s, counted
         #: channel name written into frames (and so into the log)
         self.channel = channel or str(getattr(bus, "channel_id", None)
                                       or getattr(bus, "channel", None) or "can0")
@@ -70,9 +72,12 @@ class BusRunner:
         self.handlers.append(handler)
         return handler
 
-    def send(self, frame: can.Message) -> None:
-        """Transmit one frame (the ``send`` callable to give nodes). Raises BusError."""
-        now = self.clock()
+    def send(self, frame: can.Message, now: float | None = None) -> None:
+        """Transmit one frame (the ``send`` callable to give nodes), stamped with ``now``: the
+        time its sender sent it at (the step's ``now``; None = read the clock).  Raises
+        BusError."""
+        if now is None:
+            now = self.clock()
         frame.timestamp = now + self.log_offset_s
         frame.channel = self.channel
         frame.is_rx = False
@@ -99,6 +104,7 @@ class BusRunner:
         Returns the number of frames handed over. Bus read errors are counted, never raised.
         """
         self._read()
+        self._warn.flush(self.clock())
         n = 0
         backlog = self._backlog
         while backlog and n < self.max_frames:
@@ -133,7 +139,7 @@ class BusRunner:
             except (can.CanError, OSError, ValueError) as e:
                 self.rx_errors += 1
                 self.last_error = str(e)
-                log.warning("CAN receive failed: %s", e)
+                self._warn.warn(self.clock(), "receive failed", f"CAN receive failed: {e}")
                 return
             if frame is None:
                 return
@@ -203,3 +209,29 @@ def open_log(path: str) -> can.Listener:
         return can.Logger(path)
     except (OSError, ValueError, InputError) as e:
         raise BusError(f"bus log {path!r}: cannot open: {e}") from e
+
+
+VCAN_HINT = ("this kernel has no SocketCAN (Errno 97, address family not supported): use the "
+             "virtual interface (-i virtual, or isobus.bus.interface = \"virtual\") or run the "
+             "command inside tools/vcan-vm, a small VM where vcan0 is up")
+
+
+def open_bus(interface: str, channel: str | None, *, name: str | None = None,
+             **kw: Any) -> can.BusABC:
+    """``can.Bus(interface=..., channel=..., **kw)``, or a :class:`BusError` of one line that
+    names the bus (``name``, default "INTERFACE CHANNEL"), with a hint where the cause is
+    known: no SocketCAN in the kernel (:data:`VCAN_HINT`), no such network interface."""
+    import errno
+
+    try:
+        return can.Bus(interface=interface, channel=channel, **kw)
+    except (can.CanError, OSError, ValueError, ImportError) as e:
+        why = str(e)
+        code = getattr(e, "errno", None)
+        if code == errno.EAFNOSUPPORT:
+            why = VCAN_HINT
+        elif code == errno.ENODEV:
+            why = (f"no network interface {channel!r} (for a virtual one: ip link add dev "
+                   f"{channel} type vcan && ip link set up {channel})")
+        raise BusError(f"cannot open CAN bus {name or f'{interface} {channel}'}: {why}") \
+            from None

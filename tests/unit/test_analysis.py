@@ -42,8 +42,10 @@ def test_csv_round_trip_and_stats(tmp_path):
     assert np.isnan(t.est_offset_cm[0]) and t.est_offset_cm[1] == 1.0
     rep = analyze([t])
     s = rep.trials[0]
-    assert s.rmse_cm == pytest.approx(rmse(t.true_error_cm))
-    assert s.row_valid_pct == pytest.approx(90.0)
+    after = t.t_s >= 2.0            # 10 s at 16 Hz: scored after the 2 s warm-up (row 32 on)
+    assert s.warmup_s == 2.0 and s.scored_steps == 128 == after.sum()
+    assert s.rmse_cm == pytest.approx(rmse(t.true_error_cm[after]))
+    assert s.row_valid_pct == pytest.approx(100.0 * 116 / 128)   # rows 40, 50 .. 150 invalid
     assert s.speed_p95_mps == pytest.approx(0.01, abs=1e-3)
     assert "soy" in format_report(rep)
 
@@ -58,7 +60,7 @@ def test_grouping_pools_trials_by_crop_stage_and_speed(tmp_path):
     g = group_stats(trials)
     keys = [(x.crop, x.crop_stage, x.set_speed_kmh, x.trials) for x in g]
     assert keys == [("corn", ">15", 6.0, 1), ("soy", "<10", 6.0, 2), ("soy", "<10", 12.0, 1)]
-    pooled = np.concatenate([trials[0].true_error_cm, trials[1].true_error_cm])
+    pooled = np.concatenate([trials[0].true_error_cm[32:], trials[1].true_error_cm[32:]])
     assert g[1].p95_cm == pytest.approx(p95_abs(pooled))
 
 
@@ -77,7 +79,7 @@ def test_speed_bins_are_one_mps_wide(tmp_path):
         write_trial(p, _rows(speed=v))
         trials.append(load_trial(p))
     bins = speed_bins(trials)
-    assert [(b.lo_mps, b.n) for b in bins] == [(1.0, 160), (2.0, 320)]
+    assert [(b.lo_mps, b.n) for b in bins] == [(1.0, 128), (2.0, 256)]   # after the warm-up
     assert bins[1].bias_mps == pytest.approx(0.01, abs=1e-3)
 
 
@@ -113,3 +115,29 @@ def test_analyze_command(tmp_path, capsys):
     d = json.loads(capsys.readouterr().out)
     assert d["trials"][0]["crop"] == "soy"
     assert main(["analyze", str(tmp_path / "nope.csv")]) == 2
+
+
+def test_thesis_comparison_pools_stages_after_the_warm_up_beside_table_3_2():
+    from ecu.analysis import (THESIS_TABLE_3_2, Trial, format_thesis_comparison, p95_abs, rmse,
+                              thesis_comparison)
+
+    def trial(crop, stage, speed, est, true):
+        t = np.array([0.0, 0.5, 1.0, 1.5, 2.0, 4.0, 6.0, 8.0])    # 8 s: a 2 s warm-up
+        z = np.zeros(len(est))
+        return Trial(f"{crop}{stage}{speed}", t, np.array(true, float), np.array(est, float),
+                     z, z, z, z, crop=crop, crop_stage=stage, set_speed_kmh=speed)
+
+    # the first 4 samples (t < 2 s) are the warm-up: huge values there must not count
+    a = trial("soy", "<10", 6, [50, 50, 50, 50, 1, -2, np.nan, 3], [9, 9, 9, 9, 1, 1, -1, 1])
+    b = trial("soy", "<10", 12, [50, 50, 50, 50, 4, -1, 2, 2], [9, 9, 9, 9, 2, 2, 2, -2])
+    c = trial("corn", ">15", 6, [0, 0, 0, 0, 1, 1, 1, 1], [0, 0, 0, 0, 1, 1, 1, 1])
+    rows = thesis_comparison([c, a, b], "rods")
+    assert [(r.crop, r.crop_stage, r.trials) for r in rows] == [("soy", "<10", 2),
+                                                               ("corn", ">15", 1)]
+    est = np.array([1, -2, np.nan, 3, 4, -1, 2, 2])
+    assert rows[0].est_p95_cm == pytest.approx(p95_abs(est))
+    assert rows[0].est_rmse_cm == pytest.approx(rmse(est))
+    assert rows[0].true_rmse_cm == pytest.approx(rmse(np.array([1, 1, -1, 1, 2, 2, 2, -2])))
+    assert (rows[0].thesis_rmse_cm, rows[0].thesis_p95_cm) == THESIS_TABLE_3_2[("soy", "<10")]["rods"]
+    text = format_thesis_comparison(rows)
+    assert "Table 3.2 (rods" in text and "6.80" in text and "4.13" in text
