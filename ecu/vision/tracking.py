@@ -616,50 +616,130 @@ class FlowTracker(Tracker):
 
 # ------------------------------------------------------------------ default: field ground tracker
 
-class _MotionFilter:
-    """Constant-acceleration Kalman filter of the accumulated image position (one per axis).
+LINE_WINDOW_S = 2.5
+"""Vibration line: the residual spectrum is taken over this long (s); a line is steady over
+seconds (engine speed, PTO), and 2.5 s resolves lines 0.4 Hz apart."""
+LINE_MIN_HZ = 2.0
+"""Vibration line: lowest (aliased) frequency modelled (Hz).  Below it lie the vehicle's own
+speed changes (stop-and-go at 1-2 m/s^2 over a second or more); a line aliased that low is
+left to the motion filter, where it costs little (velocity error 2 pi f x amplitude)."""
+LINE_BROADBAND = 0.3
+"""Vibration line on: position noise as a fraction of the vibration amplitude -- the broadband
+rest (soil contact) that no line takes."""
+LINE_DRIFT = 0.2
+"""Vibration line on: the line's amplitude and phase may change by this fraction of the
+vibration amplitude per frame (engine speed changes, the rest of the spectrum)."""
 
-    State (position mm, velocity mm/s, acceleration mm/s^2) for x and y; the measurement is
-    the accumulated frame-to-frame displacement, whose error is the camera's vibration (a
-    rotation that shifts the image without travel, bounded, not accumulated) -- so averaging
-    positions over a few frames removes it, while the acceleration state follows
-    stop-and-go without lag.  ``sigma_mm`` is the position noise (vibration), ``jerk`` the
-    white-jerk spectral density (mm/s^3)^2 s.
+
+class _MotionFilter:
+    """Kalman filter of the accumulated image position, per axis: constant acceleration plus,
+    optionally, the camera's vibration line.
+
+    State per axis: position mm, velocity mm/s, acceleration mm/s^2 and the two quadratures
+    (mm) of a vibration oscillator; the measurement is the accumulated frame-to-frame
+    displacement = position + oscillator + noise.  Vibration is a camera rotation: it shifts
+    the image without travel, bounded and not accumulated.  Its strongest part is a line at a
+    steady frequency (engine firing, PTO: 8-30 Hz), which the frame rate aliases to a steady
+    frequency below fps / 2; with ``line`` on, that frequency is found per axis as the peak of
+    the spectrum of the filter's residual (measured minus filtered position) over
+    :data:`LINE_WINDOW_S`, and the oscillator (rotating by 2 pi f dt per frame) takes the line
+    out of the position, so that the rest of the filter only averages the broadband remainder
+    and can follow stop-and-go faster.  Without a line (``line`` off, the first second, or
+    the peak below :data:`LINE_MIN_HZ`) the oscillator is held at zero and the position noise is
+    the whole vibration (``sigma_mm``).  ``jerk`` is the white-jerk spectral density
+    (mm/s^3)^2 s.
     """
 
-    def __init__(self, sigma_mm: float, jerk: float) -> None:
-        self.r = float(sigma_mm) ** 2
+    def __init__(self, sigma_mm: float, jerk: float, vib_mm: float = 0.0, line: bool = False
+                 ) -> None:
+        self.r_off = float(sigma_mm) ** 2
+        self.r_on = max(0.3, LINE_BROADBAND * float(vib_mm)) ** 2
+        self.q_line = (LINE_DRIFT * float(vib_mm)) ** 2
         self.q = float(jerk)
+        self.line = bool(line) and vib_mm > 0
+        self.vib_var = float(vib_mm) ** 2
         self.reset()
 
     def reset(self, pos: np.ndarray | None = None) -> None:
-        self.x = np.zeros((3, 2))
+        self.x = np.zeros((5, 2))
         if pos is not None:
             self.x[0] = pos
-        self.p = np.diag([self.r, 1e6, 1e7])
+        self.p = np.zeros((2, 5, 5))
+        self.p[:, 0, 0] = self.r_off
+        self.p[:, 1, 1] = 1e6
+        self.p[:, 2, 2] = 1e7
         self.started = pos is not None
+        self.freq_hz = np.full(2, np.nan)
+        self._resid: deque[np.ndarray] = deque()
+        self._t: deque[float] = deque()
 
     def predict(self, dt: float) -> None:
-        f = np.array([[1.0, dt, 0.5 * dt * dt], [0.0, 1.0, dt], [0.0, 0.0, 1.0]])
-        q = self.q * np.array([[dt ** 5 / 20, dt ** 4 / 8, dt ** 3 / 6],
-                               [dt ** 4 / 8, dt ** 3 / 3, dt ** 2 / 2],
-                               [dt ** 3 / 6, dt ** 2 / 2, dt]])
-        self.x = f @ self.x
-        self.p = f @ self.p @ f.T + q
+        f = np.zeros((2, 5, 5))
+        f[:, :3, :3] = [[1.0, dt, 0.5 * dt * dt], [0.0, 1.0, dt], [0.0, 0.0, 1.0]]
+        q = np.zeros((2, 5, 5))
+        q[:, :3, :3] = self.q * np.array([[dt ** 5 / 20, dt ** 4 / 8, dt ** 3 / 6],
+                                          [dt ** 4 / 8, dt ** 3 / 3, dt ** 2 / 2],
+                                          [dt ** 3 / 6, dt ** 2 / 2, dt]])
+        for ax in range(2):
+            fr = self.freq_hz[ax]
+            if math.isfinite(fr):
+                c, s = math.cos(2 * math.pi * fr * dt), math.sin(2 * math.pi * fr * dt)
+                f[ax, 3:, 3:] = [[c, -s], [s, c]]
+                q[ax, 3, 3] = q[ax, 4, 4] = self.q_line
+        self.x = np.einsum("aij,ja->ia", f, self.x)
+        self.p = f @ self.p @ f.transpose(0, 2, 1) + q
 
-    def correct(self, pos: np.ndarray) -> None:
-        s = self.p[0, 0] + self.r
-        k = self.p[:, 0] / s
-        self.x += np.outer(k, pos - self.x[0])
-        self.p -= np.outer(k, self.p[0])
+    def correct(self, pos: np.ndarray, t_s: float | None = None) -> None:
+        on = np.isfinite(self.freq_hz)
+        r = np.where(on, self.r_on, self.r_off)
+        hp = self.p[:, 0, :] + self.p[:, 3, :]  # H P with H = [1, 0, 0, 1, 0]
+        s = hp[:, 0] + hp[:, 3] + r
+        k = hp / s[:, None]  # (axis, state)
+        innov = pos - self.x[0] - self.x[3]
+        self.x += (k * innov[:, None]).T
+        self.p -= k[:, :, None] * hp[:, None, :]
+        if self.line and t_s is not None:
+            self._find_line(pos - self.x[0], t_s)
+
+    def _find_line(self, resid: np.ndarray, t_s: float) -> None:
+        """Peak of the residual spectrum per axis -> the line's frequency (NaN when too few
+        frames or below :data:`LINE_MIN_HZ`)."""
+        self._resid.append(resid)
+        self._t.append(t_s)
+        while self._t[-1] - self._t[0] > LINE_WINDOW_S:
+            self._resid.popleft()
+            self._t.popleft()
+        n = len(self._t)
+        span = self._t[-1] - self._t[0]
+        if span < 0.4 * LINE_WINDOW_S or n < 16:
+            return
+        fps = (n - 1) / span
+        r = np.array(self._resid)
+        r = (r - r.mean(axis=0)) * np.hanning(n)[:, None]
+        power = np.abs(np.fft.rfft(r, 512, axis=0)) ** 2
+        freq = np.fft.rfftfreq(512, 1.0 / fps)
+        power[freq < LINE_MIN_HZ] = 0.0
+        peak = freq[np.argmax(power, axis=0)]
+        for ax in range(2):
+            fr = float(peak[ax]) if peak[ax] >= LINE_MIN_HZ else math.nan
+            if math.isfinite(fr) and not math.isfinite(self.freq_hz[ax]):
+                self.x[3:, ax] = 0.0  # a new oscillator: start at zero, amplitude unknown
+                self.p[ax, 3:, :] = 0.0
+                self.p[ax, :, 3:] = 0.0
+                self.p[ax, 3, 3] = self.p[ax, 4, 4] = self.vib_var
+            elif not math.isfinite(fr):
+                self.x[3:, ax] = 0.0
+                self.p[ax, 3:, :] = 0.0
+                self.p[ax, :, 3:] = 0.0
+            self.freq_hz[ax] = fr
 
     def hold(self) -> None:
         """Standing still: velocity and acceleration are zero (and known to be)."""
-        self.x[1:] = 0.0
-        self.p[1:, :] = 0.0
-        self.p[:, 1:] = 0.0
-        self.p[1, 1] = 1.0
-        self.p[2, 2] = 10.0
+        self.x[1:3] = 0.0
+        self.p[:, 1:3, :] = 0.0
+        self.p[:, :, 1:3] = 0.0
+        self.p[:, 1, 1] = 1.0
+        self.p[:, 2, 2] = 10.0
 
 
 class GroundTracker(Tracker):
@@ -670,9 +750,10 @@ class GroundTracker(Tracker):
     filtered motion) seeds pyramidal Lucas-Kanade on a grid of points; a similarity (shift,
     rotation, scale) is fitted by iterated trimmed least squares whose inlier band grows with
     the shift (``flow_parallax`` x |shift|), because relief makes the flow non-rigid but
-    consistent: points on a clod move a few % faster, in a furrow slower, and the least-squares
-    shift is that of the mean ground plane.  Static content (shadow edge, lens dirt, implement
-    parts) falls out as outliers.  The accumulated shift is filtered by :class:`_MotionFilter`
+    consistent: points on a clod move a few % faster, in a furrow slower.  Static content
+    (shadow edge, lens dirt, implement parts) falls out as outliers.  On the inliers, zoom and
+    rotation are measured from the flow across the travel only, which parallax does not touch,
+    and the shift along it is the mean of the surface in view (:func:`_cross_travel_fit`).  The accumulated shift is filtered by :class:`_MotionFilter`
     (vibration averages out; acceleration is tracked), and a standstill detector declares 0.00
     m/s when the image position has stayed within the vibration band over
     ``standstill_window`` frames.  The sign comes from the configured ``forward_image_deg``
@@ -693,7 +774,8 @@ class GroundTracker(Tracker):
         self._parallax = float(cfg.flow_parallax)
         f_px = cfg.subject_depth_cm * 10.0 / cfg.mm_per_px  # focal length, px (full size)
         self._vib_mm = f_px * math.tan(math.radians(cfg.vibration_deg)) * cfg.mm_per_px
-        self._filter = _MotionFilter(max(0.3, 0.6 * self._vib_mm), float(cfg.ground_jerk))
+        self._filter = _MotionFilter(max(0.3, 0.6 * self._vib_mm), float(cfg.ground_jerk),
+                                     self._vib_mm, bool(cfg.vibration_line))
         self._fwd = math.radians(cfg.forward_image_deg)
         self._cal_at: dict[tuple[int, int], object] = {}
         self._reset_state()
@@ -788,7 +870,7 @@ class GroundTracker(Tracker):
                 self._hist.clear()
                 self.stats.no_estimate += 1
                 return SpeedSample(t_s, NAN, NAN, NAN, 0, False, False)
-            self._pos = f.x[0].copy()  # coast on the prediction
+            self._pos = f.x[0] + f.x[3]  # coast on the prediction (vibration line included)
             n_in = 0
         else:
             d_px, ratio, n_in = shift
@@ -804,7 +886,7 @@ class GroundTracker(Tracker):
                 f.reset(self._pos - d_px * mm)
                 f.x[1] = d_px * mm / dt
                 f.predict(dt)
-            f.correct(self._pos)
+            f.correct(self._pos, t_s)
         self._hist.append(self._pos.copy())
         v = f.x[1] - 0.5 * dt * f.x[2]  # mean velocity over the last frame interval (mm/s)
         speed = float(math.hypot(v[0], v[1])) / 1000.0
@@ -850,44 +932,55 @@ class GroundTracker(Tracker):
         band = max(1.0, self._parallax * mag)
         dev = np.hypot(*(flow - med).T)
         inl = dev <= band + 2.0
-        params = None
         for _ in range(3):
             if inl.sum() < self._min_inliers:
                 return None
-            params, res = similarity_fit(pa, pb, inl)
+            _params, res = similarity_fit(pa, pb, inl)
             mad = float(np.median(res[inl]))
             new = res <= max(band, 3.0 * 1.4826 * mad, 0.75)
             if np.array_equal(new, inl):
                 break
             inl = new
-        assert params is not None
-        tx, ty, sc, r = params
         n_in = int(inl.sum())
         if n_in < self._min_inliers or n_in < 0.3 * len(ok):
             return None
-        ratio = _pair_scale(pa[inl], pb[inl], math.atan2(r, sc))
-        if not (0.85 < ratio < 1.18) or abs(math.degrees(math.atan2(r, sc))) > 10.0:
+        t, ratio, rot = _cross_travel_fit(pa[inl], pb[inl], med)
+        if not (0.85 < ratio < 1.18) or abs(math.degrees(rot)) > 10.0:
             return None
-        return np.array([tx, ty]), ratio, n_in
+        return t, ratio, n_in
 
 
-def _pair_scale(a: np.ndarray, b: np.ndarray, rot_rad: float = 0.0, min_px: float = 30.0
-                ) -> float:
-    """Scale between two point sets: the median over all point pairs (apart by >= ``min_px``
-    in ``a``) of the length of the pair in ``b`` (rotated back by ``rot_rad``) projected on its
-    direction in ``a``, over its length in ``a``.  Robust to a minority of wrong points (a
-    shadow edge that biases some flows) and, being linear in the point errors, unbiased by the
-    random parallax of relief; 1.0 when there are too few pairs."""
-    c, s = math.cos(rot_rad), math.sin(rot_rad)
-    b = np.stack([c * b[:, 0] + s * b[:, 1], -s * b[:, 0] + c * b[:, 1]], axis=1)
-    i, j = np.triu_indices(len(a), 1)
-    da = a[i] - a[j]
-    db = b[i] - b[j]
-    n2 = np.einsum("ij,ij->i", da, da)
-    far = n2 >= min_px * min_px
-    if far.sum() < 10:
-        return 1.0
-    return float(np.median(np.einsum("ij,ij->i", db[far], da[far]) / n2[far]))
+def _cross_travel_fit(a: np.ndarray, b: np.ndarray, travel: np.ndarray
+                      ) -> tuple[np.ndarray, float, float]:
+    """Similarity ``b = t + s R(rot) a`` of matched points (px, (n, 2), relative to the optical
+    centre) split by the direction of travel ``travel`` (px, the median flow): returns
+    (t px, s, rot rad).
+
+    Relief parallax moves a point only along the travel (its flow is T f / (H - z): the same
+    direction, a length that depends on its height z), so the flow component *across* the travel
+    carries only the zoom (bounce: a change of camera height), the rotation (yaw) and the
+    cross-travel shift.  Those three are fitted there, free of parallax; the along-travel shift
+    is then the mean along-travel flow with zoom and rotation taken out -- the motion of the mean
+    surface in view.  Fitting the zoom on both components instead lets relief (a slope, a ridge
+    crossed at an angle) pass for zoom, and an error in the zoom integrates into the bounce
+    correction.  The cross fit is Tukey-biweighted (c = 4.685 robust sigma, the usual 95 %
+    efficiency constant; sigma from the MAD, at least 0.05 px, LK's precision) so that points the
+    trim left on static content (a lens blotch the flow half follows) do not tilt it.
+    """
+    n = math.hypot(float(travel[0]), float(travel[1]))
+    e = (np.array([float(travel[0]), float(travel[1])]) / n if n > 1e-6 else np.array([0.0, 1.0]))
+    q = np.array([-e[1], e[0]])
+    ap, aq, bp, bq = a @ e, a @ q, b @ e, b @ q
+    m = np.stack([np.ones_like(ap), ap, aq], axis=1)  # bq = tq + s sin(rot) ap + s cos(rot) aq
+    w = np.ones(len(ap))
+    for _ in range(4):
+        sw = np.sqrt(w)
+        (tq, sr, sc), *_ = np.linalg.lstsq(m * sw[:, None], bq * sw, rcond=None)
+        res = bq - (tq + sr * ap + sc * aq)
+        c = 4.685 * max(1.4826 * float(np.median(np.abs(res))), 0.05)
+        w = np.clip(1.0 - (res / c) ** 2, 0.0, None) ** 2
+    tp = float(np.mean(bp - sc * ap + sr * aq))  # bp = tp + s cos(rot) ap - s sin(rot) aq
+    return tp * e + tq * q, math.hypot(sc, sr), math.atan2(sr, sc)
 
 
 # ------------------------------------------------------------------ factory
