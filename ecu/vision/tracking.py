@@ -742,6 +742,89 @@ class _MotionFilter:
         self.p[:, 2, 2] = 10.0
 
 
+BOUNCE_HZ = (0.8, 6.0)
+"""Bounce line: the band (Hz) searched for the implement's bounce, a resonance of tyres,
+suspension and the hitch (1-5 Hz): the camera height oscillates about its ride height."""
+BOUNCE_DRIFT = 1e-3
+"""Bounce filter: per frame, the ride-height offset (and any bias of the frame-to-frame
+scale, which integrates) may move by this much in log scale, and so may the line's
+amplitude and phase; the integrated scale is measured to this (log scale, per frame)."""
+
+
+class _BounceFilter:
+    """Camera height from the frame-to-frame zoom: the integrated log scale L = ride-height
+    offset b (with its drift per frame) + bounce oscillator (c, s) at the line's frequency, a
+    Kalman filter.
+
+    Integrating frame-to-frame scale ratios drifts (their small errors add up, and a bias of
+    a fraction of a percent per frame at high speed adds up to several percent in a second); the
+    bounce itself is an oscillation about the ride height at the implement's resonance.  So the
+    offset b and its drift rate (a bias of the ratios) take the drift, and the oscillator at the peak of the
+    spectrum of L - b over :data:`LINE_WINDOW_S` in :data:`BOUNCE_HZ` takes the bounce; the
+    footprint scale is exp(c).  Until a line is found (the first second) ``fallback`` (the
+    high-pass estimate) is used.
+    """
+
+    def __init__(self) -> None:
+        self.reset()
+
+    def reset(self) -> None:
+        self.level = 0.0
+        self.x = np.zeros(4)
+        self.p = np.diag([BOUNCE_DRIFT ** 2, 1e-4, 0.0, 0.0])
+        self.freq_hz = math.nan
+        self._resid: deque[float] = deque()
+        self._t: deque[float] = deque()
+
+    def update(self, ratio: float, dt: float, t_s: float, fallback: float = 0.0) -> float | None:
+        """Add one frame's scale ratio (previous / current footprint); returns the log
+        footprint scale of the current frame relative to the ride height, or None while no
+        bounce line is known.  ``fallback`` is the caller's own estimate of it (the high-pass),
+        which starts the oscillator when the line is first found."""
+        self.level -= math.log(ratio)
+        f = np.eye(4)
+        f[0, 1] = 1.0  # the offset moves by its drift per frame
+        q = np.diag([BOUNCE_DRIFT ** 2, (0.1 * BOUNCE_DRIFT) ** 2, 0.0, 0.0])
+        if math.isfinite(self.freq_hz):
+            c, s = math.cos(2 * math.pi * self.freq_hz * dt), math.sin(2 * math.pi * self.freq_hz * dt)
+            f[2:, 2:] = [[c, -s], [s, c]]
+            q[2, 2] = q[3, 3] = BOUNCE_DRIFT ** 2
+        else:
+            f[2:, 2:] = 0.0
+        self.x = f @ self.x
+        self.p = f @ self.p @ f.T + q
+        hp = self.p[0] + self.p[2]  # H P with H = [1, 0, 1, 0]
+        k = hp / (hp[0] + hp[2] + BOUNCE_DRIFT ** 2)
+        self.x = self.x + k * (self.level - self.x[0] - self.x[2])
+        self.p = self.p - np.outer(k, hp)
+        self._find_line(self.level - self.x[0], t_s, fallback)
+        return float(self.x[2]) if math.isfinite(self.freq_hz) else None
+
+    def _find_line(self, resid: float, t_s: float, fallback: float) -> None:
+        self._resid.append(resid)
+        self._t.append(t_s)
+        while self._t[-1] - self._t[0] > LINE_WINDOW_S:
+            self._resid.popleft()
+            self._t.popleft()
+        n = len(self._t)
+        span = self._t[-1] - self._t[0]
+        if span < 0.4 * LINE_WINDOW_S or n < 16:
+            return
+        r = np.array(self._resid)
+        r = (r - r.mean()) * np.hanning(n)
+        power = np.abs(np.fft.rfft(r, 512)) ** 2
+        freq = np.fft.rfftfreq(512, span / (n - 1))
+        power[(freq < BOUNCE_HZ[0]) | (freq > BOUNCE_HZ[1])] = 0.0
+        if not math.isfinite(self.freq_hz):  # a new oscillator: from the fallback, phase unknown
+            self.x[0] = self.level - fallback
+            self.x[2:] = (fallback, 0.0)
+            self.p[2:, :] = 0.0
+            self.p[:, 2:] = 0.0
+            self.p[2, 2] = BOUNCE_DRIFT ** 2
+            self.p[3, 3] = 1e-4
+        self.freq_hz = float(freq[int(np.argmax(power))])
+
+
 class GroundTracker(Tracker):
     """The default: robust grid flow, a motion filter over frames, standstill and direction.
 
@@ -753,7 +836,9 @@ class GroundTracker(Tracker):
     consistent: points on a clod move a few % faster, in a furrow slower.  Static content
     (shadow edge, lens dirt, implement parts) falls out as outliers.  On the inliers, zoom and
     rotation are measured from the flow across the travel only, which parallax does not touch,
-    and the shift along it is the mean of the surface in view (:func:`_cross_travel_fit`).  The accumulated shift is filtered by :class:`_MotionFilter`
+    and the shift along it is the mean of the surface in view (:func:`_cross_travel_fit`);
+    the zoom, integrated, gives the camera height (:class:`_BounceFilter`: ride-height offset
+    and bounce line) by which the shift is scaled.  The accumulated shift is filtered by :class:`_MotionFilter`
     (vibration averages out; acceleration is tracked), and a standstill detector declares 0.00
     m/s when the image position has stayed within the vibration band over
     ``standstill_window`` frames.  The sign comes from the configured ``forward_image_deg``
@@ -778,6 +863,7 @@ class GroundTracker(Tracker):
                                      self._vib_mm, bool(cfg.vibration_line))
         self._fwd = math.radians(cfg.forward_image_deg)
         self._cal_at: dict[tuple[int, int], object] = {}
+        self._bounce_line = _BounceFilter()
         self._reset_state()
 
     def _reset_state(self) -> None:
@@ -787,6 +873,7 @@ class GroundTracker(Tracker):
         self._hist: deque[np.ndarray] = deque(maxlen=int(self.cfg.standstill_window))
         self._filter.reset()
         self._log_scale = 0.0
+        self._bounce_line.reset()
         self._misses = 0
         self._reverse = False
         self._still = False
@@ -879,7 +966,8 @@ class GroundTracker(Tracker):
             if self.cfg.bounce_compensation:
                 alpha = min(1.0, dt / self.cfg.ground_bounce_time_constant_s)
                 self._log_scale = (1.0 - alpha) * (self._log_scale - math.log(ratio))
-                corr = math.exp(self._log_scale)
+                line = self._bounce_line.update(ratio, dt, t_s, self._log_scale)
+                corr = math.exp(self._log_scale if line is None else line)
             step = d_px * mm * corr * self._crop  # ground travel this frame (mm)
             self._pos = self._pos + step
             if not f.started:

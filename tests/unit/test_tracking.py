@@ -279,3 +279,26 @@ def test_vibration_line_is_taken_out_and_a_2_mps2_ramp_is_followed():
     # no line in the signal (broadband only): modelling one costs nothing much
     flat = _filter_run(True, f_hz=0.0)
     assert np.percentile(np.abs(flat[late, 2] - flat[late, 1]), 95) < 0.015
+
+
+def test_bounce_filter_follows_the_bounce_and_ignores_a_biased_scale():
+    from ecu.vision.tracking import _BounceFilter
+
+    rng = np.random.default_rng(2)
+    dt = 0.04
+    for amp, bias in ((0.02, 0.005), (0.0, 0.0)):
+        f = _BounceFilter()
+        err = []
+        prev = 0.0
+        for k in range(1, 150):
+            t = k * dt
+            log_s = amp * np.sin(2 * np.pi * 2.2 * t)  # camera height about its ride height
+            # measured ratio previous / current footprint, with a bias of ``bias`` per frame
+            # (it would integrate to 12 % over the run) and noise
+            ratio = np.exp(prev - log_s + bias + rng.normal(0.0, 0.001))
+            prev = log_s
+            est = f.update(float(ratio), dt, t)
+            if t > 1.5:
+                assert est is not None
+                err.append(est - log_s)
+        assert np.percentile(np.abs(err), 95) < 0.005  # 0.5 % of the speed
