@@ -149,14 +149,17 @@ class RowField:
     |camera lateral position| that :meth:`frame` accepts; ``meander_cm`` amplitude of the row's
     slow lateral wander (one period per strip; ``meander_phase`` radians, share it between
     parallel rows); ``plant_jitter_cm`` lateral scatter of plants about the row line;
-    ``gap_rate`` gaps (missing plants, 12..40 cm long) per metre of row.
+    ``gap_rate`` gaps (missing plants, 12..40 cm long) per metre of row; ``keep_crop_cover``
+    keeps the crop plants' cover of every pixel (weeds excluded) for :meth:`crop_cover`, to
+    measure a segmentation on the crop alone (off by default: one more byte per strip pixel).
     """
 
     def __init__(self, crop: str = "soy", stage: str | float = "5-10", weeds: str = "medium",
                  seed: int = 0, row_spacing_cm: float = 76.0, cm_per_px: float = 0.2,
                  length_m: float = 8.0, lateral_range_cm: float = 30.0, meander_cm: float = 1.5,
                  meander_phase: float | None = None, plant_jitter_cm: float | None = None,
-                 gap_rate: float = 0.3, frame_size: tuple[int, int] = (FRAME_H, FRAME_W)) -> None:
+                 gap_rate: float = 0.3, frame_size: tuple[int, int] = (FRAME_H, FRAME_W),
+                 keep_crop_cover: bool = False) -> None:
         if crop not in CROPS:
             raise InputError(f"crop: expected one of {', '.join(CROPS)}, got {crop!r}")
         if weeds not in WEEDS:
@@ -187,6 +190,8 @@ class RowField:
         self.row_line_cm = meander_cm * np.sin(2 * math.pi * x_cm / (self.period_px * px) + phase)
         if plant_jitter_cm is None:
             plant_jitter_cm = 0.6 if crop == "soy" else 0.4
+        self._crop_cover: np.ndarray | None = None
+        self._keep_crop_cover = keep_crop_cover
         self._render(rng, plant_jitter_cm, gap_rate)
         self._prepare_frame_effects(rng)
 
@@ -265,6 +270,9 @@ class RowField:
                         self._plant(plants, alpha, xx, yi, rng)
                         rng.bit_generator.state = state
                 self._plant(np.zeros((1, 1, 3), np.float32), np.zeros((1, 1), np.float32), -1e6, -1e6, rng)
+        if self._keep_crop_cover:   # the crop alone, before the weeds are drawn (255 = full)
+            self._crop_cover = np.clip(alpha * 255.0 + 0.5, 0, 255).astype(np.uint8)
+            self._crop_cover[:, P:] = self._crop_cover[:, : self.w]
         # weeds: uniform between the rows (and in them)
         #: the centre row's plants: lateral position (cm, strip frame, lateral 0 = nominal row
         #: line) of each plant at ``plant_x_cm``; weeds: along-track and lateral cm (same frame)
@@ -434,6 +442,15 @@ class RowField:
         # exact lateral of the image centre: strip index j0 + h/2 -> (j0 + h/2 - row_index0) * px
         c_used = (j0 + self.h / 2.0 - self.row_index0) * px
         return j0, k0, c_used
+
+    def crop_cover(self, camera_lateral_cm: float, along_track_m: float) -> np.ndarray:
+        """The crop plants' cover (``float32`` 0..1, weeds excluded) of each pixel of the frame
+        :meth:`frame` gives at this pose (no yaw, before blur, light and noise).  Needs
+        ``keep_crop_cover=True``."""
+        if self._crop_cover is None:
+            raise InputError("crop_cover: expected a RowField made with keep_crop_cover=True")
+        j0, k0, _ = self._window(camera_lateral_cm, along_track_m)
+        return self._crop_cover[j0:j0 + self.h, k0:k0 + self.w].astype(np.float32) / 255.0
 
     def frame(self, camera_lateral_cm: float, along_track_m: float, speed_mps: float = 0.0,
               light: str | Light = "normal", rng: np.random.Generator | None = None,

@@ -78,3 +78,37 @@ def test_bench_rows_reports_real_photo_iou_beside_the_baseline(photos):
     assert r["default"]["iou_mean"] >= r["exg_otsu_baseline"]["iou_mean"] - 0.005
     assert r["thesis"]["iou_mean"] < r["default"]["iou_mean"] - 0.3
     assert r["default"]["mask_ms"] > 0
+
+
+def _thesis_recall(pairs):
+    """Fraction of the full-cover crop pixels the thesis band-pass keeps, over (frame, cover)."""
+    cfg = PlantConfig(method="thesis")
+    kept = total = 0
+    for frame, cover in pairs:
+        full = cover > 0.99
+        kept += int(((plant_mask(frame, cfg) > 0) & full).sum())
+        total += int(full.sum())
+    return kept / total
+
+
+def test_rendered_corn_not_easier_for_thesis_band_pass_than_real_crop(photos):
+    """Issue 17: the thesis pipeline on rendered corn > 15 cm went from estimated-error p95 2.0
+    to ~4-6 cm (no field disturbances) when the renderer took its colours from the real photos
+    (8fa6adf): the old colours let the band-pass keep 0.77 of the rendered corn's full-cover
+    leaf pixels, where it keeps 0.55 of the real crop's (39 photos) and now 0.60 of the
+    rendered corn's.  Rendered corn > 15 cm (medium weeds, 2.2 m/s blur) must not let the thesis
+    band-pass keep more than 0.1 above the real crop.  (Rendered soy > 15 cm: 0.64.)"""
+    crop = "corn"
+    from ecu.sim.rowscene import RowField
+
+    real = _thesis_recall([(p.frame, (p.labels == 2) * p.cover) for p in photos])
+    rng = np.random.default_rng(11)
+    pairs = []
+    for seed in range(1, 5):
+        f = RowField(crop, 20.0, "medium", seed=seed, length_m=3.0, keep_crop_cover=True)
+        for _ in range(3):
+            lat, along = rng.uniform(-6, 6), rng.uniform(0, f.length_m)
+            pairs.append((f.frame(lat, along, 2.2, rng=rng)[0], f.crop_cover(lat, along)))
+    rendered = _thesis_recall(pairs)
+    assert 0.4 < real < 0.7, real            # the measured premise (0.56)
+    assert rendered <= real + 0.1, (crop, rendered, real)

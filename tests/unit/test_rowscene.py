@@ -102,3 +102,21 @@ def test_test_set_covers_every_condition():
     seen = {(p.crop, p.stage, p.weeds, p.light) for p, _, _ in
             row_test_set(1, seed=0, stages=("0-5",), weeds=("low", "high"))}
     assert len(seen) == 2 * 1 * 2 * len(LIGHTS)
+
+
+def test_crop_cover_is_the_crop_without_weeds():
+    """crop_cover (keep_crop_cover=True) marks the crop row's plants and no weed: the same field
+    without it renders the same frame; covered pixels are green, and with weeds the frame has
+    plant pixels the crop cover does not claim."""
+    f = RowField("corn", 20.0, "high", seed=3, length_m=2.0, keep_crop_cover=True)
+    g = RowField("corn", 20.0, "high", seed=3, length_m=2.0)
+    img, _ = f.frame(2.0, 0.7, 0.0, rng=np.random.default_rng(1))
+    assert np.array_equal(img, g.frame(2.0, 0.7, 0.0, rng=np.random.default_rng(1))[0])
+    cov = f.crop_cover(2.0, 0.7)
+    assert cov.shape == img.shape[:2] and 0.02 < (cov > 0.99).mean() < 0.9
+    b, gr, r = (img[cov > 0.99].astype(float).mean(0))
+    assert gr > r and gr > b                               # leaves, not soil
+    n = RowField("corn", 20.0, "none", seed=3, length_m=2.0, keep_crop_cover=True)
+    assert np.array_equal(n.crop_cover(2.0, 0.7) > 0.99, cov > 0.99)   # weeds are not in it
+    with pytest.raises(InputError, match="keep_crop_cover"):
+        g.crop_cover(2.0, 0.7)
