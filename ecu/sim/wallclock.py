@@ -59,12 +59,15 @@ def rendered_frames(cfg: EcuConfig, n: int = 24, seed: int = 1,
                     speed_mps: float = 1.67) -> dict[str, list[np.ndarray]]:
     """``n`` rendered frames per camera (soy 8 cm, the simulator's scenes) along a gently
     weaving path: ``{"left": [...], "right": [...], "ground": [...]}``."""
+    from ecu.sim.config import SimConfig
+    from ecu.sim.disturbance import plant_scatter_cm
     from ecu.sim.simulator import EXPOSURE_S, _ground_scene, _row_field
 
     out: dict[str, list[np.ndarray]] = {"left": [], "right": [], "ground": []}
     rng = np.random.default_rng(seed)
-    left = _row_field("soy", 8.0, "low", seed * 2 + 11, 76.0, cfg.rows.left.cm_per_px)
-    right = _row_field("soy", 8.0, "low", seed * 2 + 12, 76.0, cfg.rows.right.cm_per_px)
+    scatter = plant_scatter_cm(SimConfig().disturbance, 8.0)   # the default field's plants
+    left = _row_field("soy", 8.0, "low", seed * 2 + 11, 76.0, cfg.rows.left.cm_per_px, scatter)
+    right = _row_field("soy", 8.0, "low", seed * 2 + 12, 76.0, cfg.rows.right.cm_per_px, scatter)
     ground = _ground_scene("seedlings", seed, cfg.ground.mm_per_px, (320, 240))
     for k in range(n):
         x = k * speed_mps * 0.04
