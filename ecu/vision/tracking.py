@@ -188,16 +188,12 @@ class Tracker:
         try:
             grey = self._to_grey(frame)
         except InputError as e:
-            log.warning("%s: bad frame at t=%.3f s: %s", self.name, t_s, e)
-            self._drop_previous()
-            return self._fault(t_s)
+            return self._faulted(t_s, "bad frame", e)
         try:
             dt = self._frame_interval(t_s)
             shift_px, heading, inliers, scale_corr = self._measure(grey)
         except (cv2.error, ValueError, FloatingPointError) as e:  # never crash the ECU
-            log.warning("%s: tracker fault at t=%.3f s: %s", self.name, t_s, e)
-            self._drop_previous()
-            return self._fault(t_s)
+            return self._faulted(t_s, "tracker fault", e)
         self._prev_t = float(t_s)
         if not math.isfinite(shift_px):
             self.stats.no_estimate += 1
@@ -209,6 +205,13 @@ class Tracker:
         return SpeedSample(float(t_s), smooth, float(raw), float(heading), int(inliers), True, False)
 
     # --------------------------------------------------------------- helpers
+    def _faulted(self, t_s: float, what: str, e: Exception) -> SpeedSample:
+        """A frame that cannot be tracked (``what``: bad frame / tracker fault): one warning,
+        the previous frame dropped (the next one starts afresh), a fault sample."""
+        log.warning("%s: %s at t=%.3f s: %s", self.name, what, t_s, e)
+        self._drop_previous()
+        return self._fault(t_s)
+
     def _fault(self, t_s: float) -> SpeedSample:
         self.stats.faults += 1
         return SpeedSample(float(t_s), NAN, NAN, NAN, 0, False, True)
@@ -910,16 +913,12 @@ class GroundTracker(Tracker):
         try:
             grey = self._to_grey(frame)
         except InputError as e:
-            log.warning("%s: bad frame at t=%.3f s: %s", self.name, t_s, e)
-            self._drop_previous()
-            return self._fault(t_s)
+            return self._faulted(t_s, "bad frame", e)
         try:
             dt = self._frame_interval(t_s)
             return self._track(grey, float(t_s), dt, px_scale)
         except (cv2.error, ValueError, FloatingPointError, np.linalg.LinAlgError) as e:
-            log.warning("%s: tracker fault at t=%.3f s: %s", self.name, t_s, e)
-            self._drop_previous()
-            return self._fault(t_s)
+            return self._faulted(t_s, "tracker fault", e)
 
     def _track(self, grey: np.ndarray, t_s: float, dt: float, px_scale: int) -> SpeedSample:
         t = time.perf_counter()
