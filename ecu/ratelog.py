@@ -37,6 +37,11 @@ class RepeatLimiter:
         self.suppressed_total = 0
         self._kinds: dict[str, _Kind] = {}
 
+    @property
+    def pending(self) -> bool:
+        """Whether any kind is being tracked (else :meth:`flush` has nothing to do)."""
+        return bool(self._kinds)
+
     def warn(self, now: float, kind: str, msg: str) -> None:
         """Log ``msg`` (of ``kind``, e.g. 'bad reply') unless one of that kind was logged less
         than ``period_s`` ago; then it is counted and summarised later."""

@@ -104,7 +104,8 @@ class BusRunner:
         Returns the number of frames handed over. Bus read errors are counted, never raised.
         """
         self._read()
-        self._warn.flush(self.clock())
+        if self._warn.pending:          # no clock read per pump on a healthy bus
+            self._warn.flush(self.clock())
         n = 0
         backlog = self._backlog
         while backlog and n < self.max_frames:
