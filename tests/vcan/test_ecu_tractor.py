@@ -53,6 +53,19 @@ class Run:
         timestamps, not the bus's)."""
         return [f for f in parse_candump(self.out / "ecu-bus.log") if f.ext and f.sa == address]
 
+    def pace(self) -> float:
+        """Wall seconds per second of the ECU's own clock over its whole session: the span of
+        its frames on the bus (candump) over the span of the same frames in its own log.  The
+        ECU in the guest is `ecu simulate --realtime`, which slips its clock rather than catch
+        up when the loaded TCG guest runs it slower than real time (1.0 on a quiet host); every
+        period the bus sees is stretched by this factor, whatever the ECU's schedule."""
+        addrs = (self.ecu_first, self.ecu_second)
+        own = [f.t for f in parse_candump(self.out / "ecu-bus.log") if f.ext and f.sa in addrs
+               and not (f.pgn == PGN_ADDRESS_CLAIMED and f.name() != self.ecu_name)]
+        bus = [f.t for a in addrs for f in self.ecu_frames(a)]
+        assert len(own) >= 20 and len(bus) >= 20, (len(own), len(bus))
+        return (max(bus) - min(bus)) / (own[-1] - own[0])
+
     def ecu_frames(self, address: int, t0: float = 0.0, t1: float = float("inf")) -> list[Frame]:
         return [f for f in self.frames if f.ext and f.sa == address and t0 <= f.t < t1
                 and not (f.pgn == PGN_ADDRESS_CLAIMED and f.name() != self.ecu_name)]
@@ -105,8 +118,10 @@ def test_ecu_process_ran_real_time_and_heard_the_tractor(run):
     r = json.loads(run.text("ecu.out"))
     assert r["settings"]["tractor"] == "external" and r["settings"]["realtime"] is True
     assert r["settings"]["interface"] == "socketcan"
-    # paced to wall time and kept up in the VM
-    assert ECU_SECONDS <= r["wall_s"] <= 1.5 * ECU_SECONDS, (r["wall_s"], run.probe())
+    # paced to wall time (never ahead of it) and kept up in the VM: its clock ran at least
+    # 1/1.5 of real time over the session (its wall time includes the set-up in the guest)
+    k = run.pace()
+    assert r["wall_s"] >= ECU_SECONDS and 0.97 <= k <= 1.5, (r["wall_s"], k, run.probe())
     assert r["runtime"]["errors"] == 0
     # the tractor's GNSS speed (another process) reached the ECU's receiver
     assert r["gnss_speed_p95_mps"] is not None and r["gnss_speed_p95_mps"] < 0.3
@@ -150,20 +165,24 @@ def test_ground_speed_every_100_ms_from_our_claimed_address(run):
     assert all(f.priority == 3 and len(f.data) == 8 and f.da == 255 for f in fr)
     # The schedule is what the ECU controls: on its own clock (its bus log, every frame stamped
     # with the step's now) 100 ms on average.  On the bus a loaded TCG guest stretches a period
-    # now and then (a stall is not caught up), so there the typical period (median) and the
-    # worst ones are checked; the real-time period under load is `ecu bench isobus --flood`'s.
+    # now and then (a stall is not caught up) and runs the ECU's clock slower than wall time
+    # (`Run.pace`), so there the periods are checked in units of the ECU's pace: the typical
+    # period (median) and the worst ones; the real-time period under load is
+    # `ecu bench isobus --flood`'s.
     own = periods([f.t for f in run.own_frames(run.ecu_first) if f.pgn == PGN_GROUND_SPEED])
     assert own["n"] >= 10 and 0.095 <= own["mean"] <= 0.105, own
+    k = run.pace()
     st = periods([f.t for f in fr])
-    assert 0.070 <= st["median"] <= 0.130, (st, run.probe())
-    assert st["mean"] <= 0.150 and st["p90"] <= 0.200 and st["max"] <= 0.500, (st, run.probe())
+    assert 0.070 * k <= st["median"] <= 0.130 * k, (k, st, run.probe())
+    assert st["mean"] <= 0.150 * k and st["p90"] <= 0.200 * k and st["max"] <= 0.500 * k, \
+        (k, st, run.probe())
     # nothing but network management before the claim completed (250 ms after it)
     t_claim = run.ecu_frames(run.ecu_first)[0].t
     assert fr[0].t >= t_claim + 0.2, (fr[0].t, t_claim)
     # again at the new address, same schedule
     fr2 = _speed_frames(run, run.ecu_second)
     st2 = periods([f.t for f in fr2[:40]])
-    assert st2["n"] >= 10 and 0.070 <= st2["median"] <= 0.130, (st2, run.probe())
+    assert st2["n"] >= 10 and 0.070 * k <= st2["median"] <= 0.130 * k, (k, st2, run.probe())
 
 
 def test_ground_speed_values_are_the_truth(run):
@@ -188,8 +207,9 @@ def test_heartbeat(run):
     assert seq[2:] == nxt, seq
     own = periods([f.t for f in run.own_frames(run.ecu_first) if f.pgn == PGN_HEARTBEAT])
     assert own["n"] >= 10 and 0.095 <= own["mean"] <= 0.105, own   # on the ECU's clock
+    k = run.pace()          # on the bus: in units of the ECU's pace (see Run.pace)
     st = periods([f.t for f in hb])
-    assert 0.070 <= st["median"] <= 0.130 and st["mean"] <= 0.150, (st, run.probe())
+    assert 0.070 * k <= st["median"] <= 0.130 * k and st["mean"] <= 0.150 * k, (k, st, run.probe())
     # graceful shutdown value last
     last = [f for f in run.ecu_frames(run.ecu_second) if f.pgn == PGN_HEARTBEAT]
     assert last and last[-1].data[0] == 255, [f.data[0] for f in last[-5:]]
@@ -273,7 +293,8 @@ def test_tractor_sees_our_speed(run):
     assert int(summary["frames"]) >= 40, out
     assert int(summary["valid"]) >= 0.8 * int(summary["frames"]), out
     assert abs(float(summary["mean_error_mps"])) <= 0.1 and float(summary["rmse_mps"]) <= 0.2, out
-    assert 0.080 <= float(summary["mean_period_s"]) <= 0.125, out + run.probe()
+    k = run.pace()          # the tractor's clock is the bus's: in units of the ECU's pace
+    assert 0.080 * k <= float(summary["mean_period_s"]) <= 0.125 * k, (k, out + run.probe())
     assert str(run.ecu_second) in summary["ecu_addresses"], out
     assert f"ground speed from SA {run.ecu_first}" in out
     assert f"ground speed from SA {run.ecu_second}" in out
