@@ -622,6 +622,11 @@ class FlowTracker(Tracker):
 LINE_WINDOW_S = 2.5
 """Vibration line: the residual spectrum is taken over this long (s); a line is steady over
 seconds (engine speed, PTO), and 2.5 s resolves lines 0.4 Hz apart."""
+LINE_REFRESH_S = 0.2
+"""Vibration and bounce lines: their frequency is re-estimated from the spectrum this often (s),
+not every frame.  A line is steady over seconds and the spectrum spans :data:`LINE_WINDOW_S`,
+so consecutive frames' spectra share 98 % of their samples: one per 0.2 s (every 5th frame at
+25 fps) finds the same peak, and a change of engine speed is followed within 0.2 s."""
 LINE_MIN_HZ = 2.0
 """Vibration line: lowest (aliased) frequency modelled (Hz).  Below it lie the vehicle's own
 speed changes (stop-and-go at 1-2 m/s^2 over a second or more); a line aliased that low is
@@ -675,6 +680,7 @@ class _MotionFilter:
         self.freq_hz = np.full(2, np.nan)
         self._resid: deque[np.ndarray] = deque()
         self._t: deque[float] = deque()
+        self._spectrum_t = -math.inf  # when the line's frequency was last estimated (s)
 
     def predict(self, dt: float) -> None:
         f = np.zeros((2, 5, 5))
@@ -714,8 +720,9 @@ class _MotionFilter:
             self._t.popleft()
         n = len(self._t)
         span = self._t[-1] - self._t[0]
-        if span < 0.4 * LINE_WINDOW_S or n < 16:
+        if span < 0.4 * LINE_WINDOW_S or n < 16 or t_s - self._spectrum_t < LINE_REFRESH_S - 1e-6:
             return
+        self._spectrum_t = t_s
         fps = (n - 1) / span
         r = np.array(self._resid)
         r = (r - r.mean(axis=0)) * np.hanning(n)[:, None]
@@ -778,6 +785,7 @@ class _BounceFilter:
         self.freq_hz = math.nan
         self._resid: deque[float] = deque()
         self._t: deque[float] = deque()
+        self._spectrum_t = -math.inf  # when the line's frequency was last estimated (s)
 
     def update(self, ratio: float, dt: float, t_s: float, fallback: float = 0.0) -> float | None:
         """Add one frame's scale ratio (previous / current footprint); returns the log
@@ -811,8 +819,9 @@ class _BounceFilter:
             self._t.popleft()
         n = len(self._t)
         span = self._t[-1] - self._t[0]
-        if span < 0.4 * LINE_WINDOW_S or n < 16:
+        if span < 0.4 * LINE_WINDOW_S or n < 16 or t_s - self._spectrum_t < LINE_REFRESH_S - 1e-6:
             return
+        self._spectrum_t = t_s
         r = np.array(self._resid)
         r = (r - r.mean()) * np.hanning(n)
         power = np.abs(np.fft.rfft(r, 512)) ** 2

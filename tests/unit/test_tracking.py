@@ -302,3 +302,26 @@ def test_bounce_filter_follows_the_bounce_and_ignores_a_biased_scale():
                 assert est is not None
                 err.append(est - log_s)
         assert np.percentile(np.abs(err), 95) < 0.005  # 0.5 % of the speed
+
+
+def test_line_spectra_are_taken_once_per_refresh_interval_and_the_line_is_still_found(monkeypatch):
+    """The vibration and bounce lines' frequencies come from a spectrum over LINE_WINDOW_S; it
+    is re-estimated every LINE_REFRESH_S, not every frame (cost), and still finds the line."""
+    from ecu.vision import tracking
+
+    calls = []
+    rfft = np.fft.rfft
+
+    def counting(*a, **k):
+        calls.append(1)
+        return rfft(*a, **k)
+
+    monkeypatch.setattr(np.fft, "rfft", counting)
+    seconds = 4.0
+    res = _filter_run(True, seconds=seconds)
+    frames = int(seconds / 0.04)
+    # the first spectrum needs 0.4 x LINE_WINDOW_S of samples; then one per refresh interval
+    expect = (seconds - 0.4 * tracking.LINE_WINDOW_S) / tracking.LINE_REFRESH_S + 1
+    assert 0 < len(calls) <= expect + 1 < frames / 3
+    late = res[:, 0] > 2.0
+    assert np.percentile(np.abs(res[late, 2] - res[late, 1]), 95) < 0.02  # m/s, as per frame
