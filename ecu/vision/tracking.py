@@ -837,6 +837,19 @@ class _BounceFilter:
         self.freq_hz = float(freq[int(np.argmax(power))])
 
 
+RELIEF_MIN_PX = 10.0
+"""Relief chaining: the per-point relative heights are measured (and chained) only when the
+along-travel shift is at least this (px of the tracked frame): LK's precision, about 0.05 px,
+is then under 0.5 % of the shift, well below the relief it measures (+-2-8 %); below it the
+ground in view hardly changes from frame to frame and the relief's error is under 0.01 m/s."""
+RELIEF_VIEW_SD = 0.5
+"""Relief chaining: the mean height of the ground in view varies about the mean ground plane
+by about this fraction of the spread (standard deviation) of the heights within the view
+(ridges and beds are about as long as the view, 0.5-1.5 m, so the view averages out about half
+of their spread; clods average out more).  It is the prior of the chained estimate: how far
+the chain may wander before the mean plane pulls it back."""
+
+
 class GroundTracker(Tracker):
     """The default: robust grid flow, a motion filter over frames, standstill and direction.
 
@@ -848,7 +861,9 @@ class GroundTracker(Tracker):
     consistent: points on a clod move a few % faster, in a furrow slower.  Static content
     (shadow edge, lens dirt, implement parts) falls out as outliers.  On the inliers, zoom and
     rotation are measured from the flow across the travel only, which parallax does not touch,
-    and the shift along it is the mean of the surface in view (:func:`_cross_travel_fit`);
+    and the shift along it is the mean of the surface in view (:func:`_cross_travel_fit`),
+    brought to the mean ground plane by the mean height in view chained over points tracked
+    across frames (:meth:`_relief`);
     the zoom, integrated, gives the camera height (:class:`_BounceFilter`: ride-height offset
     and bounce line) by which the shift is scaled.  The accumulated shift is filtered by :class:`_MotionFilter`
     (vibration averages out; acceleration is tracked), and a standstill detector declares 0.00
@@ -889,6 +904,9 @@ class GroundTracker(Tracker):
         self._misses = 0
         self._reverse = False
         self._still = False
+        self._zeta = 0.0  # mean height of the ground in view over the mean plane / H
+        self._zeta_var = 0.0  # its variance
+        self._relief_prev: tuple[np.ndarray, np.ndarray] | None = None  # points, their r
 
     def _grid(self, w: int, h: int, shift: np.ndarray) -> tuple[np.ndarray, np.ndarray, object,
                                                                    np.ndarray]:
@@ -960,6 +978,7 @@ class GroundTracker(Tracker):
         t = self._stage("lk", t)
         if shift is None:
             self._misses += 1
+            self._relief_prev = None
             if not f.started or self._misses > int(self.cfg.ground_coast_frames):
                 f.reset()
                 self._hist.clear()
@@ -968,7 +987,8 @@ class GroundTracker(Tracker):
             self._pos = f.x[0] + f.x[3]  # coast on the prediction (vibration line included)
             n_in = 0
         else:
-            d_px, ratio, n_in = shift
+            d_px, ratio, n_in, relief = shift
+            d_px = self._relief(d_px, relief, mm)
             self._misses = 0
             corr = 1.0
             if self.cfg.bounce_compensation:
@@ -1004,12 +1024,63 @@ class GroundTracker(Tracker):
         raw = math.hypot(*step) / 1000.0 / dt if shift is not None else NAN
         return SpeedSample(t_s, speed, raw, heading, int(n_in), True, False, self._reverse)
 
+    def _relief(self, d_px: np.ndarray, relief: tuple, mm: float) -> np.ndarray:
+        """The along-travel shift over the mean ground plane: ``d_px`` divided, along the
+        travel, by 1 + zeta, zeta = (mean height of the ground in view) / H.
+
+        Relief parallax makes the measured along-travel shift that of the mean of the surface
+        in view (:func:`_cross_travel_fit`), which changes as the view moves on (a ridge
+        crossed at an angle, clods coming into view): tp = T (1 + zeta).  Each point's
+        along-travel flow relative to the mean, r_i = flow_i / tp - 1 = (z_i - zbar) / H, is its
+        height in the view.  :meth:`_fine` tracks the previous pair's points again where they
+        landed (the same ground, so the same height): zeta_k - zeta_{k-1} = mean(r_{k-1} - r_k)
+        over them, with the variance of that mean (``var_d``).  zeta is chained so from frame
+        to frame, a scalar Kalman filter whose prior is the mean plane: zeta ~ 0 with variance
+        (:data:`RELIEF_VIEW_SD` x spread of r in view)^2 (``var_v`` the spread^2), so the chain's
+        noise cannot accumulate.  Without chaining (first frame, slow, a rejected frame) zeta
+        restarts at 0; below :data:`RELIEF_MIN_PX` it is held (the view hardly moved on)."""
+        e, tp, delta, var_d, var_v = relief
+        if abs(tp) < RELIEF_MIN_PX:
+            return d_px - e * (tp * self._zeta / (1.0 + self._zeta))
+        var_v *= RELIEF_VIEW_SD ** 2
+        if delta is None:
+            self._zeta, self._zeta_var = 0.0, var_v
+        else:
+            pred, pv = self._zeta + delta, self._zeta_var + var_d
+            g = var_v / (var_v + pv)
+            self._zeta, self._zeta_var = g * pred, g * pv
+        return d_px - e * (tp * self._zeta / (1.0 + self._zeta))
+
     def _fine(self, prev: np.ndarray, cur: np.ndarray, coarse: np.ndarray
-              ) -> tuple[np.ndarray, float, int] | None:
+              ) -> tuple[np.ndarray, float, int, tuple] | None:
         """LK on the grid from the coarse shift + trimmed similarity fit -> (shift px, scale
-        ratio, inliers) in ``cur`` pixels, or None when the gate rejects the frame."""
+        ratio, inliers, relief) in ``cur`` pixels, or None when the gate rejects the frame;
+        ``relief`` = (travel direction, along-travel shift px, change of the relative mean
+        height in view or None, its variance, variance of the relative heights in view) for
+        :meth:`_relief`; the inliers' landed points and relative heights are kept for the next
+        frame, which tracks them again."""
         h, w = cur.shape
         p0, pa, cal, centre = self._grid(w, h, coarse)
+        track = self._relief_prev
+        self._relief_prev = None
+        n_track = 0
+        if track is not None:
+            # the previous pair's points where they landed, inside this pair's overlap: the
+            # same ground tracked again (for the relief chaining); grid points on it are dropped
+            q1, qr = track
+            lo, hi = p0.min(axis=0), p0.max(axis=0)
+            inside = np.all((q1 >= lo) & (q1 <= hi), axis=1)
+            if inside.sum() >= 3:
+                q1, qr = q1[inside], qr[inside]
+                nx, ny = int(self.cfg.ground_grid_cols), int(self.cfg.ground_grid_rows)
+                spacing = float(max((hi[0] - lo[0]) / max(1, nx - 1),
+                                    (hi[1] - lo[1]) / max(1, ny - 1)))
+                d2 = ((p0[:, None, :] - q1[None, :, :]) ** 2).sum(axis=2).min(axis=1)
+                keep = d2 > (0.5 * spacing) ** 2
+                qi = cal.undistort_points(q1) if cal is not None else q1
+                p0 = np.concatenate([p0[keep], q1]).astype(np.float32)
+                pa = np.concatenate([pa[keep], (qi - centre).astype(np.float64)])
+                n_track = len(q1)
         guess = (p0 + coarse[None, :].astype(np.float32)).astype(np.float32)
         p1, st, _err = cv2.calcOpticalFlowPyrLK(
             prev, cur, p0, guess, winSize=self._win, maxLevel=int(self.cfg.ground_pyramid_levels),
@@ -1040,10 +1111,28 @@ class GroundTracker(Tracker):
         n_in = int(inl.sum())
         if n_in < self._min_inliers or n_in < 0.3 * len(ok):
             return None
-        t, ratio, rot = _cross_travel_fit(pa[inl], pb[inl], med)
+        a, b = pa[inl], pb[inl]
+        t, ratio, rot = _cross_travel_fit(a, b, med)
         if not (0.85 < ratio < 1.18) or abs(math.degrees(rot)) > 10.0:
             return None
-        return t, ratio, n_in
+        e = med / mag if mag > 1e-6 else np.array([0.0, 1.0])
+        tp = float(t @ e)
+        delta = None
+        var_d = var_v = 0.0
+        if abs(tp) >= RELIEF_MIN_PX:
+            q = np.array([-e[1], e[0]])
+            sc, sr = ratio * math.cos(rot), ratio * math.sin(rot)
+            along = b @ e - sc * (a @ e) + sr * (a @ q)  # each point's along-travel shift
+            r = along / tp - 1.0
+            idx = np.flatnonzero(ok)[inl]  # index into p0 of each inlier
+            tracked = idx >= len(p0) - n_track
+            if n_track and tracked.sum() >= 3:
+                dd = qr[idx[tracked] - (len(p0) - n_track)] - r[tracked]
+                delta = float(np.mean(dd))
+                var_d = float(np.var(dd)) / len(dd)
+            var_v = float(np.var(r))
+            self._relief_prev = (p1[idx].astype(np.float32), r)
+        return t, ratio, n_in, (e, tp, delta, var_d, var_v)
 
 
 def _cross_travel_fit(a: np.ndarray, b: np.ndarray, travel: np.ndarray

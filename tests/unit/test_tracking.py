@@ -73,7 +73,7 @@ def test_speed_is_median_radius_of_kept_vectors():
 def seq():
     """12 frames of turf at ~1.5 m/s, 25 fps, 1 mm/px, 640x480, yaw/bounce/blur/exposure on."""
     return list(ground_sequence("turf", Profile(1.5, 6.0, 0.25), 25.0, 3, n_frames=12,
-                                texture_px=1024))
+                                texture_px=2048))
 
 
 @pytest.mark.parametrize("method,match", [("default", None), ("phase", None),
@@ -127,8 +127,8 @@ def test_bad_input_gives_invalid_samples_without_crashing(seq, method):
 
 
 def test_default_gate_rejects_frames_that_do_not_match():
-    a = GroundScene("gravel", 1, texture_px=1024)
-    b = GroundScene("pasture", 2, texture_px=1024)
+    a = GroundScene("gravel", 1, texture_px=2048)
+    b = GroundScene("pasture", 2, texture_px=2048)
     tr = make_tracker("default", GroundConfig())
     out = []
     for i in range(8):
@@ -207,7 +207,7 @@ def test_default_detects_reverse_from_the_configured_forward_direction():
 
 def test_default_on_a_reduced_decode_gives_the_same_speed():
     seq = list(ground_sequence("turf", Profile(2.0, 3.0, 1.0), 25.0, 2, n_frames=12,
-                               texture_px=1024))
+                               texture_px=2048))
     full, red = make_tracker("default"), make_tracker("default")
     for img, g in seq:
         a = full.update(img, g.t_s)
@@ -325,3 +325,35 @@ def test_line_spectra_are_taken_once_per_refresh_interval_and_the_line_is_still_
     assert 0 < len(calls) <= expect + 1 < frames / 3
     late = res[:, 0] > 2.0
     assert np.percentile(np.abs(res[late, 2] - res[late, 1]), 95) < 0.02  # m/s, as per frame
+
+
+def test_default_measures_over_the_mean_plane_when_ridges_are_crossed_at_an_angle(monkeypatch):
+    """Ridges (+-15 mm, 680 mm period) crossed at 50 deg at 4 m/s: the mean height of the ground
+    in view changes from frame to frame by about 1 % of the camera height, and so would the
+    along-travel shift; chaining the mean height over points tracked across frames
+    (GroundTracker._relief) takes it out.  Without the chaining (RELIEF_MIN_PX = inf) the
+    per-frame speed error is several times larger."""
+    from ecu.sim.groundscene import FieldConditions
+    from ecu.vision import tracking
+
+    cond = FieldConditions(ridge_mm=15.0)
+    scene = GroundScene("gravel", 3, 1.0, (640, 480), conditions=cond, implement=False,
+                        texture_px=2048)
+    th, v, fps = math.radians(50.0), 4.0, 25.0
+    frames = [scene.frame(v * k / fps * math.cos(th), v * k / fps * math.sin(th), th)
+              for k in range(30)]
+    cfg = GroundConfig(fps=fps, subject_depth_cm=cond.camera_height_mm / 10.0)
+
+    def p95(chained: bool) -> tuple[float, float]:
+        monkeypatch.setattr(tracking, "RELIEF_MIN_PX", 10.0 if chained else math.inf)
+        tr = make_tracker("default", cfg)
+        out = [tr.update(f, k / fps) for k, f in enumerate(frames)][5:]
+        assert all(s.valid for s in out)
+        raw = np.abs(np.array([s.raw_speed_mps for s in out]) - v)
+        return float(np.percentile(raw, 95)), float(np.percentile(
+            np.abs(np.array([s.speed_mps for s in out]) - v), 95))
+
+    on, off = p95(True), p95(False)
+    assert off[0] > 0.02  # the ridges are there: 0.5 % of 4 m/s
+    assert on[0] < 0.35 * off[0] and on[0] < 0.012  # m/s per frame
+    assert on[1] < 0.012 < off[1]  # and the output (m/s)
