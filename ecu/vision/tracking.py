@@ -678,11 +678,21 @@ class _MotionFilter:
         self.p[:, 2, 2] = 1e7
         self.started = pos is not None
         self.freq_hz = np.full(2, np.nan)
+        self._fq: tuple | None = None  # (dt, frequencies) -> transition, process noise
         self._resid: deque[np.ndarray] = deque()
         self._t: deque[float] = deque()
         self._spectrum_t = -math.inf  # when the line's frequency was last estimated (s)
 
     def predict(self, dt: float) -> None:
+        key = (dt, *(float(v) if math.isfinite(v) else -1.0 for v in self.freq_hz))
+        if self._fq is None or self._fq[0] != key:
+            self._fq = (key, *self._transition(dt))
+        _key, f, q = self._fq
+        self.x = np.einsum("aij,ja->ia", f, self.x)
+        self.p = f @ self.p @ f.transpose(0, 2, 1) + q
+
+    def _transition(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """Transition matrices and process noise per axis for a step of ``dt`` s."""
         f = np.zeros((2, 5, 5))
         f[:, :3, :3] = [[1.0, dt, 0.5 * dt * dt], [0.0, 1.0, dt], [0.0, 0.0, 1.0]]
         q = np.zeros((2, 5, 5))
@@ -695,8 +705,7 @@ class _MotionFilter:
                 c, s = math.cos(2 * math.pi * fr * dt), math.sin(2 * math.pi * fr * dt)
                 f[ax, 3:, 3:] = [[c, -s], [s, c]]
                 q[ax, 3, 3] = q[ax, 4, 4] = self.q_line
-        self.x = np.einsum("aij,ja->ia", f, self.x)
-        self.p = f @ self.p @ f.transpose(0, 2, 1) + q
+        return f, q
 
     def correct(self, pos: np.ndarray, t_s: float | None = None) -> None:
         on = np.isfinite(self.freq_hz)
@@ -783,6 +792,7 @@ class _BounceFilter:
         self.x = np.zeros(4)
         self.p = np.diag([BOUNCE_DRIFT ** 2, 1e-4, 0.0, 0.0])
         self.freq_hz = math.nan
+        self._fq: tuple | None = None  # (dt, frequency) -> transition, process noise
         self._resid: deque[float] = deque()
         self._t: deque[float] = deque()
         self._spectrum_t = -math.inf  # when the line's frequency was last estimated (s)
@@ -793,15 +803,19 @@ class _BounceFilter:
         bounce line is known.  ``fallback`` is the caller's own estimate of it (the high-pass),
         which starts the oscillator when the line is first found."""
         self.level -= math.log(ratio)
-        f = np.eye(4)
-        f[0, 1] = 1.0  # the offset moves by its drift per frame
-        q = np.diag([BOUNCE_DRIFT ** 2, (0.1 * BOUNCE_DRIFT) ** 2, 0.0, 0.0])
-        if math.isfinite(self.freq_hz):
-            c, s = math.cos(2 * math.pi * self.freq_hz * dt), math.sin(2 * math.pi * self.freq_hz * dt)
-            f[2:, 2:] = [[c, -s], [s, c]]
-            q[2, 2] = q[3, 3] = BOUNCE_DRIFT ** 2
-        else:
-            f[2:, 2:] = 0.0
+        key = (dt, self.freq_hz if math.isfinite(self.freq_hz) else -1.0)
+        if self._fq is None or self._fq[0] != key:
+            f = np.eye(4)
+            f[0, 1] = 1.0  # the offset moves by its drift per frame
+            q = np.diag([BOUNCE_DRIFT ** 2, (0.1 * BOUNCE_DRIFT) ** 2, 0.0, 0.0])
+            if math.isfinite(self.freq_hz):
+                w = 2 * math.pi * self.freq_hz * dt
+                f[2:, 2:] = [[math.cos(w), -math.sin(w)], [math.sin(w), math.cos(w)]]
+                q[2, 2] = q[3, 3] = BOUNCE_DRIFT ** 2
+            else:
+                f[2:, 2:] = 0.0
+            self._fq = (key, f, q)  # cached: dt and the line change rarely
+        _key, f, q = self._fq
         self.x = f @ self.x
         self.p = f @ self.p @ f.T + q
         hp = self.p[0] + self.p[2]  # H P with H = [1, 0, 1, 0]

@@ -357,3 +357,29 @@ def test_default_measures_over_the_mean_plane_when_ridges_are_crossed_at_an_angl
     assert off[0] > 0.02  # the ridges are there: 0.5 % of 4 m/s
     assert on[0] < 0.35 * off[0] and on[0] < 0.012  # m/s per frame
     assert on[1] < 0.012 < off[1]  # and the output (m/s)
+
+
+def test_motion_and_bounce_filters_rebuild_their_cached_transition_when_the_line_or_dt_changes():
+    """predict() reuses its transition matrices while dt and the line frequency stay; a change
+    of either gives the same state as a filter that builds them afresh."""
+    import copy
+
+    from ecu.vision.tracking import _BounceFilter, _MotionFilter
+
+    a = _MotionFilter(1.9, 1e7, 3.14, True)
+    a.reset(np.array([0.0, 0.0]))
+    a.x[1] = [10.0, 500.0]
+    b = copy.deepcopy(a)
+    for dt, fr in ((0.04, (np.nan, np.nan)), (0.04, (5.0, np.nan)), (0.04, (5.0, 7.0)),
+                   (0.05, (5.0, 7.0)), (0.04, (6.0, 7.0)), (0.04, (6.0, 7.0))):
+        a.freq_hz[:] = b.freq_hz[:] = fr
+        b._fq = None  # built afresh
+        a.predict(dt)
+        b.predict(dt)
+        assert np.array_equal(a.x, b.x) and np.array_equal(a.p, b.p)
+    c, d = _BounceFilter(), _BounceFilter()
+    for k, (dt, fr) in enumerate(((0.04, np.nan), (0.04, 2.0), (0.05, 2.0), (0.04, 2.5))):
+        c.freq_hz = d.freq_hz = fr
+        d._fq = None
+        assert c.update(1.001, dt, k * dt) == d.update(1.001, dt, k * dt)
+        assert np.array_equal(c.x, d.x) and np.array_equal(c.p, d.p)
