@@ -27,9 +27,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--weeds", choices=("none", "low", "medium", "high"), default=None)
     p.add_argument("--hitch", choices=("pwm", "j1939", "canopen"), default=None)
     p.add_argument("--implement", choices=("stabilizer", "pivot", "sideshift"), default=None)
-    p.add_argument("--orientation", choices=("none", "row_cameras", "ground_camera"),
+    p.add_argument("--orientation", choices=("none", "row_cameras", "ground_camera", "truth"),
                    default=None, help="pivot hitch orientation compensation (orientation.source"
-                   "; default: row_cameras with --implement pivot, else the config's)")
+                   "; default: row_cameras with --implement pivot, else the config's); truth "
+                   "(sim only): compensate with the true tool-bar yaw, the ceiling of the "
+                   "compensation")
     p.add_argument("--row-sensor", choices=("vision", "rods"), default=None,
                    help="what steers the hitch (sim.row_sensor): the ECU's vision (default) or "
                         "guiding rods on the analog controller (pwm; the vision still logs)")
@@ -132,6 +134,8 @@ def _configs(args: argparse.Namespace):
         cfg = cfg.replace(hitch=cfg.hitch.replace(output=args.hitch))
     source = getattr(args, "orientation", None) or (
         "row_cameras" if args.implement == "pivot" else None)
+    if source == "truth":
+        source = "row_cameras"     # the hook the true yaw replaces (Simulation orientation_truth)
     if source:
         cfg = cfg.replace(orientation=cfg.orientation.replace(source=source))
     return cfg, sim
@@ -209,6 +213,7 @@ def run(args: argparse.Namespace) -> int:
                             bus_log=args.bus_log, external_tractor=args.external_tractor,
                             realtime=args.realtime, firmware=args.firmware, vision=args.vision,
                             external_hitch=args.external_hitch, faults=tuple(args.fault),
+                            orientation_truth=getattr(args, "orientation", None) == "truth",
                             trial_sink=sink, keep_trial=False)
     server = None
     if ui_wanted(args, cfg):

@@ -246,6 +246,10 @@ class Simulation:
     :param vision: ``render`` (scene renderers + the real row detector and ground tracker) or
         ``truth`` (truth-based sensor models of :mod:`ecu.sim.sensors`, no image processing:
         for bus-level runs on slow machines such as the vcan VM).
+    :param orientation_truth: pivot hitch, sim only: the ECU's orientation compensation uses
+        the simulator's true tool-bar yaw instead of its estimate (the ceiling of the
+        compensation: what is left is the hitch's control); needs ``orientation.source`` not
+        none.
     """
 
     #: CPU s of run()'s thread building the trial (scenes, ECU, emulators) and tearing it
@@ -257,7 +261,7 @@ class Simulation:
                  bus_log: str | None = None, external_tractor: bool = False,
                  faults: tuple[Fault, ...] = (), realtime: bool = False,
                  firmware: str = "emu", vision: str = "render",
-                 external_hitch: bool = False,
+                 external_hitch: bool = False, orientation_truth: bool = False,
                  trial_sink: Callable[[dict], None] | None = None,
                  keep_trial: bool = True) -> None:
         _check_modes(firmware, vision, faults)
@@ -266,6 +270,10 @@ class Simulation:
         self.vision = vision
         self.sim = sim or SimConfig()
         self.ecu_cfg = ecu or EcuConfig()
+        self.orientation_truth = bool(orientation_truth)
+        if self.orientation_truth and self.ecu_cfg.orientation.source == "none":
+            raise InputError("orientation truth: expected orientation.source row_cameras or "
+                             "ground_camera (the compensation the true yaw feeds), got 'none'")
         if self.ecu_cfg.rows.crop == "generic":
             # the operator tells the ECU which crop it guides in (unless the config says)
             self.ecu_cfg = self.ecu_cfg.replace(
@@ -368,6 +376,8 @@ class Simulation:
                           bus_clock=time.monotonic if self.realtime else None,
                           listeners=listeners, rng=random.Random(s.seed))
         self.ecu = EcuRuntime(parts, on_step=self._on_step)
+        if self.orientation_truth and self.ecu.orientation is not None:
+            self.ecu.orientation.truth = lambda: math.degrees(self.rig.implement.state.yaw_rad)
         self._barrier = self._make_barrier()
         self.tractor = None
         self._tractor_runner = None

@@ -161,6 +161,11 @@ class OrientationConfig(Section):
     appendix C; see :mod:`ecu.vision.orientation`).  Angles: + = the tool-bar turned from the
     travel axis towards the larger lateral pixel index at its front (the simulator's yaw_rad)."""
 
+    REMOVED = {"crab_steps": "the row's direction now comes from the row line's angle in each "
+                             "frame (orientation.row_angle_gain), not a fit of row offsets over "
+                             "control steps",
+               "crab_gain": "replaced by orientation.row_angle_gain"}
+
     source: str = choice("none", ("none", "row_cameras", "ground_camera", "bus"),
                          "none: no compensation (stabilizer and sideshift hitches, whose "
                          "tool-bar does not turn); row_cameras: direction of the ground motion "
@@ -182,11 +187,11 @@ class OrientationConfig(Section):
     median_frames: int = bounded(3, 1, 15, "", "robust median over the last valid raw angles")
     filter_gain: float = bounded(0.6, 0.01, 1.0, "", "first-order filter: weight of the new "
                                  "median per frame (1 = no smoothing)")
-    crab_steps: int = bounded(6, 2, 100, "", "row_cameras: control steps of row offsets (and "
-                              "the ground motion between them) fitted for the row's direction, "
-                              "which removes the camera's crab angle (6 = 0.375 s at 16 Hz)")
-    crab_gain: float = bounded(0.7, 0.01, 1.0, "", "row_cameras: first-order filter weight of "
-                               "a new row-direction fit per control step")
+    row_angle_gain: float = bounded(0.03, 0.001, 1.0, "", "row_cameras: weight per control "
+                                    "step of the row line's angle in the image (straight-"
+                                    "drilled rows: minus the camera's turn, about 1 deg of "
+                                    "scatter a frame from the leaves) against the orientation "
+                                    "carried from frame to frame by the frames' rotation")
     hold_frames: int = bounded(6, 1, 100, "", "consecutive frames without a valid direction "
                                "after which the orientation is not valid (no compensation)")
 

@@ -41,22 +41,28 @@ so the camera's offset becomes::
 where ``dVx`` (:func:`false_lateral_cm`) is the lateral shift of the camera by C.1 minus that of
 the guided line, ``x_c (r - 1) + (y_c - y_tool) s``: zero for a camera on the guided line.
 
-**Orientation from the ground motion** (:class:`MotionOrientation`): the ground seen by a
-camera moving along travel moves through its image against the travel axis; when the camera
-has turned by ``theta`` it moves at ``theta`` to the image's travel axis.  Per frame: the
-global shift ``(d_travel, d_lateral)`` px from the previous frame by integral projections of
-the grey frames (:meth:`MotionOrientation.shift`); the raw angle is
-``atan2(d_lateral, d_travel)`` (with the image's travel axis ``rows.travel_axis``); then a
-median of the last ``median_frames`` raw angles and a first-order filter (``filter_gain``).
-That is the direction the camera moves in; it differs from the row direction by the camera's
-crab angle (its sideways speed over its speed: the tractor wandering, the hitch steering, the
-tool-bar turning).  The row, fixed to the ground, removes it: with the ground motion summed
-between the frames the row detector used, the row's offsets over the last ``crab_steps``
-control steps fit the row's direction (:meth:`MotionOrientation.row_offset`), which is then
-the orientation (the filtered motion direction until there are 3 offsets).  Not valid: shift
-below ``min_shift_px`` (too slow), correlation response below ``min_response``, a raw angle
-beyond ``max_deg``; after ``hold_frames`` frames without a valid direction the orientation
-is not valid and the offsets are not compensated.
+**Orientation from the row cameras** (:class:`MotionOrientation`), two measurements fused:
+
+* the frame's **rotation** from the previous frame: the ground shift ``(d_travel, d_lateral)``
+  px by integral projections of the grey frames (:meth:`MotionOrientation.shift`), the lateral
+  shift measured on each half (along travel) of the part both frames see; a turn moves the
+  two halves sideways in opposite directions, so their difference over the halves' distance
+  is the turn between the frames (0.02-0.03 deg rms a frame on rendered soy).  It carries the
+  orientation from frame to frame, like a gyro, with no lag and a slow random walk;
+* the **row line's angle** in the frame (:func:`ecu.vision.rows.row_angle_deg`, from the
+  row detector's segment counts at each control step): the rows are drilled straight along
+  the travel, so it is minus the camera's turn from them; about 1 deg of scatter a frame
+  (the leaves), no drift.  It anchors the orientation: a running mean of the first
+  ``1 / row_angle_gain`` angles, then a first-order filter of weight ``row_angle_gain``.
+
+The direction of the ground motion ``atan2(d_lateral, d_travel)`` (median of the last
+``median_frames``, filtered with ``filter_gain``) is the orientation only until the first row
+angle: it includes the camera's crab (its sideways speed over its speed: the tractor
+wandering, the hitch steering, the tool-bar turning), which the row angle does not.  Not valid:
+shift below ``min_shift_px`` (too slow), correlation response below ``min_response``, a raw
+angle beyond ``max_deg``; after ``hold_frames`` frames without a valid shift the orientation
+is not valid and the offsets are not compensated.  The row angle is relative to the row: a
+row that curves (the simulator's 1.5 cm meander over 8 m turns by up to 0.67 deg) moves it.
 """
 
 from __future__ import annotations
@@ -198,11 +204,11 @@ class MotionOrientation:
         self.cm_per_px = float(cm_per_px)
         self._prev: tuple[np.ndarray, np.ndarray] | None = None
         self._raw: deque[float] = deque(maxlen=self.cfg.median_frames)
-        self._theta: float | None = None     # filtered, rad
+        self._motion: float | None = None    # rad, filtered direction of the ground motion
+        self._theta: float | None = None     # rad, the orientation (rotation + row angle)
+        self._anchored = False               # _theta has seen a row angle since it started
+        self._refs = 0                       # row angles since it was anchored
         self._misses = 0
-        self._ground = (0.0, 0.0)            # ground motion summed over the valid frames, px
-        self._row: float | None = None       # rad, the row's direction from the row line fit
-        self._crab_hist: deque[tuple[float, float]] = deque(maxlen=self.cfg.crab_steps + 1)
         self.last: OrientationSample | None = None
         self.frames = 0
         self.valid_frames = 0
@@ -211,39 +217,29 @@ class MotionOrientation:
         """Forget the previous frame and the filter (after a camera fault)."""
         self._prev = None
         self._raw.clear()
+        self._motion = None
         self._theta = None
+        self._anchored = False
         self._misses = 0
-        self._crab_hist.clear()
 
-    def _output(self) -> float:
-        """The orientation (rad): the row fit when there is one, else the motion direction."""
-        assert self._theta is not None
-        return self._theta if self._row is None else self._row
-
-    def row_offset(self, offset_px: float | None) -> None:
-        """The row's lateral offset (px, uncompensated) the detector found in the newest frame
-        fed to :meth:`update` (None: no row).  The row is fixed to the ground: when the ground
-        has moved by ``(P_t, P_l)`` px, the row's offset is ``o0 + P_l - tan(theta) P_t``
-        whatever the camera's own sideways motion (crab), so the least-squares slope of
-        ``o - P_l`` against ``P_t`` over the last ``crab_steps`` offsets is ``-tan(theta)``; the
-        result is first-order filtered with ``crab_gain``."""
-        if offset_px is None or not math.isfinite(offset_px) or self._theta is None:
-            self._crab_hist.clear()
-            self._row = None
+    def row_angle(self, angle_deg: float | None) -> None:
+        """The row line's direction (deg, :func:`ecu.vision.rows.row_angle_deg`) the detector
+        found in the newest frame fed to :meth:`update` (None or NaN: no row).  The rows are
+        drilled straight along the travel, so the row's angle in the image is minus the
+        camera's turn from it: the orientation moves towards it by ``row_angle_gain`` (by
+        ``1 / n`` for the ``n``-th angle while that is larger: a mean of the first ones)."""
+        if angle_deg is None or not math.isfinite(angle_deg) or self._theta is None:
             return
-        pt, pl = self._ground
-        self._crab_hist.append((pt, float(offset_px) - pl))
-        if len(self._crab_hist) >= 3:
-            x = np.array([h[0] for h in self._crab_hist])
-            y = np.array([h[1] for h in self._crab_hist])
-            x = x - x.mean()
-            sxx = float(x @ x)
-            if sxx > 0:
-                th = math.atan(-float(x @ (y - y.mean())) / sxx)
-                self._row = th if self._row is None else \
-                    self._row + self.cfg.crab_gain * (th - self._row)
+        ref = -math.radians(float(angle_deg))
+        if abs(ref) > math.radians(self.cfg.max_deg):
+            return
+        # a running mean of the first 1 / row_angle_gain angles (each carried along by the
+        # rotation since), then the first-order filter
+        self._refs = self._refs + 1 if self._anchored else 1
+        self._anchored = True
+        self._theta += max(self.cfg.row_angle_gain, 1.0 / self._refs) * (ref - self._theta)
         if self.last is not None and self.last.valid:
-            self.last = dataclasses.replace(self.last, theta_deg=math.degrees(self._output()))
+            self.last = dataclasses.replace(self.last, theta_deg=math.degrees(self._theta))
 
     def _grey(self, frame: np.ndarray) -> np.ndarray:
         """Grey ``uint8`` frame with travel along axis 1."""
@@ -257,21 +253,32 @@ class MotionOrientation:
         return np.ascontiguousarray(g.T) if self.travel_axis == "y" else g
 
     def shift(self, prev: tuple[np.ndarray, np.ndarray], g: np.ndarray,
-              col: np.ndarray) -> tuple[float, float, float, bool]:
-        """(ground motion against travel px, lateral px, response, peaks inside the ranges)
-        from the previous (grey, column profile) to this grey frame and its column profile."""
+              col: np.ndarray) -> tuple[float, float, float, float, bool]:
+        """(ground motion against travel px, lateral px, rotation rad, response, peaks inside
+        the ranges) from the previous (grey, column profile) to this grey frame and its column
+        profile.  The lateral shift is measured on each half (along travel) of the part both
+        frames see: their mean is the lateral shift, their difference over the halves'
+        distance the frame's rotation (a turn moves the two halves sideways in opposite
+        directions about the image centre)."""
         pg, pcol = prev
         h, w = g.shape
         dmax = int(w * MAX_TRAVEL_FRAC)
         d, r1, in1 = ncc_peak(ncc_lags(pcol, col, dmax + 1, w - dmax))
         di = min(dmax, max(0, int(round(d))))
         lat = min(MAX_LATERAL_PX, (h - 8) // 2)
-        rc = cv2.reduce(g[:, :w - di], 1, cv2.REDUCE_SUM, dtype=cv2.CV_32F).ravel()
-        rp = cv2.reduce(pg[:, di:], 1, cv2.REDUCE_SUM, dtype=cv2.CV_32F).ravel()
-        # this frame's row v shows the previous frame's row v - e
-        k, r2, in2 = ncc_peak(ncc_lags(rp.astype(np.float64), rc[lat:].astype(np.float64),
-                                       2 * lat + 1, h - 2 * lat))
-        return d, lat - k, min(r1, r2), in1 and in2
+        half = (w - di) // 2
+        out = []
+        for a in (0, half):
+            rc = cv2.reduce(g[:, a:a + half], 1, cv2.REDUCE_SUM, dtype=cv2.CV_32F).ravel()
+            rp = cv2.reduce(pg[:, a + di:a + di + half], 1, cv2.REDUCE_SUM,
+                            dtype=cv2.CV_32F).ravel()
+            # this frame's row v shows the previous frame's row v - e
+            out.append(ncc_peak(ncc_lags(rp.astype(np.float64), rc[lat:].astype(np.float64),
+                                         2 * lat + 1, h - 2 * lat)))
+        (k1, ra, ia), (k2, rb, ib) = out
+        e1, e2 = lat - k1, lat - k2
+        return (d, 0.5 * (e1 + e2), -(e2 - e1) / max(1, half), min(r1, ra, rb),
+                in1 and ia and ib)
 
     def update(self, frame: np.ndarray, t_s: float) -> OrientationSample:
         """Feed the next frame (``uint8``); returns the orientation after it."""
@@ -280,10 +287,11 @@ class MotionOrientation:
         col = cv2.reduce(g, 0, cv2.REDUCE_SUM, dtype=cv2.CV_32F).ravel().astype(np.float64)
         self.frames += 1
         prev, self._prev = self._prev, (g, col)
-        raw = shift = resp = d_lat = math.nan
+        raw = shift = resp = math.nan
+        turn = 0.0
         why = NO_FRAME
         if prev is not None and prev[0].shape == g.shape:
-            d_trav, d_lat, resp, inside = self.shift(prev, g, col)
+            d_trav, d_lat, turn, resp, inside = self.shift(prev, g, col)
             shift = d_trav
             if d_trav < cfg.min_shift_px:
                 why = TOO_SLOW
@@ -298,23 +306,25 @@ class MotionOrientation:
                 else:
                     raw, why = a, ""
         if not why:
-            self._ground = (self._ground[0] + shift, self._ground[1] + d_lat)
             self._raw.append(raw)
             med = float(np.median(self._raw))
-            old = self._theta
-            self._theta = med if old is None else old + cfg.filter_gain * (med - old)
+            old = self._motion
+            self._motion = med if old is None else old + cfg.filter_gain * (med - old)
+            # the frame's rotation carries the orientation from frame to frame; until a row
+            # angle anchors it, the direction of the ground motion stands in (with the crab)
+            self._theta = self._motion if self._theta is None else (
+                self._theta + turn if self._anchored else self._motion)
             self._misses = 0
         else:
             self._misses += 1
-            self._crab_hist.clear()
-            self._row = None
             if self._misses >= cfg.hold_frames:
-                self._theta = None
+                self._theta = self._motion = None
+                self._anchored = False
                 self._raw.clear()
         valid = self._theta is not None
         if valid:
             self.valid_frames += 1
-        s = OrientationSample(t_s, math.degrees(self._output()) if valid else math.nan,
+        s = OrientationSample(t_s, math.degrees(self._theta) if valid else math.nan,
                               math.degrees(raw) if math.isfinite(raw) else math.nan,
                               float(shift), float(resp) if math.isfinite(resp) else math.nan,
                               valid, "" if valid else why)
@@ -343,6 +353,9 @@ class RowOrientation:
         self._heading_ref: float | None = None
         self.applied = 0
         self.last_correction_cm: dict[str, float] = {}
+        #: sim only (``ecu simulate --orientation truth``): a callable giving the true yaw
+        #: (deg), used instead of the estimate, to measure the ceiling of the compensation
+        self.truth: Callable[[], float] | None = None
 
     def observe(self, camera: str, frame: np.ndarray, t_s: float) -> OrientationSample | None:
         """Feed one row frame of ``camera`` ('left' / 'right'); None when the source is not
@@ -375,6 +388,8 @@ class RowOrientation:
 
     def theta_deg(self) -> float | None:
         """The tool-bar orientation (deg): the mean of the valid samples, or None."""
+        if self.truth is not None:
+            return float(self.truth())
         vals = [s.theta_deg for s in self.samples().values() if s is not None and s.valid]
         return float(np.mean(vals)) if vals else None
 
@@ -394,12 +409,10 @@ class RowOrientation:
         row_cams = self.cfg.source == "row_cameras"
         if est is None or not est.valid or est.offset_cm is None or th is None:
             self.last_correction_cm.pop(camera, None)
-            if row_cams:
-                self.estimators[camera].row_offset(None)
             return est
         cam = self.cams[camera]
         if row_cams:
-            self.estimators[camera].row_offset(est.offset_px)
+            self.estimators[camera].row_angle(getattr(est, "angle_deg", None))
             th = self.theta_deg() or th
         new = compensate_cm(est.offset_cm, math.radians(th), cam, self.cfg.tool_forward_cm)
         self.applied += 1

@@ -56,7 +56,7 @@ from ecu.vision.plants import plant_mask, validate_frame
 log = logging.getLogger(__name__)
 
 __all__ = ["FusionCase", "RowEstimate", "FusedRow", "NO_PLANT", "NO_LINE", "lateral_sums", "percentile_linear",
-           "row_centroid", "distinctness", "stem_votes", "stem_peak", "stem_line", "offset_cm", "camera_confidence", "estimate_camera", "fuse",
+           "row_centroid", "distinctness", "stem_votes", "stem_peak", "stem_line", "offset_cm", "camera_confidence", "estimate_camera", "fuse", "row_angle_deg",
            "RowDetector"]
 
 
@@ -79,7 +79,8 @@ class RowEstimate:
     centroid - lateral size / 2; ``offset_cm`` = offset_px * cm_per_px + mount_offset_cm;
     ``peak_sum``: plant pixels in the column at the centroid; ``plant_px``: mask pixels;
     ``confidence`` 0..1 (see module doc); ``occupancy``: travel segments with plant pixels
-    within ``occ_dilate_px / 2`` of the centroid (0 when not computed).
+    within ``occ_dilate_px / 2`` of the centroid (0 when not computed); ``angle_deg``: the
+    row line's direction in the image (:func:`row_angle_deg`; NaN when not computed).
     """
 
     valid: bool
@@ -92,6 +93,7 @@ class RowEstimate:
     cm_per_px: float
     occupancy: int = 0
     reason: str = ""
+    angle_deg: float = math.nan
 
     @staticmethod
     def none(cm_per_px: float, plant_px: int = 0, reason: str = "") -> "RowEstimate":
@@ -313,6 +315,44 @@ def occupancy_line(counts: np.ndarray, cfg: RowConfig | None = None,
     return centre, int(occ[i])
 
 
+#: row_angle_deg: passes of the tilted band, and the fewest segments with a centroid
+ANGLE_PASSES = 3
+ANGLE_MIN_SEGMENTS = 4
+
+
+def row_angle_deg(counts: np.ndarray, centre_px: float, segment_px: int,
+                  cfg: RowConfig | None = None) -> float:
+    """The row line's direction in the image (deg; NaN when fewer than ANGLE_MIN_SEGMENTS
+    travel segments have ``line_min_px`` plant pixels near it): + when the row runs towards
+    the larger lateral index along the travel axis (lateral px per travel px = tan).
+
+    From the segment counts (:func:`segment_counts`, pieces of ``segment_px`` px of travel),
+    per segment the plant-pixel centroid
+    inside a band of ``line_band_px`` about the line, then a least-squares line through them
+    weighted by sqrt(pixels); ANGLE_PASSES passes, each with the band tilted along the last
+    line (a row turned by 10 deg crosses 56 px of lateral over a 320 px frame, more than the
+    band).  Per frame it scatters about 1 deg on rendered soy (the plants' leaves).
+    """
+    cfg = cfg or RowConfig()
+    lat, k = counts.shape
+    u = np.arange(k, dtype=np.float64) + 0.5 - k / 2.0        # segment centres, in segments
+    idx = np.arange(lat, dtype=np.float64)[:, None]
+    c = counts.astype(np.float64)
+    slope, b = 0.0, float(centre_px)
+    for _ in range(ANGLE_PASSES):
+        line = b + slope * u
+        w = c * (np.abs(idx - line[None, :]) <= cfg.line_band_px / 2.0)
+        n = w.sum(axis=0)
+        ok = n >= cfg.line_min_px
+        if int(ok.sum()) < ANGLE_MIN_SEGMENTS:
+            return math.nan
+        cents = (idx[:, 0] @ w[:, ok]) / n[ok]
+        uu, ww = u[ok], np.sqrt(n[ok])
+        a = np.stack([uu * ww, ww], axis=1)
+        slope, b = (float(v) for v in np.linalg.lstsq(a, cents * ww, rcond=None)[0])
+    return math.degrees(math.atan(slope / max(1, int(segment_px))))
+
+
 # Stem vote (``RowConfig.crop == 'corn'``): parameters measured on the rendered scenes
 STEM_DS = 4            # downsampling factor of the mask (4: 320 x 240 -> 80 x 60)
 STEM_T = 6             # each voter votes along its leaf line for +-STEM_T downsampled px
@@ -504,8 +544,11 @@ def estimate_camera(mask: np.ndarray, cam: RowCameraConfig, cfg: RowConfig | Non
         # vote only moves the line onto the stems within +-STEM_BAND_PX
         c = stem_line(mask, c, cfg.travel_axis)
     off_px = c - sums.size / 2.0
+    angle = math.nan
+    if counts is not None:
+        angle = row_angle_deg(counts, c, travel_len // counts.shape[1], cfg)
     return RowEstimate(True, offset_cm(c, sums.size, cam), off_px, c, peak, plant_px, conf,
-                       cam.cm_per_px, occ)
+                       cam.cm_per_px, occ, angle_deg=angle)
 
 
 def fuse(left: RowEstimate | None, right: RowEstimate | None, cfg: RowConfig | None = None) -> FusedRow:
@@ -602,7 +645,8 @@ class RowDetector:
         if votes is not None:
             c = float(stem_peak(*votes))
         return RowEstimate(True, offset_cm(c, lat, cam), c - lat / 2.0, c, est.peak_sum * s,
-                           est.plant_px * s * s, est.confidence, cam.cm_per_px, est.occupancy)
+                           est.plant_px * s * s, est.confidence, cam.cm_per_px, est.occupancy,
+                           angle_deg=est.angle_deg)
 
     def estimate(self, left_frame: np.ndarray | None, right_frame: np.ndarray | None) -> FusedRow:
         """Fused row offset of a left/right frame pair."""

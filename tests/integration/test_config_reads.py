@@ -38,8 +38,10 @@ OVERRIDES: dict[str, Any] = {
 NOT_REACHED: dict[str, str] = {
     "ground.ground_coast_frames": "coasting over bad ground frames (issue 11)",
     "ground.standstill_hold": "the standstill detector holding 0 (issue 11)",
-    "orientation.crab_gain": "orientation estimator on a pivot run with rows (issue 15)",
     "orientation.filter_gain": "orientation estimator on a pivot run with rows (issue 15)",
+    "orientation.max_deg": "orientation estimator on a pivot run with rows (issue 15; the "
+                           "non-default rows config's frames give no valid ground shift)",
+    "orientation.row_angle_gain": "orientation estimator on a pivot run with rows (issue 15)",
     "orientation.tool_forward_cm": "orientation estimator on a pivot run with rows (issue 15)",
 }
 

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from ecu.config import EcuConfig
+from ecu.errors import InputError
 from ecu.sim.config import SimConfig
 from ecu.sim.simulator import Simulation
 from ecu.vision.config import OrientationConfig
@@ -69,3 +70,18 @@ def test_stabilizer_runs_have_no_orientation():
     r = s.run()
     assert s.ecu.orientation is None and s.ecu.detector.correct is None
     assert all(x["true_yaw_deg"] == 0.0 and x["est_yaw_deg"] is None for x in r.trial)
+
+
+def test_truth_orientation_feeds_the_true_yaw_to_the_compensation():
+    # sim only: the ceiling of the compensation; it needs a compensation to feed
+    sim = SimConfig(duration_s=2.0, seed=2)
+    sim = sim.replace(implement=sim.implement.replace(hitch="pivot"))
+    cfg = EcuConfig()
+    with pytest.raises(InputError, match="orientation.source row_cameras"):
+        Simulation(sim, cfg, orientation_truth=True)
+    cfg = cfg.replace(orientation=cfg.orientation.replace(source="row_cameras"))
+    r = Simulation(sim, cfg, orientation_truth=True).run()
+    rows = [x for x in r.trial if x["t_s"] >= 0.5]
+    assert max(abs(x["true_yaw_deg"]) for x in rows) > 0.1
+    assert all(x["est_yaw_deg"] == pytest.approx(x["true_yaw_deg"], abs=1e-3) for x in rows)
+    assert any(x["yaw_correction_cm"] for x in rows)

@@ -176,3 +176,45 @@ def test_analyze_reports_the_orientation_error(tmp_path):
     assert math.isnan(s.yaw_max_deg)
     text = format_report(rep)
     assert "Pivot hitch orientation" in text and "\ns " not in text.split("Pivot hitch")[1]
+
+
+@pytest.mark.parametrize("yaw_deg", [0.0, 5.0, -10.0])
+def test_row_angle_of_rendered_turned_frames_is_minus_the_turn(yaw_deg):
+    # the row line's angle in the image; 1 deg of scatter a frame (leaves), so a mean of 8
+    # independent frames (0.37 m apart) on rows without meander
+    f = RowField("soy", 8.0, "medium", seed=13, length_m=4.0, meander_cm=0.0)
+    det = RowDetector(rows=RowConfig(crop="soy"))
+    ang = [det.estimate_one(f.frame(0.0, 0.37 * i, 2.5, yaw_rad=math.radians(yaw_deg))[0],
+                            det.rows.left).angle_deg for i in range(8)]
+    assert np.all(np.isfinite(ang))
+    assert -np.mean(ang) == pytest.approx(yaw_deg, abs=0.6)
+
+
+def test_frame_rotation_measures_the_turn_between_frames():
+    # a camera turning by 0.4 deg a frame: the two halves' lateral shifts differ by it
+    f = RowField("soy", 8.0, "medium", seed=3, length_m=4.0)
+    est = MotionOrientation(OrientationConfig())
+    v = 2.5
+    turns = []
+    for i in range(8):
+        img = f.frame(0.0, i * v / 25.0, v, yaw_rad=math.radians(0.4 * i - 1.0))[0]
+        g = est._grey(img)
+        col = g.sum(axis=0, dtype=np.float64)
+        if est._prev is not None:
+            turns.append(math.degrees(est.shift(est._prev, g, col)[2]))
+        est._prev = (g, col)
+    assert np.allclose(turns, 0.4, atol=0.1), turns
+
+
+def test_swing_is_tracked_by_rotation_and_row_angle():
+    # rendered +-10 deg swing about the pin at 12 km/h, 3 s: the rotation carries the
+    # orientation, the row angle anchors it (the bench's done-when is p95 <= 0.5 deg)
+    from ecu.bench.orientation import swing_error
+    r = swing_error(10.0, 12.0, 3.0, 3.0, seed=4)
+    assert r["valid_pct"] > 95
+    assert r["err_p95_deg"] < 0.6
+
+
+def test_removed_crab_keys_are_named():
+    with pytest.raises(ConfigError, match="crab_steps: removed"):
+        EcuConfig.from_dict({"orientation": {"crab_steps": 6}})
