@@ -91,13 +91,29 @@ def run(args: argparse.Namespace) -> dict:
         k[0] ^= 1
         est.update(frames[k[0]], 0.0)
 
+    from ecu.vision.config import RowConfig
+    from ecu.vision.rows import RowDetector, occupancy_line, row_angle_deg, segment_counts
+
+    rows = RowConfig(crop="soy")
+    counts = segment_counts(RowDetector(rows=rows).mask(a), rows.segments, rows.travel_axis)
+    centre = occupancy_line(counts, rows)[0]
+    seg_px = a.shape[1] // counts.shape[1]
+
+    def angle() -> None:
+        row_angle_deg(counts, centre, seg_px, rows)
+
     bar = progress_of(args, 5)
     per_frame = time_ms(one, args.repeat)
+    per_step = time_ms(angle, args.repeat)
+    fps, control_hz = 25.0, 16.0
     swings = []
     for amp in (5.0, 10.0):
         for kmh in (6.0, 12.0):
             bar.advance(note=f"swing +-{amp:g} deg at {kmh:g} km/h")
             swings.append(swing_error(amp, kmh, args.duration, args.period, args.seed))
     bar.advance()
-    return {"frame_320x240": per_frame, "budget_ms": 0.3, "swings": swings,
+    # the row angle runs once per camera and control step, on the detector's segment counts
+    total = per_frame["median_ms"] + per_step["median_ms"] * control_hz / fps
+    return {"frame_320x240": per_frame, "row_angle_per_step": per_step,
+            "per_row_frame_ms": total, "budget_ms": 0.3, "swings": swings,
             "swing_period_s": args.period, "swing_duration_s": args.duration}

@@ -75,7 +75,6 @@ from typing import Any, Callable
 
 import cv2
 import numpy as np
-from numpy.lib.stride_tricks import sliding_window_view
 
 from ecu.errors import InputError
 from ecu.health import Health
@@ -151,15 +150,14 @@ NO_FRAME = "no previous frame"
 
 def ncc_lags(a: np.ndarray, b: np.ndarray, lags: int, n: int) -> np.ndarray:
     """Normalised cross-correlation of ``b[:n]`` with ``a[k:k + n]`` for ``k = 0..lags - 1``
-    (1-D float64 arrays, ``a.size >= lags + n - 1``): one value in -1..1 per lag."""
-    win = sliding_window_view(a[:lags + n - 1], n)
-    bb = b[:n] - b[:n].mean()
-    num = win @ bb
-    c1 = np.concatenate(([0.0], np.cumsum(a[:lags + n - 1])))
-    c2 = np.concatenate(([0.0], np.cumsum(a[:lags + n - 1] ** 2)))
-    s1 = c1[n:n + lags] - c1[:lags]
-    var = np.maximum(c2[n:n + lags] - c2[:lags] - s1 * s1 / n, 1e-9)
-    return num / np.sqrt(var * max(float(bb @ bb), 1e-9))
+    (1-D arrays, ``a.size >= lags + n - 1``): one value in -1..1 per lag (OpenCV's
+    ``TM_CCOEFF_NORMED``, float32; 0 where a window or ``b`` is flat)."""
+    img = np.ascontiguousarray(a[:lags + n - 1], dtype=np.float32).reshape(1, -1)
+    tpl = np.ascontiguousarray(b[:n], dtype=np.float32).reshape(1, -1)
+    if np.ptp(tpl) == 0 or np.ptp(img) == 0:
+        return np.zeros(lags)
+    c = cv2.matchTemplate(img, tpl, cv2.TM_CCOEFF_NORMED).ravel().astype(np.float64)
+    return np.nan_to_num(np.clip(c, -1.0, 1.0), nan=0.0)
 
 
 def ncc_peak(c: np.ndarray) -> tuple[float, float, bool]:

@@ -336,20 +336,28 @@ def row_angle_deg(counts: np.ndarray, centre_px: float, segment_px: int,
     cfg = cfg or RowConfig()
     lat, k = counts.shape
     u = np.arange(k, dtype=np.float64) + 0.5 - k / 2.0        # segment centres, in segments
-    idx = np.arange(lat, dtype=np.float64)[:, None]
-    c = counts.astype(np.float64)
+    half = cfg.line_band_px / 2.0
     slope, b = 0.0, float(centre_px)
     for _ in range(ANGLE_PASSES):
-        line = b + slope * u
-        w = c * (np.abs(idx - line[None, :]) <= cfg.line_band_px / 2.0)
+        # only the lateral indices the tilted band can reach
+        lo = max(0, int(math.floor(b - abs(slope) * k / 2.0 - half)))
+        hi = min(lat, int(math.ceil(b + abs(slope) * k / 2.0 + half)) + 1)
+        if hi <= lo:
+            return math.nan
+        idx = np.arange(lo, hi, dtype=np.float64)[:, None]
+        w = counts[lo:hi] * (np.abs(idx - (b + slope * u)) <= half)
         n = w.sum(axis=0)
         ok = n >= cfg.line_min_px
-        if int(ok.sum()) < ANGLE_MIN_SEGMENTS:
+        if int(np.count_nonzero(ok)) < ANGLE_MIN_SEGMENTS:
             return math.nan
         cents = (idx[:, 0] @ w[:, ok]) / n[ok]
-        uu, ww = u[ok], np.sqrt(n[ok])
-        a = np.stack([uu * ww, ww], axis=1)
-        slope, b = (float(v) for v in np.linalg.lstsq(a, cents * ww, rcond=None)[0])
+        uu, ww = u[ok], n[ok].astype(np.float64)                 # weights sqrt(n) squared
+        sw, su, sc = ww.sum(), ww @ uu, ww @ cents
+        den = sw * (ww @ (uu * uu)) - su * su
+        if den <= 0:
+            return math.nan
+        slope = float((sw * (ww @ (uu * cents)) - su * sc) / den)
+        b = float((sc - slope * su) / sw)
     return math.degrees(math.atan(slope / max(1, int(segment_px))))
 
 
