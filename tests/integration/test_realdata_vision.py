@@ -112,3 +112,25 @@ def test_rendered_corn_not_easier_for_thesis_band_pass_than_real_crop(photos):
     rendered = _thesis_recall(pairs)
     assert 0.4 < real < 0.7, real            # the measured premise (0.56)
     assert rendered <= real + 0.1, (crop, rendered, real)
+
+
+def test_thesis_example_band_pass_is_the_set_up_for_these_photos(photos):
+    """Issue 17: examples/thesis-vision.toml carries the thesis band-pass limits as the set-up
+    (ecu.vision.thesis_setup, tools/thesis-setup) chooses them on the tune half of the photos:
+    no neighbour on the set-up grid scores higher there, and on the held-out half they keep
+    far more of the plants than the thesis's own limits (0.77 vs 0.47)."""
+    from pathlib import Path
+
+    from ecu.config import load_config
+    from ecu.vision import thesis_setup
+
+    cfg = load_config(Path(__file__).resolve().parents[2] / "examples" / "thesis-vision.toml").plants
+    assert cfg.method == "thesis"
+    limits = {k: getattr(cfg, k) for k in thesis_setup.GRID}
+    tune, held = realset.split(photos, "tune"), realset.split(photos, "holdout")
+    ranked = thesis_setup.fit_band([p.frame for p in tune], [p.plant for p in tune], cfg,
+                                   thesis_setup.neighbours(limits))
+    assert dict(ranked[0].limits) == limits, ranked[:3]
+    shipped = _ious([(p.frame, p.plant) for p in held], cfg).mean()
+    thesis = _ious([(p.frame, p.plant) for p in held], PlantConfig(method="thesis")).mean()
+    assert shipped > 0.72 and shipped > thesis + 0.2, (shipped, thesis)

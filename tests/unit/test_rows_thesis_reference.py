@@ -85,6 +85,9 @@ def test_thesis_example_config_selects_the_thesis_pipeline():
     from ecu.config import load_config
 
     cfg = load_config(Path(__file__).resolve().parents[2] / "examples" / "thesis-vision.toml")
-    assert cfg.plants == THESIS_PLANTS
+    # the thesis method; its band-pass limits are the set-up's for our camera (issue 17,
+    # ecu.vision.thesis_setup; checked on the real photos in test_realdata_vision.py)
+    limits = ("hue_min_deg", "hue_max_deg", "sat_lo_pct", "val_lo_pct", "val_hi_pct")
+    assert cfg.plants.replace(**{k: getattr(THESIS_PLANTS, k) for k in limits}) == THESIS_PLANTS
     for name in ("centroid", "fusion_strength", "peak_percentile", "agree_px"):
         assert getattr(cfg.rows, name) == getattr(THESIS_ROWS, name), name
