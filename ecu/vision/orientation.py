@@ -60,7 +60,8 @@ The direction of the ground motion ``atan2(d_lateral, d_travel)`` (median of the
 angle: it includes the camera's crab (its sideways speed over its speed: the tractor
 wandering, the hitch steering, the tool-bar turning), which the row angle does not.  Not valid:
 shift below ``min_shift_px`` (too slow), correlation response below ``min_response``, a raw
-angle beyond ``max_deg``; after ``hold_frames`` frames without a valid shift the orientation
+angle beyond ``max_deg`` (until anchored; then such a frame's sideways jerk is left out of the
+motion direction but its rotation counts); after ``hold_frames`` frames without a valid shift the orientation
 is not valid and the offsets are not compensated.  The row angle is relative to the row: a
 row that curves (the simulator's 1.5 cm meander over 8 m turns by up to 0.67 deg) moves it.
 """
@@ -299,19 +300,21 @@ class MotionOrientation:
                 why = IMPLAUSIBLE
             else:
                 a = math.atan2(d_lat, d_trav)
-                if abs(math.degrees(a)) > cfg.max_deg:
-                    why = IMPLAUSIBLE
-                else:
+                if abs(math.degrees(a)) <= cfg.max_deg:
                     raw, why = a, ""
+                elif self._anchored:
+                    why = ""      # a sideways jerk (crab), but the rotation holds
+                else:
+                    why = IMPLAUSIBLE
         if not why:
-            self._raw.append(raw)
-            med = float(np.median(self._raw))
-            old = self._motion
-            self._motion = med if old is None else old + cfg.filter_gain * (med - old)
+            if math.isfinite(raw):
+                self._raw.append(raw)
+                med = float(np.median(self._raw))
+                old = self._motion
+                self._motion = med if old is None else old + cfg.filter_gain * (med - old)
             # the frame's rotation carries the orientation from frame to frame; until a row
             # angle anchors it, the direction of the ground motion stands in (with the crab)
-            self._theta = self._motion if self._theta is None else (
-                self._theta + turn if self._anchored else self._motion)
+            self._theta = self._theta + turn if self._anchored else self._motion
             self._misses = 0
         else:
             self._misses += 1

@@ -218,3 +218,26 @@ def test_swing_is_tracked_by_rotation_and_row_angle():
 def test_removed_crab_keys_are_named():
     with pytest.raises(ConfigError, match="crab_steps: removed"):
         EcuConfig.from_dict({"orientation": {"crab_steps": 6}})
+
+
+def test_anchored_orientation_rides_through_a_sideways_jerk():
+    # a frame 6 cm sideways at 6 km/h (raw direction ~40 deg, beyond max_deg): before a row
+    # angle anchors the orientation it is implausible; after, its rotation still counts
+    f = RowField("soy", 8.0, "medium", seed=3, length_m=4.0)
+    v = 6.0 / 3.6
+
+    def run(anchor: bool):
+        est = MotionOrientation(OrientationConfig(hold_frames=1))   # no hold over a miss
+        out = []
+        for i in range(10):
+            lat = 6.0 if i >= 5 else 0.0
+            img = f.frame(lat, i * v / 25.0, v, yaw_rad=math.radians(3.0))[0]
+            out.append(est.update(img, i / 25.0))
+            if anchor and i == 2:
+                est.row_angle(-3.0)
+        return out
+
+    free, anchored = run(False), run(True)
+    assert not free[5].valid and free[5].reason == "implausible direction"
+    assert anchored[5].valid
+    assert all(s.theta_deg == pytest.approx(3.0, abs=0.3) for s in anchored[3:])
