@@ -428,9 +428,11 @@ class GroundScene:
             out = self._render_rays(x_m, y_m, yaw_rad, scale, pitch_rad, roll_rad)
         else:
             out = self._render_affine(x_m, y_m, yaw_rad, scale)
+        # ``out`` is this frame's own new array from here on: every step below works in it
+        # (same bytes as new arrays per step, without a frame-sized temporary for each)
         k = int(round(blur_px))
         if k > 1:
-            out = cv2.blur(out, (1, k))  # box blur along the direction of travel (image y)
+            cv2.blur(out, (1, k), dst=out)  # box blur along the direction of travel (image y)
         if self._stain is not None:
             gain, add = self._stain
             out = cv2.convertScaleAbs(out.astype(np.float32) * gain + add)
@@ -438,10 +440,11 @@ class GroundScene:
             cv2.copyTo(self._overlay[0], self._overlay[1], out)
         exposure = exposure * self.conditions.light
         if exposure != 1.0:
-            out = cv2.convertScaleAbs(out, alpha=float(exposure))
+            cv2.convertScaleAbs(out, dst=out, alpha=float(exposure))
         if rng is not None and self._noise_pos:
             i = int(rng.integers(len(self._noise_pos)))
-            out = cv2.subtract(cv2.add(out, self._noise_pos[i]), self._noise_neg[i])
+            cv2.add(out, self._noise_pos[i], dst=out)
+            cv2.subtract(out, self._noise_neg[i], dst=out)
         return out
 
     def _affine(self, x_m: float, y_m: float, yaw_rad: float, scale: float

@@ -472,28 +472,34 @@ class RowField:
             fc = along_track_m * 100.0 / self.cm_per_px - round(along_track_m * 100.0 / self.cm_per_px)
             img = self._turned(j0, k0, yaw_rad, fr, fc)
             c_used += fr * self.cm_per_px
+            own = True
         else:
             img = self.strip[j0:j0 + self.h, k0:k0 + self.w]
+            own = False   # a view of the strip: the first step below makes the frame's array
+        # each step works in the frame's own array once there is one (the same bytes as a
+        # new array per step, without a frame-sized temporary for each)
         blur_px = int(round(abs(speed_mps) * exposure_s * 100.0 / self.cm_per_px))
         if blur_px >= 2:
-            img = cv2.blur(img, (blur_px, 1))
+            img = cv2.blur(img, (blur_px, 1), dst=img if own else None)
+            own = True
         if lt.shadow < 1.0:
             m = (int(rng.integers(len(self._shadow_masks))) if shadow_index is None
                  else shadow_index % len(self._shadow_masks))
-            img = cv2.multiply(img, self._shadow_u8(m, lt.shadow), scale=1.0 / 255.0)
-            if lt.gain_bgr != (1.0, 1.0, 1.0):
-                img = cv2.multiply(img, lt.gain_bgr + (0.0,))
-        elif lt.gain_bgr != (1.0, 1.0, 1.0):
-            img = cv2.multiply(img, lt.gain_bgr + (0.0,))
-        else:
+            img = cv2.multiply(img, self._shadow_u8(m, lt.shadow), dst=img if own else None,
+                               scale=1.0 / 255.0)
+            own = True
+        if lt.gain_bgr != (1.0, 1.0, 1.0):
+            img = cv2.multiply(img, lt.gain_bgr + (0.0,), dst=img if own else None)
+            own = True
+        if not own:
             img = img.copy()
         if lt.noise_sigma > 0:
             oy, ox = int(rng.integers(64)), int(rng.integers(64))
             sc = lt.noise_sigma / 16.0
             pos = self._noise_pos[oy:oy + self.h, ox:ox + self.w]
             neg = self._noise_neg[63 - oy:63 - oy + self.h, 63 - ox:63 - ox + self.w]
-            img = cv2.addWeighted(img, 1.0, pos, sc, 0.0)
-            img = cv2.addWeighted(img, 1.0, neg, -sc, 0.0)
+            cv2.addWeighted(img, 1.0, pos, sc, 0.0, dst=img)
+            cv2.addWeighted(img, 1.0, neg, -sc, 0.0, dst=img)
         r = float(self.row_line_cm[k0:k0 + self.w].mean())
         return img, (r - c_used) / math.cos(yaw_rad)
 
