@@ -67,6 +67,7 @@ DEAD_AFTER_S = 1.0           # no new frame for this long (and >= STALE) -> fail
 FROZEN_AFTER_FRAMES = 3      # identical consecutive frames -> camera degraded ("frozen")
 BLACK_MEAN = 12.0            # mean grey level below -> "black frame"
 SATURATED_FRACTION = 0.85    # share of pixels at >= 250 -> "saturated frame"
+CHECK_SUBSAMPLE = 8          # the camera checks read every 8th row and column of a frame
 HEALTH_PERIOD_S = 0.05       # the health table is due at least this often (ecu run)
 MIN_WAIT_S = 0.001           # a due time in the past waits this long (no busy loop)
 
@@ -284,7 +285,7 @@ class CameraMonitor:
         if img is None or getattr(img, "size", 0) == 0:
             self.frame_health = Health.failed("empty frame")
             return False
-        sub = img[::8, ::8]
+        sub = img[::CHECK_SUBSAMPLE, ::CHECK_SUBSAMPLE]
         sig = sub.tobytes()
         self._same = self._same + 1 if sig == self._prev_sig else 0
         self._prev_sig = sig

@@ -455,17 +455,26 @@ class RowField:
     def frame(self, camera_lateral_cm: float, along_track_m: float, speed_mps: float = 0.0,
               light: str | Light = "normal", rng: np.random.Generator | None = None,
               exposure_s: float = 0.003, shadow_index: int | None = None,
-              yaw_rad: float = 0.0) -> tuple[np.ndarray, float]:
+              yaw_rad: float = 0.0, row_step: int = 1) -> tuple[np.ndarray, float]:
         """(BGR ``uint8`` frame h x w, true row offset in cm) for a camera at lateral
         ``camera_lateral_cm`` (relative to the nominal row line) and along-track
         ``along_track_m``; motion blur over ``speed_mps * exposure_s``; ``rng`` drives noise and
         the choice of shadow (the field's own generator when None).  ``yaw_rad``: the camera
         turned about its image centre (index ``(w/2, h/2)``), + = its travel axis towards the
         larger lateral index (:mod:`ecu.vision.orientation`); the true offset is then the
-        distance to the row along the camera's turned lateral axis."""
+        distance to the row along the camera's turned lateral axis.
+
+        ``row_step`` > 1 renders only every ``row_step``-th image row (0, row_step, ...), each
+        exactly as the full frame has it (blur, light and noise act along rows or per pixel;
+        the same random draws), and leaves the other rows black: for a frame of which only a
+        sub-sample is read (the simulator's frames that no control step will see, of which
+        only the camera checks' every 8th row and column is).  Not with ``yaw_rad``."""
         rng = self._rng_frames if rng is None else rng
         lt = Light.named(light) if isinstance(light, str) else light
         j0, k0, c_used = self._window(camera_lateral_cm, along_track_m)
+        rs = int(row_step)
+        if rs < 1 or (rs > 1 and yaw_rad):
+            raise InputError(f"row_step: expected 1, or >= 1 without yaw_rad, got {row_step!r}")
         if yaw_rad:
             # turned: the window is resampled anyway, at the exact (sub-pixel) camera position
             fr = camera_lateral_cm / self.cm_per_px - round(camera_lateral_cm / self.cm_per_px)
@@ -474,7 +483,7 @@ class RowField:
             c_used += fr * self.cm_per_px
             own = True
         else:
-            img = self.strip[j0:j0 + self.h, k0:k0 + self.w]
+            img = self.strip[j0:j0 + self.h:rs, k0:k0 + self.w]
             own = False   # a view of the strip: the first step below makes the frame's array
         # each step works in the frame's own array once there is one (the same bytes as a
         # new array per step, without a frame-sized temporary for each)
@@ -485,7 +494,7 @@ class RowField:
         if lt.shadow < 1.0:
             m = (int(rng.integers(len(self._shadow_masks))) if shadow_index is None
                  else shadow_index % len(self._shadow_masks))
-            img = cv2.multiply(img, self._shadow_u8(m, lt.shadow), dst=img if own else None,
+            img = cv2.multiply(img, self._shadow_u8(m, lt.shadow)[::rs], dst=img if own else None,
                                scale=1.0 / 255.0)
             own = True
         if lt.gain_bgr != (1.0, 1.0, 1.0):
@@ -496,10 +505,14 @@ class RowField:
         if lt.noise_sigma > 0:
             oy, ox = int(rng.integers(64)), int(rng.integers(64))
             sc = lt.noise_sigma / 16.0
-            pos = self._noise_pos[oy:oy + self.h, ox:ox + self.w]
-            neg = self._noise_neg[63 - oy:63 - oy + self.h, 63 - ox:63 - ox + self.w]
+            pos = self._noise_pos[oy:oy + self.h:rs, ox:ox + self.w]
+            neg = self._noise_neg[63 - oy:63 - oy + self.h:rs, 63 - ox:63 - ox + self.w]
             cv2.addWeighted(img, 1.0, pos, sc, 0.0, dst=img)
             cv2.addWeighted(img, 1.0, neg, -sc, 0.0, dst=img)
+        if rs > 1:
+            full = np.zeros((self.h, self.w, 3), np.uint8)
+            full[::rs] = img
+            img = full
         r = float(self.row_line_cm[k0:k0 + self.w].mean())
         return img, (r - c_used) / math.cos(yaw_rad)
 

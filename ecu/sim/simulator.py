@@ -36,7 +36,7 @@ import numpy as np
 from ecu.config import EcuConfig
 from ecu.errors import InputError, SourceError
 from ecu.build import build_ecu, make_ground_tracker
-from ecu.runtime import CapturedFrame, EcuRuntime, ErrorInjectingBus, StepRecord
+from ecu.runtime import CHECK_SUBSAMPLE, CapturedFrame, EcuRuntime, ErrorInjectingBus, StepRecord
 from ecu.sim.config import SimConfig
 from ecu.sim.disturbance import FieldDisturbances, plant_scatter_cm
 from ecu.sim.dynamics import HitchRig
@@ -660,16 +660,36 @@ class Simulation:
                                   -100.0 * self.sim.implement.pivot_distance_m)
         return max(-ROW_CAMERA_LATERAL_RANGE_CM, min(ROW_CAMERA_LATERAL_RANGE_CM, c))
 
-    def _render_rows(self, t: float, speed: float) -> None:
+    def _render_rows(self, t: float, speed: float, next_row: float = math.inf) -> None:
+        """Both row cameras capture at ``t`` (the next row frames at ``next_row``)."""
         x = self.rig.implement.state.x_m
         yaw = self.rig.implement.state.yaw_rad
+        # a frame the ECU's next control step will not see is read only by its camera checks
+        # (every CHECK_SUBSAMPLE-th row and column): only those rows are rendered
+        step = CHECK_SUBSAMPLE if self._checks_only(next_row, yaw) else 1
         for name, rf in (("left", self.row_left), ("right", self.row_right)):
             if self.vision == "truth":
                 self._push_frame(name, t, self._noise_frame)
             else:
                 self._push_frame(name, t, lambda rf=rf, name=name: rf.frame(
                     self._camera_lateral_cm(name), x, speed, rng=self._rng,
-                    exposure_s=EXPOSURE_S, yaw_rad=yaw)[0])
+                    exposure_s=EXPOSURE_S, yaw_rad=yaw, row_step=step)[0])
+
+    def _checks_only(self, next_row: float, yaw: float) -> bool:
+        """True when the row frames captured now are superseded before the ECU's next control
+        step: the next ones come no later (``next_row`` <= its ``next_control``; both are
+        checked on the same step grid, the frames before the ECU's step), so no estimate ever
+        reads them.  Only on the plain path, where nothing else reads a frame: no faults
+        (a frozen camera repeats its last frame), no operator UI (it shows the last frames),
+        no orientation compensation (it observes every frame), no yaw (a turned frame is
+        resampled)."""
+        if yaw or self.faults or self.ui is not None:
+            return False
+        g = getattr(getattr(self, "ecu", None), "guidance", None)
+        if g is None or getattr(g, "orientation", None) is not None:
+            return False
+        nc = g.next_control
+        return nc is not None and next_row <= nc
 
     def _push_frame(self, name: str, t: float, render: Callable[[], np.ndarray]) -> None:
         """Camera ``name`` captures at ``t``: nothing while dead, the last image again while
@@ -777,7 +797,7 @@ class Simulation:
                 self._apply_bus_faults()
                 self._hitch_sim(dt, ty, v)
                 if t + 1e-9 >= next_row:
-                    self._render_rows(t, v)
+                    self._render_rows(t, v, next_row + row_p)
                     next_row += row_p
                 if t + 1e-9 >= next_gnd:
                     self._render_ground(t, v)

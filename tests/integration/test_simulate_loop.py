@@ -110,3 +110,32 @@ def test_row_lost_freezes_pid_and_sends_hitch_to_neutral(channel):
     assert any("neutral" in e["reason"] for e in hitch)
     back = [x for x in r.trial if x["t_s"] > 3.3]
     assert back and back[-1]["est_valid"] == 1 and back[-1]["command"] is not None
+
+
+def test_frames_no_estimate_reads_give_the_same_trial(channel, monkeypatch):
+    """The row frames superseded before the next control step are rendered only where the
+    camera checks read them: the trial is the same as with every frame rendered in full."""
+    from ecu.sim import rowscene
+
+    steps: list[int] = []
+    frame = rowscene.RowField.frame
+
+    def counting(self, *a, row_step=1, **kw):
+        steps.append(row_step)
+        return frame(self, *a, row_step=row_step, **kw)
+
+    monkeypatch.setattr(rowscene.RowField, "frame", counting)
+
+    def trial(**patch):
+        for k, v in patch.items():
+            monkeypatch.setattr(Simulation, k, v)
+        r = Simulation(_sim(3.0), _cfg("pwm"), channel=channel).run()
+        return r.trial, {k: v for k, v in r.as_dict().items() if k not in ("wall_s", "runtime")}
+
+    fast = trial()
+    partial = sum(s > 1 for s in steps)
+    assert partial > 0.2 * len(steps)       # 25 fps frames, 16 Hz control: about a third
+    steps.clear()
+    full = trial(_checks_only=lambda self, next_row, yaw: False)
+    assert set(steps) == {1}
+    assert fast == full

@@ -120,3 +120,21 @@ def test_crop_cover_is_the_crop_without_weeds():
     assert np.array_equal(n.crop_cover(2.0, 0.7) > 0.99, cov > 0.99)   # weeds are not in it
     with pytest.raises(InputError, match="keep_crop_cover"):
         g.crop_cover(2.0, 0.7)
+
+
+def test_row_step_renders_the_full_frames_rows(field):
+    """row_step=8: every 8th row exactly as the full frame has it (each light, blurred or not),
+    the other rows black, the same random draws; never with a yaw."""
+    for i, light in enumerate(LIGHTS * 2):
+        speed = (0.0, 2.2, 5.0)[i % 3]
+        ra, rb = np.random.default_rng(i), np.random.default_rng(i)
+        full, ta = field.frame(3.0 - i, 0.1 * i, speed, light, rng=ra)
+        part, tb = field.frame(3.0 - i, 0.1 * i, speed, light, rng=rb, row_step=8)
+        assert part.shape == full.shape and part.dtype == np.uint8
+        assert np.array_equal(part[::8], full[::8]) and ta == tb
+        assert not part[1::8].any() and full[1::8].any()
+        assert ra.integers(1 << 30) == rb.integers(1 << 30)
+    with pytest.raises(InputError, match="row_step"):
+        field.frame(0.0, 0.0, yaw_rad=0.01, row_step=8)
+    with pytest.raises(InputError, match="row_step"):
+        field.frame(0.0, 0.0, row_step=0)
