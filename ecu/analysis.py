@@ -273,15 +273,18 @@ class TrialStats:
 
 
 def _yaw_stats(trial: Trial) -> dict:
-    """The orientation metrics of a trial with yaw columns (pivot hitch), else {}."""
+    """The orientation metrics of a trial with yaw columns (pivot hitch), else {}; over the
+    steps after the warm-up, like the lateral error (:func:`scored`)."""
     ty, ey = trial.true_yaw_deg, trial.est_yaw_deg
     if ty.size != trial.t_s.size or not np.isfinite(ty).any() or not np.any(ty != 0):
         return {}
+    keep = scored(trial.t_s)
+    ty, ey = ty[keep], ey[keep]
     ok = np.isfinite(ey) & np.isfinite(ty)
     return {"yaw_max_deg": float(np.nanmax(np.abs(ty))),
             "yaw_err_p95_deg": p95_abs(ey[ok] - ty[ok]) if ok.any() else math.nan,
             "yaw_valid_pct": 100.0 * float(ok.mean()),
-            "yaw_correction_p95_cm": p95_abs(trial.yaw_correction_cm)}
+            "yaw_correction_p95_cm": p95_abs(trial.yaw_correction_cm[keep])}
 
 
 def trial_stats(trial: Trial) -> TrialStats:

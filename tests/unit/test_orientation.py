@@ -158,21 +158,34 @@ def test_row_orientation_compensates_only_with_a_valid_orientation():
 
 
 def test_analyze_reports_the_orientation_error(tmp_path):
-    from ecu.analysis import analyze, format_report, load_trial, write_trial
+    from ecu.analysis import analyze, format_report, load_trial, scored, write_trial
 
     t = np.arange(100) / 16.0
     true = 5.0 * np.sin(t)
-    rows = [{"t_s": ti, "true_error_cm": 0.5, "true_yaw_deg": y,
-             "est_yaw_deg": None if i < 10 else y + (1.0 if i % 10 == 0 else 0.1),
+    keep = scored(t)                    # after the warm-up, like the lateral error
+    assert 10 < np.argmax(keep) < 60
+
+    def est(i: int, y: float):
+        if i < 10 or 70 <= i < 75:
+            return None                 # not valid (one stretch in the warm-up, one after)
+        if i == 12:
+            return y + 30.0             # the warm-up's start-up error: not scored
+        return y + (1.0 if i % 10 == 0 else 0.1)
+
+    rows = [{"t_s": ti, "true_error_cm": 0.5, "true_yaw_deg": y, "est_yaw_deg": est(i, y),
              "yaw_correction_cm": 0.8} for i, (ti, y) in enumerate(zip(t, true))]
     write_trial(tmp_path / "p.csv", rows)
     write_trial(tmp_path / "s.csv", [{"t_s": ti, "true_error_cm": 0.5, "true_yaw_deg": 0.0}
                                      for ti in t])
     rep = analyze([load_trial(tmp_path / "p.csv"), load_trial(tmp_path / "s.csv")])
     p, s = rep.trials
-    assert p.yaw_valid_pct == pytest.approx(90.0)
-    assert p.yaw_err_p95_deg == pytest.approx(np.percentile([1.0] * 9 + [0.1] * 81, 95), abs=1e-3)
-    assert p.yaw_max_deg == pytest.approx(np.max(np.abs(true)), abs=1e-3)
+    idx = np.flatnonzero(keep)
+    valid = [i for i in idx if est(i, 0.0) is not None]
+    assert p.yaw_valid_pct == pytest.approx(100.0 * len(valid) / idx.size)
+    errs = [1.0 if i % 10 == 0 else 0.1 for i in valid]
+    assert p.yaw_err_p95_deg == pytest.approx(np.percentile(errs, 95), abs=1e-3)
+    assert p.yaw_err_p95_deg < 30
+    assert p.yaw_max_deg == pytest.approx(np.max(np.abs(true[keep])), abs=1e-3)
     assert math.isnan(s.yaw_max_deg)
     text = format_report(rep)
     assert "Pivot hitch orientation" in text and "\ns " not in text.split("Pivot hitch")[1]
