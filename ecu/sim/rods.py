@@ -7,10 +7,11 @@ their pivot gives the analog hitch controller its guidance voltage (no ECU in th
 What they feel (``[sim.rods]``, :class:`ecu.sim.config.RodsConfig`):
 
 * a plant shorter than ``contact_height_cm`` passes under the rods: unfelt;
-* a taller one pushes with a stiffness that grows with its height, ``k = (h - contact) /
+* a taller one pushes with a stiffness that grows with its height, ``k = r (h - contact) /
   (stiff - contact)`` clipped to 0..1 (a young stem bends under the rod; from
-  ``stiff_height_cm`` on it holds it), against the rods' centring spring (stiffness 1 = one stiff
-  stem): the deflection is ``sum(k_i y_i) / (1 + sum(k_i))`` with ``y_i`` each stem's lateral
+  ``stiff_height_cm`` on a soybean stem holds it; ``r`` is :data:`STEM_STIFFNESS`, the crop's
+  stem against a soybean stem of the same height), against the rods' centring spring
+  (stiffness 1 = one stiff stem): the deflection is ``sum(k_i y_i) / (1 + sum(k_i))`` with ``y_i`` each stem's lateral
   offset from the rods' centre, so few or soft stems pull the reading towards "centred";
 * weeds within the rods' reach push too (:data:`WEED_STIFFNESS` of a crop stem of their height;
   weeds grow with the crop: heights exponential with mean :data:`WEED_HEIGHT_FRACTION` of the
@@ -36,6 +37,12 @@ ROD_LAG_S = 0.05             # rods' swing (mass on a spring, friction in the pi
 WEED_STIFFNESS = 0.3         # a weed stem's stiffness relative to a crop stem of its height
 WEED_HEIGHT_FRACTION = 0.5   # mean weed height / crop height
 PLANT_VIGOUR = (0.7, 1.3)    # plant height spread about the crop height (uniform factor)
+#: bending stiffness of a crop's stem against a soybean stem of the same height.  A stem bends
+#: as a cantilever, stiffness ~ E d^4 / h^3: a soybean stem is 3-5 mm thick at 15-25 cm, a young
+#: corn stalk (its rolled leaf sheaths) 10-15 mm, so (d_corn / d_soy)^4 is 16-250; 20 means a
+#: corn plant holds the rods as soon as it reaches them (as the thesis found: rods do better in
+#: tall stiff crops)
+STEM_STIFFNESS = {"soy": 1.0, "corn": 20.0}
 
 
 class GuidingRods:
@@ -59,7 +66,8 @@ class GuidingRods:
         wh = crop_height_cm * rng.exponential(WEED_HEIGHT_FRACTION, len(w))
         x = np.concatenate([px, w[:, 0]])
         y = np.concatenate([py, w[:, 1]])
-        k = np.concatenate([self.stiffness(ph), WEED_STIFFNESS * self.stiffness(wh)])
+        crop_k = self.stiffness(ph, STEM_STIFFNESS.get(getattr(field, "crop", "soy"), 1.0))
+        k = np.concatenate([crop_k, WEED_STIFFNESS * self.stiffness(wh)])
         keep = k > 0
         x, y, k = x[keep], y[keep], k[keep]
         order = np.argsort(x)
@@ -71,10 +79,11 @@ class GuidingRods:
         self._k = np.concatenate([k, k, k])
         self.deflection = 0.0
 
-    def stiffness(self, height_cm: np.ndarray) -> np.ndarray:
-        """Stem stiffness (0..1) against the rods of stems ``height_cm`` tall."""
+    def stiffness(self, height_cm: np.ndarray, ratio: float = 1.0) -> np.ndarray:
+        """Stem stiffness (0..1) against the rods of stems ``height_cm`` tall, ``ratio`` times
+        as stiff as soybean stems of that height (:data:`STEM_STIFFNESS`)."""
         c = self.cfg
-        return np.clip((np.asarray(height_cm, float) - c.contact_height_cm) /
+        return np.clip(ratio * (np.asarray(height_cm, float) - c.contact_height_cm) /
                        (c.stiff_height_cm - c.contact_height_cm), 0.0, 1.0)
 
     def feel_cm(self, along_cm: float, lateral_cm: float) -> float:

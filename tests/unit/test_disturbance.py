@@ -135,6 +135,25 @@ def test_rods_miss_plants_below_their_height_and_follow_tall_stiff_ones():
                               (a.max_voltage - a.centre_voltage) / RodsConfig().span_cm, rel=1e-3)
 
 
+def test_corn_stems_hold_the_rods_where_soy_stems_of_the_same_height_bend():
+    """A corn stalk is several times thicker than a soybean stem of the same height (bending
+    stiffness ~ d^4): just above the rods' contact height it already holds them, a soybean
+    stem there still bends away."""
+    kw = dict(contact_height_cm=15.0, stiff_height_cm=25.0)
+    row = [(x, 3.0) for x in np.arange(0.0, 200.0, 16.0)]      # one stem in the trailing length
+    f_soy, f_corn = _field(row), _field(row)
+    f_soy.crop, f_corn.crop = "soy", "corn"
+    soy = _rods(f_soy, 18.0, **kw)
+    assert list(soy.stiffness(np.array([10.0, 16.0, 20.0]))) == pytest.approx([0.0, 0.1, 0.5])
+    assert list(soy.stiffness(np.array([10.0, 16.0, 20.0]), 20.0)) == pytest.approx([0.0, 1.0, 1.0])
+    # same seed, same plant heights: every stem that reaches the rods holds them harder in corn
+    felt = [(_rods(f_soy, 19.0, **kw).feel_cm(a, 0.0), _rods(f_corn, 19.0, **kw).feel_cm(a, 0.0))
+            for a in np.arange(20.0, 200.0, 16.0)]
+    assert all(c >= s_ for s_, c in felt)
+    assert sum(c for _, c in felt) > 1.3 * sum(s_ for s_, _ in felt) > 0.0
+    assert _rods(f_corn, 8.0, **kw).feel_cm(100.0, 0.0) == 0.0   # short corn still passes under
+
+
 def test_rods_deflect_on_weeds_beside_the_row():
     weeds = [(x, -5.0) for x in np.arange(0.0, 200.0, 5.0)]
     r = _rods(_field([(1000.0, 0.0)], weeds, length_m=20.0), height_cm=60.0)
