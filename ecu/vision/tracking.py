@@ -453,20 +453,45 @@ class PhaseTracker(Tracker):
         return math.hypot(sx, sy) * self._ds, math.degrees(math.atan2(sy, sx)) % 360.0, 1, 1.0
 
 
+def _median(x: np.ndarray) -> float:
+    """np.median of a 1-d array without NaNs, by partition (a few times faster on the tens to
+    hundreds of values of a frame's flow)."""
+    n = x.size
+    k = n // 2
+    if n % 2:
+        return float(np.partition(x, k)[k])
+    p = np.partition(x, (k - 1, k))
+    return 0.5 * (float(p[k - 1]) + float(p[k]))
+
+
 def similarity_fit(pa: np.ndarray, pb: np.ndarray, use: np.ndarray
                    ) -> tuple[np.ndarray, np.ndarray]:
     """Least-squares similarity ``pb = t + [[s, -r], [r, s]] pa`` over the points ``use``
-    selects (px, float64 (n, 2)): returns (tx, ty, s, r) and every point's residual (px)."""
-    x, y = pa[use, 0], pa[use, 1]
-    n = x.size
-    a = np.zeros((2 * n, 4))
-    a[0::2, 0] = 1.0
-    a[1::2, 1] = 1.0
-    a[0::2, 2] = x
-    a[0::2, 3] = -y
-    a[1::2, 2] = y
-    a[1::2, 3] = x
-    params, *_ = np.linalg.lstsq(a, pb[use].reshape(-1), rcond=None)
+    selects (px, float64 (n, 2)): returns (tx, ty, s, r) and every point's residual (px).
+
+    Closed form (the problem separates about the centroids): s = sum(a'.b') / sum|a'|^2,
+    r = sum(a' x b') / sum|a'|^2, t = mean(b) - [[s, -r], [r, s]] mean(a); least squares on
+    the (2n, 4) system where the points coincide (no spread)."""
+    a, b = pa[use], pb[use]
+    ma, mb = a.mean(axis=0), b.mean(axis=0)
+    da, db = a - ma, b - mb
+    den = float(np.einsum("ij,ij->", da, da))
+    if den > 1e-9:
+        sc = float(np.einsum("ij,ij->", da, db)) / den
+        r = float(np.dot(da[:, 0], db[:, 1]) - np.dot(da[:, 1], db[:, 0])) / den
+        tx = float(mb[0] - sc * ma[0] + r * ma[1])
+        ty = float(mb[1] - r * ma[0] - sc * ma[1])
+        params = np.array([tx, ty, sc, r])
+    else:
+        x, y = a[:, 0], a[:, 1]
+        m = np.zeros((2 * x.size, 4))
+        m[0::2, 0] = 1.0
+        m[1::2, 1] = 1.0
+        m[0::2, 2] = x
+        m[0::2, 3] = -y
+        m[1::2, 2] = y
+        m[1::2, 3] = x
+        params, *_ = np.linalg.lstsq(m, b.reshape(-1), rcond=None)
     tx, ty, sc, r = params
     res = np.hypot(tx + sc * pa[:, 0] - r * pa[:, 1] - pb[:, 0],
                    ty + r * pa[:, 0] + sc * pa[:, 1] - pb[:, 1])
@@ -1108,7 +1133,7 @@ class GroundTracker(Tracker):
         pb = b.astype(np.float64) - centre
         pa = pa[ok]
         flow = pb - pa
-        med = np.median(flow, axis=0)
+        med = np.array([_median(flow[:, 0]), _median(flow[:, 1])])
         mag = float(np.hypot(*med))
         band = max(1.0, self._parallax * mag)
         dev = np.hypot(*(flow - med).T)
@@ -1117,7 +1142,7 @@ class GroundTracker(Tracker):
             if inl.sum() < self._min_inliers:
                 return None
             _params, res = similarity_fit(pa, pb, inl)
-            mad = float(np.median(res[inl]))
+            mad = _median(res[inl])
             new = res <= max(band, 3.0 * 1.4826 * mad, 0.75)
             if np.array_equal(new, inl):
                 break
@@ -1173,10 +1198,14 @@ def _cross_travel_fit(a: np.ndarray, b: np.ndarray, travel: np.ndarray
     m = np.stack([np.ones_like(ap), ap, aq], axis=1)  # bq = tq + s sin(rot) ap + s cos(rot) aq
     w = np.ones(len(ap))
     for _ in range(4):
-        sw = np.sqrt(w)
-        (tq, sr, sc), *_ = np.linalg.lstsq(m * sw[:, None], bq * sw, rcond=None)
+        mw = m * w[:, None]  # weighted normal equations (3 x 3)
+        try:
+            tq, sr, sc = np.linalg.solve(mw.T @ m, mw.T @ bq)
+        except np.linalg.LinAlgError:
+            sw = np.sqrt(w)
+            (tq, sr, sc), *_ = np.linalg.lstsq(m * sw[:, None], bq * sw, rcond=None)
         res = bq - (tq + sr * ap + sc * aq)
-        c = 4.685 * max(1.4826 * float(np.median(np.abs(res))), 0.05)
+        c = 4.685 * max(1.4826 * _median(np.abs(res)), 0.05)
         w = np.clip(1.0 - (res / c) ** 2, 0.0, None) ** 2
     tp = float(np.mean(bp - sc * ap + sr * aq))  # bp = tp + s cos(rot) ap - s sin(rot) aq
     return tp * e + tq * q, math.hypot(sc, sr), math.atan2(sr, sc)

@@ -383,3 +383,29 @@ def test_motion_and_bounce_filters_rebuild_their_cached_transition_when_the_line
         d._fq = None
         assert c.update(1.001, dt, k * dt) == d.update(1.001, dt, k * dt)
         assert np.array_equal(c.x, d.x) and np.array_equal(c.p, d.p)
+
+
+def test_fast_median_and_closed_form_similarity_equal_numpy_and_least_squares():
+    from ecu.vision.tracking import _median, similarity_fit
+
+    rng = np.random.default_rng(4)
+    for n in (1, 2, 3, 10, 75, 80):
+        x = rng.normal(size=n)
+        assert _median(x) == float(np.median(x))
+    a = rng.uniform(-150.0, 150.0, (60, 2))
+    th = math.radians(1.5)
+    rot = np.array([[math.cos(th), -math.sin(th)], [math.sin(th), math.cos(th)]])
+    b = np.array([3.0, 80.0]) + 1.01 * a @ rot.T + rng.normal(0.0, 0.2, a.shape)
+    use = np.ones(60, bool)
+    use[:7] = False
+    m = np.zeros((2 * use.sum(), 4))
+    m[0::2, 0] = m[1::2, 1] = 1.0
+    m[0::2, 2], m[0::2, 3] = a[use, 0], -a[use, 1]
+    m[1::2, 2], m[1::2, 3] = a[use, 1], a[use, 0]
+    expect, *_ = np.linalg.lstsq(m, b[use].reshape(-1), rcond=None)
+    params, res = similarity_fit(a, b, use)
+    assert np.allclose(params, expect, rtol=0, atol=1e-9)
+    assert res.shape == (60,) and np.percentile(res[use], 50) < 0.3
+    # all points at one place: no zoom or rotation to see; still a (least-squares) answer
+    p1, _ = similarity_fit(np.ones((5, 2)), np.ones((5, 2)) + 2.0, np.ones(5, bool))
+    assert np.all(np.isfinite(p1))
