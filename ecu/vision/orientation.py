@@ -252,9 +252,9 @@ class MotionOrientation:
         return np.ascontiguousarray(g.T) if self.travel_axis == "y" else g
 
     def shift(self, prev: tuple[np.ndarray, np.ndarray], g: np.ndarray,
-              col: np.ndarray) -> tuple[float, float, float, float, bool]:
+              col: np.ndarray) -> tuple[float, float, float, float, bool, float]:
         """(ground motion against travel px, lateral px, rotation rad, response, peaks inside
-        the ranges) from the previous (grey, column profile) to this grey frame and its column
+        the ranges, response of the lateral shifts alone) from the previous (grey, column profile) to this grey frame and its column
         profile.  The lateral shift is measured on each half (along travel) of the part both
         frames see: their mean is the lateral shift, their difference over the halves'
         distance the frame's rotation (a turn moves the two halves sideways in opposite
@@ -277,7 +277,7 @@ class MotionOrientation:
         (k1, ra, ia), (k2, rb, ib) = out
         e1, e2 = lat - k1, lat - k2
         return (d, 0.5 * (e1 + e2), -(e2 - e1) / max(1, half), min(r1, ra, rb),
-                in1 and ia and ib)
+                in1 and ia and ib, min(ra, rb))
 
     def update(self, frame: np.ndarray, t_s: float) -> OrientationSample:
         """Feed the next frame (``uint8``); returns the orientation after it."""
@@ -290,17 +290,21 @@ class MotionOrientation:
         turn = 0.0
         why = NO_FRAME
         if prev is not None and prev[0].shape == g.shape:
-            d_trav, d_lat, turn, resp, inside = self.shift(prev, g, col)
+            d_trav, d_lat, turn, resp, inside, resp_lat = self.shift(prev, g, col)
             shift = d_trav
+            # a sideways jerk brings new ground in at the side, which lowers the travel
+            # profiles' correlation, not the halves': once anchored, the halves' response
+            # judges the rotation (a wrong travel shift would misalign the halves too)
+            jerk = self._anchored and resp_lat >= cfg.min_response
             if d_trav < cfg.min_shift_px:
                 why = TOO_SLOW
-            elif resp < cfg.min_response:
+            elif resp < cfg.min_response and not jerk:
                 why = LOW_RESPONSE
             elif not inside:
                 why = IMPLAUSIBLE
             else:
                 a = math.atan2(d_lat, d_trav)
-                if abs(math.degrees(a)) <= cfg.max_deg:
+                if abs(math.degrees(a)) <= cfg.max_deg and resp >= cfg.min_response:
                     raw, why = a, ""
                 elif self._anchored:
                     why = ""      # a sideways jerk (crab), but the rotation holds

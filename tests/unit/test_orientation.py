@@ -254,3 +254,28 @@ def test_anchored_orientation_rides_through_a_sideways_jerk():
     assert not free[5].valid and free[5].reason == "implausible direction"
     assert anchored[5].valid
     assert all(s.theta_deg == pytest.approx(3.0, abs=0.3) for s in anchored[3:])
+
+
+def test_anchored_rotation_counts_when_a_jerk_lowers_the_travel_correlation():
+    # 5.8 cm sideways and 2 deg turned in one frame at 9 km/h: new ground at the side lowers
+    # the travel profiles' correlation (0.65 here), not the two halves' (0.94)
+    f = RowField("soy", 8.0, "medium", seed=3, length_m=8.0)
+    v = 2.5
+
+    def run(anchor: bool):
+        est = MotionOrientation(OrientationConfig(min_response=0.8, hold_frames=1))
+        out = []
+        for i in range(8):
+            jerked = i >= 4
+            img = f.frame(5.8 if jerked else 0.0, 5.0 + (i - 3) * v / 25.0, v,
+                          yaw_rad=math.radians(0.0 if jerked else 2.0))[0]
+            out.append(est.update(img, i / 25.0))
+            if anchor and i == 1:
+                est.row_angle(-2.0)
+        return out
+
+    free, anchored = run(False), run(True)
+    assert not free[4].valid and free[4].reason == "low correlation response"
+    assert anchored[4].valid
+    assert anchored[3].theta_deg == pytest.approx(2.0, abs=0.2)
+    assert all(s.theta_deg == pytest.approx(0.0, abs=0.4) for s in anchored[4:])
