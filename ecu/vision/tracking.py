@@ -622,6 +622,11 @@ class FlowTracker(Tracker):
 LINE_WINDOW_S = 2.5
 """Vibration line: the residual spectrum is taken over this long (s); a line is steady over
 seconds (engine speed, PTO), and 2.5 s resolves lines 0.4 Hz apart."""
+LINE_REFRESH_S = 0.2
+"""Vibration and bounce lines: their frequency is re-estimated from the spectrum this often (s),
+not every frame.  A line is steady over seconds and the spectrum spans :data:`LINE_WINDOW_S`,
+so consecutive frames' spectra share 98 % of their samples: one per 0.2 s (every 5th frame at
+25 fps) finds the same peak, and a change of engine speed is followed within 0.2 s."""
 LINE_MIN_HZ = 2.0
 """Vibration line: lowest (aliased) frequency modelled (Hz).  Below it lie the vehicle's own
 speed changes (stop-and-go at 1-2 m/s^2 over a second or more); a line aliased that low is
@@ -673,10 +678,21 @@ class _MotionFilter:
         self.p[:, 2, 2] = 1e7
         self.started = pos is not None
         self.freq_hz = np.full(2, np.nan)
+        self._fq: tuple | None = None  # (dt, frequencies) -> transition, process noise
         self._resid: deque[np.ndarray] = deque()
         self._t: deque[float] = deque()
+        self._spectrum_t = -math.inf  # when the line's frequency was last estimated (s)
 
     def predict(self, dt: float) -> None:
+        key = (dt, *(float(v) if math.isfinite(v) else -1.0 for v in self.freq_hz))
+        if self._fq is None or self._fq[0] != key:
+            self._fq = (key, *self._transition(dt))
+        _key, f, q = self._fq
+        self.x = np.einsum("aij,ja->ia", f, self.x)
+        self.p = f @ self.p @ f.transpose(0, 2, 1) + q
+
+    def _transition(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """Transition matrices and process noise per axis for a step of ``dt`` s."""
         f = np.zeros((2, 5, 5))
         f[:, :3, :3] = [[1.0, dt, 0.5 * dt * dt], [0.0, 1.0, dt], [0.0, 0.0, 1.0]]
         q = np.zeros((2, 5, 5))
@@ -689,8 +705,7 @@ class _MotionFilter:
                 c, s = math.cos(2 * math.pi * fr * dt), math.sin(2 * math.pi * fr * dt)
                 f[ax, 3:, 3:] = [[c, -s], [s, c]]
                 q[ax, 3, 3] = q[ax, 4, 4] = self.q_line
-        self.x = np.einsum("aij,ja->ia", f, self.x)
-        self.p = f @ self.p @ f.transpose(0, 2, 1) + q
+        return f, q
 
     def correct(self, pos: np.ndarray, t_s: float | None = None) -> None:
         on = np.isfinite(self.freq_hz)
@@ -714,8 +729,9 @@ class _MotionFilter:
             self._t.popleft()
         n = len(self._t)
         span = self._t[-1] - self._t[0]
-        if span < 0.4 * LINE_WINDOW_S or n < 16:
+        if span < 0.4 * LINE_WINDOW_S or n < 16 or t_s - self._spectrum_t < LINE_REFRESH_S - 1e-6:
             return
+        self._spectrum_t = t_s
         fps = (n - 1) / span
         r = np.array(self._resid)
         r = (r - r.mean(axis=0)) * np.hanning(n)[:, None]
@@ -776,8 +792,10 @@ class _BounceFilter:
         self.x = np.zeros(4)
         self.p = np.diag([BOUNCE_DRIFT ** 2, 1e-4, 0.0, 0.0])
         self.freq_hz = math.nan
+        self._fq: tuple | None = None  # (dt, frequency) -> transition, process noise
         self._resid: deque[float] = deque()
         self._t: deque[float] = deque()
+        self._spectrum_t = -math.inf  # when the line's frequency was last estimated (s)
 
     def update(self, ratio: float, dt: float, t_s: float, fallback: float = 0.0) -> float | None:
         """Add one frame's scale ratio (previous / current footprint); returns the log
@@ -785,15 +803,19 @@ class _BounceFilter:
         bounce line is known.  ``fallback`` is the caller's own estimate of it (the high-pass),
         which starts the oscillator when the line is first found."""
         self.level -= math.log(ratio)
-        f = np.eye(4)
-        f[0, 1] = 1.0  # the offset moves by its drift per frame
-        q = np.diag([BOUNCE_DRIFT ** 2, (0.1 * BOUNCE_DRIFT) ** 2, 0.0, 0.0])
-        if math.isfinite(self.freq_hz):
-            c, s = math.cos(2 * math.pi * self.freq_hz * dt), math.sin(2 * math.pi * self.freq_hz * dt)
-            f[2:, 2:] = [[c, -s], [s, c]]
-            q[2, 2] = q[3, 3] = BOUNCE_DRIFT ** 2
-        else:
-            f[2:, 2:] = 0.0
+        key = (dt, self.freq_hz if math.isfinite(self.freq_hz) else -1.0)
+        if self._fq is None or self._fq[0] != key:
+            f = np.eye(4)
+            f[0, 1] = 1.0  # the offset moves by its drift per frame
+            q = np.diag([BOUNCE_DRIFT ** 2, (0.1 * BOUNCE_DRIFT) ** 2, 0.0, 0.0])
+            if math.isfinite(self.freq_hz):
+                w = 2 * math.pi * self.freq_hz * dt
+                f[2:, 2:] = [[math.cos(w), -math.sin(w)], [math.sin(w), math.cos(w)]]
+                q[2, 2] = q[3, 3] = BOUNCE_DRIFT ** 2
+            else:
+                f[2:, 2:] = 0.0
+            self._fq = (key, f, q)  # cached: dt and the line change rarely
+        _key, f, q = self._fq
         self.x = f @ self.x
         self.p = f @ self.p @ f.T + q
         hp = self.p[0] + self.p[2]  # H P with H = [1, 0, 1, 0]
@@ -811,8 +833,9 @@ class _BounceFilter:
             self._t.popleft()
         n = len(self._t)
         span = self._t[-1] - self._t[0]
-        if span < 0.4 * LINE_WINDOW_S or n < 16:
+        if span < 0.4 * LINE_WINDOW_S or n < 16 or t_s - self._spectrum_t < LINE_REFRESH_S - 1e-6:
             return
+        self._spectrum_t = t_s
         r = np.array(self._resid)
         r = (r - r.mean()) * np.hanning(n)
         power = np.abs(np.fft.rfft(r, 512)) ** 2
@@ -828,6 +851,19 @@ class _BounceFilter:
         self.freq_hz = float(freq[int(np.argmax(power))])
 
 
+RELIEF_MIN_PX = 10.0
+"""Relief chaining: the per-point relative heights are measured (and chained) only when the
+along-travel shift is at least this (px of the tracked frame): LK's precision, about 0.05 px,
+is then under 0.5 % of the shift, well below the relief it measures (+-2-8 %); below it the
+ground in view hardly changes from frame to frame and the relief's error is under 0.01 m/s."""
+RELIEF_VIEW_SD = 0.5
+"""Relief chaining: the mean height of the ground in view varies about the mean ground plane
+by about this fraction of the spread (standard deviation) of the heights within the view
+(ridges and beds are about as long as the view, 0.5-1.5 m, so the view averages out about half
+of their spread; clods average out more).  It is the prior of the chained estimate: how far
+the chain may wander before the mean plane pulls it back."""
+
+
 class GroundTracker(Tracker):
     """The default: robust grid flow, a motion filter over frames, standstill and direction.
 
@@ -839,7 +875,9 @@ class GroundTracker(Tracker):
     consistent: points on a clod move a few % faster, in a furrow slower.  Static content
     (shadow edge, lens dirt, implement parts) falls out as outliers.  On the inliers, zoom and
     rotation are measured from the flow across the travel only, which parallax does not touch,
-    and the shift along it is the mean of the surface in view (:func:`_cross_travel_fit`);
+    and the shift along it is the mean of the surface in view (:func:`_cross_travel_fit`),
+    brought to the mean ground plane by the mean height in view chained over points tracked
+    across frames (:meth:`_relief`);
     the zoom, integrated, gives the camera height (:class:`_BounceFilter`: ride-height offset
     and bounce line) by which the shift is scaled.  The accumulated shift is filtered by :class:`_MotionFilter`
     (vibration averages out; acceleration is tracked), and a standstill detector declares 0.00
@@ -880,6 +918,9 @@ class GroundTracker(Tracker):
         self._misses = 0
         self._reverse = False
         self._still = False
+        self._zeta = 0.0  # mean height of the ground in view over the mean plane / H
+        self._zeta_var = 0.0  # its variance
+        self._relief_prev: tuple[np.ndarray, np.ndarray] | None = None  # points, their r
 
     def _grid(self, w: int, h: int, shift: np.ndarray) -> tuple[np.ndarray, np.ndarray, object,
                                                                    np.ndarray]:
@@ -951,6 +992,7 @@ class GroundTracker(Tracker):
         t = self._stage("lk", t)
         if shift is None:
             self._misses += 1
+            self._relief_prev = None
             if not f.started or self._misses > int(self.cfg.ground_coast_frames):
                 f.reset()
                 self._hist.clear()
@@ -959,7 +1001,8 @@ class GroundTracker(Tracker):
             self._pos = f.x[0] + f.x[3]  # coast on the prediction (vibration line included)
             n_in = 0
         else:
-            d_px, ratio, n_in = shift
+            d_px, ratio, n_in, relief = shift
+            d_px = self._relief(d_px, relief, mm)
             self._misses = 0
             corr = 1.0
             if self.cfg.bounce_compensation:
@@ -995,12 +1038,63 @@ class GroundTracker(Tracker):
         raw = math.hypot(*step) / 1000.0 / dt if shift is not None else NAN
         return SpeedSample(t_s, speed, raw, heading, int(n_in), True, False, self._reverse)
 
+    def _relief(self, d_px: np.ndarray, relief: tuple, mm: float) -> np.ndarray:
+        """The along-travel shift over the mean ground plane: ``d_px`` divided, along the
+        travel, by 1 + zeta, zeta = (mean height of the ground in view) / H.
+
+        Relief parallax makes the measured along-travel shift that of the mean of the surface
+        in view (:func:`_cross_travel_fit`), which changes as the view moves on (a ridge
+        crossed at an angle, clods coming into view): tp = T (1 + zeta).  Each point's
+        along-travel flow relative to the mean, r_i = flow_i / tp - 1 = (z_i - zbar) / H, is its
+        height in the view.  :meth:`_fine` tracks the previous pair's points again where they
+        landed (the same ground, so the same height): zeta_k - zeta_{k-1} = mean(r_{k-1} - r_k)
+        over them, with the variance of that mean (``var_d``).  zeta is chained so from frame
+        to frame, a scalar Kalman filter whose prior is the mean plane: zeta ~ 0 with variance
+        (:data:`RELIEF_VIEW_SD` x spread of r in view)^2 (``var_v`` the spread^2), so the chain's
+        noise cannot accumulate.  Without chaining (first frame, slow, a rejected frame) zeta
+        restarts at 0; below :data:`RELIEF_MIN_PX` it is held (the view hardly moved on)."""
+        e, tp, delta, var_d, var_v = relief
+        if abs(tp) < RELIEF_MIN_PX:
+            return d_px - e * (tp * self._zeta / (1.0 + self._zeta))
+        var_v *= RELIEF_VIEW_SD ** 2
+        if delta is None:
+            self._zeta, self._zeta_var = 0.0, var_v
+        else:
+            pred, pv = self._zeta + delta, self._zeta_var + var_d
+            g = var_v / (var_v + pv)
+            self._zeta, self._zeta_var = g * pred, g * pv
+        return d_px - e * (tp * self._zeta / (1.0 + self._zeta))
+
     def _fine(self, prev: np.ndarray, cur: np.ndarray, coarse: np.ndarray
-              ) -> tuple[np.ndarray, float, int] | None:
+              ) -> tuple[np.ndarray, float, int, tuple] | None:
         """LK on the grid from the coarse shift + trimmed similarity fit -> (shift px, scale
-        ratio, inliers) in ``cur`` pixels, or None when the gate rejects the frame."""
+        ratio, inliers, relief) in ``cur`` pixels, or None when the gate rejects the frame;
+        ``relief`` = (travel direction, along-travel shift px, change of the relative mean
+        height in view or None, its variance, variance of the relative heights in view) for
+        :meth:`_relief`; the inliers' landed points and relative heights are kept for the next
+        frame, which tracks them again."""
         h, w = cur.shape
         p0, pa, cal, centre = self._grid(w, h, coarse)
+        track = self._relief_prev
+        self._relief_prev = None
+        n_track = 0
+        if track is not None:
+            # the previous pair's points where they landed, inside this pair's overlap: the
+            # same ground tracked again (for the relief chaining); grid points on it are dropped
+            q1, qr = track
+            lo, hi = p0.min(axis=0), p0.max(axis=0)
+            inside = np.all((q1 >= lo) & (q1 <= hi), axis=1)
+            if inside.sum() >= 3:
+                q1, qr = q1[inside], qr[inside]
+                nx, ny = int(self.cfg.ground_grid_cols), int(self.cfg.ground_grid_rows)
+                spacing = float(max((hi[0] - lo[0]) / max(1, nx - 1),
+                                    (hi[1] - lo[1]) / max(1, ny - 1)))
+                d2 = ((p0[:, None, :] - q1[None, :, :]) ** 2).sum(axis=2).min(axis=1)
+                keep = d2 > (0.5 * spacing) ** 2
+                qi = cal.undistort_points(q1) if cal is not None else q1
+                p0 = np.concatenate([p0[keep], q1]).astype(np.float32)
+                pa = np.concatenate([pa[keep], (qi - centre).astype(np.float64)])
+                n_track = len(q1)
         guess = (p0 + coarse[None, :].astype(np.float32)).astype(np.float32)
         p1, st, _err = cv2.calcOpticalFlowPyrLK(
             prev, cur, p0, guess, winSize=self._win, maxLevel=int(self.cfg.ground_pyramid_levels),
@@ -1031,10 +1125,28 @@ class GroundTracker(Tracker):
         n_in = int(inl.sum())
         if n_in < self._min_inliers or n_in < 0.3 * len(ok):
             return None
-        t, ratio, rot = _cross_travel_fit(pa[inl], pb[inl], med)
+        a, b = pa[inl], pb[inl]
+        t, ratio, rot = _cross_travel_fit(a, b, med)
         if not (0.85 < ratio < 1.18) or abs(math.degrees(rot)) > 10.0:
             return None
-        return t, ratio, n_in
+        e = med / mag if mag > 1e-6 else np.array([0.0, 1.0])
+        tp = float(t @ e)
+        delta = None
+        var_d = var_v = 0.0
+        if abs(tp) >= RELIEF_MIN_PX:
+            q = np.array([-e[1], e[0]])
+            sc, sr = ratio * math.cos(rot), ratio * math.sin(rot)
+            along = b @ e - sc * (a @ e) + sr * (a @ q)  # each point's along-travel shift
+            r = along / tp - 1.0
+            idx = np.flatnonzero(ok)[inl]  # index into p0 of each inlier
+            tracked = idx >= len(p0) - n_track
+            if n_track and tracked.sum() >= 3:
+                dd = qr[idx[tracked] - (len(p0) - n_track)] - r[tracked]
+                delta = float(np.mean(dd))
+                var_d = float(np.var(dd)) / len(dd)
+            var_v = float(np.var(r))
+            self._relief_prev = (p1[idx].astype(np.float32), r)
+        return t, ratio, n_in, (e, tp, delta, var_d, var_v)
 
 
 def _cross_travel_fit(a: np.ndarray, b: np.ndarray, travel: np.ndarray
