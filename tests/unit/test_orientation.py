@@ -158,21 +158,124 @@ def test_row_orientation_compensates_only_with_a_valid_orientation():
 
 
 def test_analyze_reports_the_orientation_error(tmp_path):
-    from ecu.analysis import analyze, format_report, load_trial, write_trial
+    from ecu.analysis import analyze, format_report, load_trial, scored, write_trial
 
     t = np.arange(100) / 16.0
     true = 5.0 * np.sin(t)
-    rows = [{"t_s": ti, "true_error_cm": 0.5, "true_yaw_deg": y,
-             "est_yaw_deg": None if i < 10 else y + (1.0 if i % 10 == 0 else 0.1),
+    keep = scored(t)                    # after the warm-up, like the lateral error
+    assert 10 < np.argmax(keep) < 60
+
+    def est(i: int, y: float):
+        if i < 10 or 70 <= i < 75:
+            return None                 # not valid (one stretch in the warm-up, one after)
+        if i == 12:
+            return y + 30.0             # the warm-up's start-up error: not scored
+        return y + (1.0 if i % 10 == 0 else 0.1)
+
+    rows = [{"t_s": ti, "true_error_cm": 0.5, "true_yaw_deg": y, "est_yaw_deg": est(i, y),
              "yaw_correction_cm": 0.8} for i, (ti, y) in enumerate(zip(t, true))]
     write_trial(tmp_path / "p.csv", rows)
     write_trial(tmp_path / "s.csv", [{"t_s": ti, "true_error_cm": 0.5, "true_yaw_deg": 0.0}
                                      for ti in t])
     rep = analyze([load_trial(tmp_path / "p.csv"), load_trial(tmp_path / "s.csv")])
     p, s = rep.trials
-    assert p.yaw_valid_pct == pytest.approx(90.0)
-    assert p.yaw_err_p95_deg == pytest.approx(np.percentile([1.0] * 9 + [0.1] * 81, 95), abs=1e-3)
-    assert p.yaw_max_deg == pytest.approx(np.max(np.abs(true)), abs=1e-3)
+    idx = np.flatnonzero(keep)
+    valid = [i for i in idx if est(i, 0.0) is not None]
+    assert p.yaw_valid_pct == pytest.approx(100.0 * len(valid) / idx.size)
+    errs = [1.0 if i % 10 == 0 else 0.1 for i in valid]
+    assert p.yaw_err_p95_deg == pytest.approx(np.percentile(errs, 95), abs=1e-3)
+    assert p.yaw_err_p95_deg < 30
+    assert p.yaw_max_deg == pytest.approx(np.max(np.abs(true[keep])), abs=1e-3)
     assert math.isnan(s.yaw_max_deg)
     text = format_report(rep)
     assert "Pivot hitch orientation" in text and "\ns " not in text.split("Pivot hitch")[1]
+
+
+@pytest.mark.parametrize("yaw_deg", [0.0, 5.0, -10.0])
+def test_row_angle_of_rendered_turned_frames_is_minus_the_turn(yaw_deg):
+    # the row line's angle in the image; 1 deg of scatter a frame (leaves), so a mean of 8
+    # independent frames (0.37 m apart) on rows without meander
+    f = RowField("soy", 8.0, "medium", seed=13, length_m=4.0, meander_cm=0.0)
+    det = RowDetector(rows=RowConfig(crop="soy"))
+    ang = [det.estimate_one(f.frame(0.0, 0.37 * i, 2.5, yaw_rad=math.radians(yaw_deg))[0],
+                            det.rows.left).angle_deg for i in range(8)]
+    assert np.all(np.isfinite(ang))
+    assert -np.mean(ang) == pytest.approx(yaw_deg, abs=0.6)
+
+
+def test_frame_rotation_measures_the_turn_between_frames():
+    # a camera turning by 0.4 deg a frame: the two halves' lateral shifts differ by it
+    f = RowField("soy", 8.0, "medium", seed=3, length_m=4.0)
+    est = MotionOrientation(OrientationConfig())
+    v = 2.5
+    turns = []
+    for i in range(8):
+        img = f.frame(0.0, i * v / 25.0, v, yaw_rad=math.radians(0.4 * i - 1.0))[0]
+        g = est._grey(img)
+        col = g.sum(axis=0, dtype=np.float64)
+        if est._prev is not None:
+            turns.append(math.degrees(est.shift(est._prev, g, col)[2]))
+        est._prev = (g, col)
+    assert np.allclose(turns, 0.4, atol=0.1), turns
+
+
+def test_swing_is_tracked_by_rotation_and_row_angle():
+    # rendered +-10 deg swing about the pin at 12 km/h, 3 s: the rotation carries the
+    # orientation, the row angle anchors it (the bench's done-when is p95 <= 0.5 deg)
+    from ecu.bench.orientation import swing_error
+    r = swing_error(10.0, 12.0, 3.0, 3.0, seed=4)
+    assert r["valid_pct"] > 95
+    assert r["err_p95_deg"] < 0.6
+
+
+def test_removed_crab_keys_are_named():
+    with pytest.raises(ConfigError, match="crab_steps: removed"):
+        EcuConfig.from_dict({"orientation": {"crab_steps": 6}})
+
+
+def test_anchored_orientation_rides_through_a_sideways_jerk():
+    # a frame 6 cm sideways at 6 km/h (raw direction ~40 deg, beyond max_deg): before a row
+    # angle anchors the orientation it is implausible; after, its rotation still counts
+    f = RowField("soy", 8.0, "medium", seed=3, length_m=4.0)
+    v = 6.0 / 3.6
+
+    def run(anchor: bool):
+        est = MotionOrientation(OrientationConfig(hold_frames=1))   # no hold over a miss
+        out = []
+        for i in range(10):
+            lat = 6.0 if i >= 5 else 0.0
+            img = f.frame(lat, i * v / 25.0, v, yaw_rad=math.radians(3.0))[0]
+            out.append(est.update(img, i / 25.0))
+            if anchor and i == 2:
+                est.row_angle(-3.0)
+        return out
+
+    free, anchored = run(False), run(True)
+    assert not free[5].valid and free[5].reason == "implausible direction"
+    assert anchored[5].valid
+    assert all(s.theta_deg == pytest.approx(3.0, abs=0.3) for s in anchored[3:])
+
+
+def test_anchored_rotation_counts_when_a_jerk_lowers_the_travel_correlation():
+    # 5.8 cm sideways and 2 deg turned in one frame at 9 km/h: new ground at the side lowers
+    # the travel profiles' correlation (0.65 here), not the two halves' (0.94)
+    f = RowField("soy", 8.0, "medium", seed=3, length_m=8.0)
+    v = 2.5
+
+    def run(anchor: bool):
+        est = MotionOrientation(OrientationConfig(min_response=0.8, hold_frames=1))
+        out = []
+        for i in range(8):
+            jerked = i >= 4
+            img = f.frame(5.8 if jerked else 0.0, 5.0 + (i - 3) * v / 25.0, v,
+                          yaw_rad=math.radians(0.0 if jerked else 2.0))[0]
+            out.append(est.update(img, i / 25.0))
+            if anchor and i == 1:
+                est.row_angle(-2.0)
+        return out
+
+    free, anchored = run(False), run(True)
+    assert not free[4].valid and free[4].reason == "low correlation response"
+    assert anchored[4].valid
+    assert anchored[3].theta_deg == pytest.approx(2.0, abs=0.2)
+    assert all(s.theta_deg == pytest.approx(0.0, abs=0.4) for s in anchored[4:])
