@@ -70,8 +70,10 @@ class TractorPath:
             i0 = int(t_ev * GRID_HZ)
             i1 = min(n, i0 + max(1, int(dur * GRID_HZ)))
             ramp = 0.5 - 0.5 * np.cos(np.linspace(0.0, math.pi, i1 - i0))
-            corr[i0:i1] += level + step * ramp
-            corr[i1:] = level + step
+            # each correction adds its own smooth step (a sum of smooth steps is smooth, also
+            # when one starts before the last one ended)
+            corr[i0:i1] += step * ramp
+            corr[i1:] += step
             level += step
             t_ev += rng.exponential(1.0 / rate_hz)
         # keep corrections from accumulating: they decay back over ~10 s

@@ -11,7 +11,7 @@ from ecu.errors import ConfigError, InputError
 from ecu.sim.config import AnalogControllerConfig, DriverConfig, ImplementConfig
 from ecu.sim.dynamics import (AnalogController, Cylinder, HitchRig, Implement,
                               sensitivity_deg_per_v, tracking_deg)
-from ecu.sim.field import Field, TractorPath, crop_stage, row_error_cm
+from ecu.sim.field import GRID_HZ, Field, TractorPath, crop_stage, row_error_cm
 
 
 @pytest.mark.parametrize("knob,deg_per_v", [(1, 7.7), (10, 18.8), (5.5, (7.7 + 18.8) / 2)])
@@ -143,6 +143,19 @@ def test_tractor_corrections_happen_and_are_larger():
     p = TractorPath(d, 120.0, seed=1)
     assert len(p.corrections) >= 4
     assert np.max(np.abs(p.y)) > 0.05
+
+
+def test_tractor_corrections_are_smooth_steps_with_no_jump():
+    """Each correction is a raised-cosine step from where the last one left the path: the path's
+    slope never exceeds the steepest step's (pi/2 x size over its duration), i.e. no jump back
+    by the level of the earlier corrections when a new one starts or ends."""
+    d = DriverConfig(wander_cm=0.0, correction_per_min=20.0, correction_cm=8.0, correction_s=1.5)
+    p = TractorPath(d, 120.0, seed=2)
+    assert len(p.corrections) >= 20
+    biggest = max(abs(step) for _, step in p.corrections)
+    n_ramp = int(d.correction_s * GRID_HZ)
+    max_slope = biggest * (math.pi / 2) / (n_ramp - 1)
+    assert np.max(np.abs(np.diff(p.y))) <= 1.05 * max_slope, (np.max(np.abs(np.diff(p.y))), max_slope)
 
 
 def test_row_error_wraps_to_nearest_row():
