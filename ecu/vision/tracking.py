@@ -876,6 +876,12 @@ class _BounceFilter:
         self.freq_hz = float(freq[int(np.argmax(power))])
 
 
+MATCH_MIN_RESPONSE = 0.15
+"""Default method: least phase-correlation response (the share of the two frames' spectral
+energy that agrees on one shift, 0-1) for a frame pair to be matched at all.  Two views of the
+same ground give 0.2-0.45 on every rendered surface and condition (blur at 4.5 m/s, vibration,
+shadow, dirt, low light), two unrelated textures 0.04-0.10 (the peak of uncorrelated spectra);
+below it the pair is rejected like a failed gate, so the LK consensus cannot agree on noise."""
 RELIEF_MIN_PX = 10.0
 """Relief chaining: the per-point relative heights are measured (and chained) only when the
 along-travel shift is at least this (px of the tracked frame): LK's precision, about 0.05 px,
@@ -1010,10 +1016,12 @@ class GroundTracker(Tracker):
             pred = f.x[1] * dt / mm  # px of ``half`` this frame
         else:
             pred = np.zeros(2)
-        sx, sy, _resp = phase_shift(prev_small, small, (pred[0] / 2.0, pred[1] / 2.0))
+        sx, sy, resp = phase_shift(prev_small, small, (pred[0] / 2.0, pred[1] / 2.0))
         coarse = np.array([2.0 * sx, 2.0 * sy])
         t = self._stage("phase", t)
-        shift = self._fine(prev_half, half, coarse)
+        # no common ground (a swapped or corrupted frame): LK started at the coarse guess would
+        # settle near it on unrelated texture and agree with itself; the phase peak says so
+        shift = self._fine(prev_half, half, coarse) if resp >= MATCH_MIN_RESPONSE else None
         t = self._stage("lk", t)
         if shift is None:
             self._misses += 1

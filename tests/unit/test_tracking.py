@@ -126,9 +126,12 @@ def test_bad_input_gives_invalid_samples_without_crashing(seq, method):
     assert tr.stats.frames == 0
 
 
-def test_default_gate_rejects_frames_that_do_not_match():
-    a = GroundScene("gravel", 1, texture_px=2048)
-    b = GroundScene("pasture", 2, texture_px=2048)
+@pytest.mark.parametrize("texture_px", [1024, 2048])
+def test_default_gate_rejects_frames_that_do_not_match(texture_px):
+    # with the 2048 px textures LK, started at the coarse guess, settles near it on the
+    # unrelated texture and agrees with itself; the phase response (MATCH_MIN_RESPONSE) rejects
+    a = GroundScene("gravel", 1, texture_px=texture_px)
+    b = GroundScene("pasture", 2, texture_px=texture_px)
     tr = make_tracker("default", GroundConfig())
     out = []
     for i in range(8):
