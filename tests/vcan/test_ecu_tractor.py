@@ -54,17 +54,25 @@ class Run:
         return [f for f in parse_candump(self.out / "ecu-bus.log") if f.ext and f.sa == address]
 
     def pace(self) -> float:
-        """Wall seconds per second of the ECU's own clock over its whole session: the span of
-        its frames on the bus (candump) over the span of the same frames in its own log.  The
-        ECU in the guest is `ecu simulate --realtime`, which slips its clock rather than catch
-        up when the loaded TCG guest runs it slower than real time (1.0 on a quiet host); every
-        period the bus sees is stretched by this factor, whatever the ECU's schedule."""
-        addrs = (self.ecu_first, self.ecu_second)
-        own = [f.t for f in parse_candump(self.out / "ecu-bus.log") if f.ext and f.sa in addrs
-               and not (f.pgn == PGN_ADDRESS_CLAIMED and f.name() != self.ecu_name)]
-        bus = [f.t for a in addrs for f in self.ecu_frames(a)]
-        assert len(own) >= 20 and len(bus) >= 20, (len(own), len(bus))
-        return (max(bus) - min(bus)) / (own[-1] - own[0])
+        """Wall seconds per second of the ECU's own clock: the span of its heartbeats on the
+        bus (candump) over the span of the same heartbeats (address, sequence number) in its
+        own log.  The ECU in the guest is `ecu simulate --realtime`, which slips its clock
+        rather than catch up when the loaded TCG guest runs it slower than real time (1.0 on a
+        quiet host); every period the bus sees is stretched by this factor, whatever the ECU's
+        schedule.  (Heartbeats, not all frames: the first claim goes out while the simulator
+        is still being set up, before its clock starts.)"""
+        def beats(frames: list[Frame]) -> dict[tuple[int, int], float]:
+            out: dict[tuple[int, int], float] = {}
+            for f in frames:
+                if f.ext and f.pgn == PGN_HEARTBEAT and f.sa in (self.ecu_first, self.ecu_second):
+                    out.setdefault((f.sa, f.data[0]), f.t)
+            return out
+
+        own, bus = beats(parse_candump(self.out / "ecu-bus.log")), beats(self.frames)
+        common = sorted(own.keys() & bus.keys(), key=own.get)
+        assert len(common) >= 20, (len(own), len(bus), len(common))
+        a, b = common[0], common[-1]
+        return (bus[b] - bus[a]) / (own[b] - own[a])
 
     def ecu_frames(self, address: int, t0: float = 0.0, t1: float = float("inf")) -> list[Frame]:
         return [f for f in self.frames if f.ext and f.sa == address and t0 <= f.t < t1
