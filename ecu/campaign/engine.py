@@ -557,7 +557,24 @@ def run_campaign(spec: CampaignSpec, out: str | Path, *, workers: int | None = N
     save_cpu = 0.0
     last = t0
 
+    # Ctrl-C latches: the Python-level KeyboardInterrupt can land inside Dask's client code
+    # and be lost there (the campaign then ran to its end and exited 0), so it is raised again
+    # at the loop's next tick or result
+    interrupted = threading.Event()
+    main = threading.current_thread() is threading.main_thread()
+
+    def on_sigint(signum: int, frame: Any) -> None:
+        interrupted.set()
+        raise KeyboardInterrupt
+
+    old_handler = signal.signal(signal.SIGINT, on_sigint) if main else None
+
+    def check() -> None:
+        if interrupted.is_set():
+            raise KeyboardInterrupt
+
     def tick(n: int) -> None:
+        check()
         running[0] = n
         if bar:
             bar.update(rep.ok, rep.failed, n)
@@ -584,10 +601,13 @@ def run_campaign(spec: CampaignSpec, out: str | Path, *, workers: int | None = N
                 log.warning("run %s %s: %s", rid, result.get("status"), result.get("error"))
             if bar:
                 bar.update(rep.ok, rep.failed, max(0, running[0] - 1))
+            check()
     except KeyboardInterrupt:
         rep.interrupted = True
         raise
     finally:
+        if main:
+            signal.signal(signal.SIGINT, old_handler)
         threads = getattr(executor, "threads", 1)
         local = scheduler is None
         executor.close()

@@ -11,12 +11,14 @@ import io
 import json
 import math
 import os
+import time
 
 import numpy as np
 import pytest
 
 from ecu.campaign import builtin_spec, parse_spec, run_campaign
 from ecu.campaign.engine import TABLE_COLUMNS, ProgressBar, Store
+from ecu.campaign.run import failure
 from ecu.campaign.report import CRITERIA, analyze_campaign, format_campaign, load_results
 from ecu.campaign.spec import run_id
 from ecu.cli import main
@@ -346,3 +348,29 @@ def test_scene_renders_are_counted_once_per_scene(monkeypatch):
     assert simulator._ground_scene("asphalt", 1, 0.5, (64, 48)) is a     # from the cache
     simulator._ground_scene("asphalt", 2, 0.5, (64, 48))
     assert simulator.SCENE_STATS["renders"] - before == 2
+
+
+def test_ctrl_c_swallowed_inside_a_run_still_stops_the_campaign(tmp_path):
+    """A Ctrl-C whose KeyboardInterrupt is caught by code below the campaign loop (as Dask's
+    client code can) is latched and raised at the loop's next result: the campaign stops with
+    the table of what is done instead of running on to the end."""
+    import signal
+
+    spec = _spec({"speed_kmh": [6, 7, 8, 9]})
+    calls = []
+
+    def fn(config, timeout_s=None):
+        calls.append(config["ecu"]["sim"]["driver"]["speed_kmh"])
+        if len(calls) == 2:
+            try:
+                os.kill(os.getpid(), signal.SIGINT)
+                time.sleep(0.5)         # the handler runs here and raises ...
+            except KeyboardInterrupt:
+                pass                    # ... and this swallows it
+        return failure("failed", "not run (test)")
+
+    with pytest.raises(KeyboardInterrupt):
+        run_campaign(spec, tmp_path, workers=1, progress=False, fn=fn)
+    assert len(calls) == 2                                  # stopped after the second run
+    assert len(_rows(tmp_path / "results.csv")) == 4        # the table was written
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
