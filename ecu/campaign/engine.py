@@ -567,6 +567,8 @@ def run_campaign(spec: CampaignSpec, out: str | Path, *, workers: int | None = N
         interrupted.set()
         raise KeyboardInterrupt
 
+    # only where Ctrl-C raises KeyboardInterrupt (not under nohup, which ignores it)
+    main = main and signal.getsignal(signal.SIGINT) is signal.default_int_handler
     old_handler = signal.signal(signal.SIGINT, on_sigint) if main else None
 
     def check() -> None:

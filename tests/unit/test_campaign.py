@@ -369,8 +369,13 @@ def test_ctrl_c_swallowed_inside_a_run_still_stops_the_campaign(tmp_path):
                 pass                    # ... and this swallows it
         return failure("failed", "not run (test)")
 
-    with pytest.raises(KeyboardInterrupt):
-        run_campaign(spec, tmp_path, workers=1, progress=False, fn=fn)
+    # as in a terminal (a CI job in the background may start with SIGINT ignored)
+    before = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            run_campaign(spec, tmp_path, workers=1, progress=False, fn=fn)
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler   # restored
+    finally:
+        signal.signal(signal.SIGINT, before)
     assert len(calls) == 2                                  # stopped after the second run
     assert len(_rows(tmp_path / "results.csv")) == 4        # the table was written
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
