@@ -164,9 +164,12 @@ def test_sigint_then_resume_runs_only_what_is_left(tmp_path):
     spec.write_text(RESUME_SPEC)
     out = tmp_path / "out"
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    # Ctrl-C as in a terminal: a CI job run in the background starts with SIGINT ignored,
+    # which its children inherit (and a campaign started so keeps ignoring it, like nohup)
     proc = subprocess.Popen(_ecu("campaign", str(spec), "--out", str(out), "--workers", "2",
                                  "--no-progress"), env=env, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+                            stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         end = time.monotonic() + WAIT_S
         while _done(out) < 2 and proc.poll() is None and time.monotonic() < end:
