@@ -242,6 +242,7 @@ def row_orientation(cfg: Any, detector: Any) -> Any:
     o = make_row_orientation(cfg.orientation, cfg.rows.left, cfg.rows.right, cfg.rows.travel_axis)
     if o is not None and hasattr(detector, "correct"):
         detector.correct = o.correct
+        detector.row_angle = cfg.orientation.source == "row_cameras"   # what anchors it
         return o
     return None
 

@@ -29,16 +29,17 @@ def swing_error(amplitude_deg: float, speed_kmh: float, duration_s: float, perio
     every frame; return the error statistics (deg) after the first second."""
     import numpy as np
 
+    from ecu.config import EcuConfig
+    from ecu.parts import row_orientation
     from ecu.sim.rowscene import RowField
     from ecu.vision.config import OrientationConfig, RowConfig
-    from ecu.vision.orientation import RowOrientation, false_lateral_cm
+    from ecu.vision.orientation import false_lateral_cm
     from ecu.vision.rows import RowDetector
 
     rows = RowConfig(crop="soy")
     ocfg = OrientationConfig(source="row_cameras")
-    ro = RowOrientation(ocfg, rows.left, rows.right, rows.travel_axis)
     det = RowDetector(rows=rows)
-    det.correct = ro.correct
+    ro = row_orientation(EcuConfig().replace(rows=rows, orientation=ocfg), det)  # hooked as the ECU does
     fields = {"left": RowField("soy", 8.0, "medium", seed=seed * 2 + 11, length_m=8.0,
                                meander_phase=0.7),
               "right": RowField("soy", 8.0, "medium", seed=seed * 2 + 12, length_m=8.0,

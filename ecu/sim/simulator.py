@@ -695,10 +695,8 @@ class Simulation:
         resampled)."""
         if yaw or self.faults or self.ui is not None:
             return False
-        ecu = getattr(self, "ecu", None)
-        g = getattr(ecu, "guidance", None)
-        if g is None or getattr(g, "orientation", None) is not None or \
-                getattr(ecu, "orientation", None) is not None:
+        g = getattr(getattr(self, "ecu", None), "guidance", None)
+        if g is None or g.orientation is not None:
             return False
         nc = g.next_control
         return nc is not None and next_row <= nc

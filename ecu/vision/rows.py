@@ -520,12 +520,14 @@ def camera_confidence(sums: np.ndarray, centroid_px: float, travel_len_px: int,
 
 
 def estimate_camera(mask: np.ndarray, cam: RowCameraConfig, cfg: RowConfig | None = None,
-                    counts: np.ndarray | None = None, prior: np.ndarray | None = None) -> RowEstimate:
+                    counts: np.ndarray | None = None, prior: np.ndarray | None = None,
+                    angle: bool = False) -> RowEstimate:
     """Row estimate of one camera from its 0/255 plant mask.
 
     Occupancy method only: ``counts`` are this mask's :func:`segment_counts` if already
     computed; ``prior`` is added to the occupancy score that locates the row (the fused
     detector passes the other camera's occupancy profile, moved into this camera's frame).
+    ``angle``: also the row line's direction (:func:`row_angle_deg`; else ``angle_deg`` NaN).
     """
     cfg = cfg or RowConfig()
     sums = lateral_sums(mask, cfg.travel_axis)
@@ -552,11 +554,11 @@ def estimate_camera(mask: np.ndarray, cam: RowCameraConfig, cfg: RowConfig | Non
         # vote only moves the line onto the stems within +-STEM_BAND_PX
         c = stem_line(mask, c, cfg.travel_axis)
     off_px = c - sums.size / 2.0
-    angle = math.nan
-    if counts is not None:
-        angle = row_angle_deg(counts, c, travel_len // counts.shape[1], cfg)
+    ang = math.nan
+    if angle and counts is not None:
+        ang = row_angle_deg(counts, c, travel_len // counts.shape[1], cfg)
     return RowEstimate(True, offset_cm(c, sums.size, cam), off_px, c, peak, plant_px, conf,
-                       cam.cm_per_px, occ, angle_deg=angle)
+                       cam.cm_per_px, occ, angle_deg=ang)
 
 
 def fuse(left: RowEstimate | None, right: RowEstimate | None, cfg: RowConfig | None = None) -> FusedRow:
@@ -601,6 +603,9 @@ class RowDetector:
     """
 
     correct: Callable[[str, RowEstimate | None], RowEstimate | None] | None = None
+    #: also measure each row line's angle (``RowEstimate.angle_deg``): set by the row-camera
+    #: orientation, its only reader (:func:`ecu.parts.row_orientation`)
+    row_angle: bool = False
 
     def __init__(self, plants: PlantConfig | None = None, rows: RowConfig | None = None) -> None:
         self.plants = plants or PlantConfig()
@@ -620,11 +625,13 @@ class RowDetector:
         if frame is None:
             return None
         if self._scale == 1:
-            return estimate_camera(plant_mask(frame, self.plants), cam, self.rows)
+            return estimate_camera(plant_mask(frame, self.plants), cam, self.rows,
+                                   angle=self.row_angle)
         mask = self._small_mask(frame, name)
         work_cam = self._work.left if cam is self.rows.left else (
             self._work.right if cam is self.rows.right else _scaled_cam(cam, self._scale))
-        return self._full_res(estimate_camera(mask, work_cam, self._work), mask, frame, cam)
+        return self._full_res(estimate_camera(mask, work_cam, self._work, angle=self.row_angle),
+                              mask, frame, cam)
 
     def _small_mask(self, frame: np.ndarray, name: str = "frame") -> np.ndarray:
         """Plant mask of ``frame`` downsampled by ``self._scale`` (INTER_AREA)."""
@@ -681,8 +688,8 @@ class RowDetector:
             ol = _box(occupancy_profile(cl, cfg.occ_dilate_px), cfg.smooth_px)
             orr = _box(occupancy_profile(cr, cfg.occ_dilate_px), cfg.smooth_px)
             pl, pr = _shifted(orr, -shift), _shifted(ol, shift)
-        left = estimate_camera(ml, cfg.left, cfg, counts=cl, prior=pl)
-        right = estimate_camera(mr, cfg.right, cfg, counts=cr, prior=pr)
+        left = estimate_camera(ml, cfg.left, cfg, counts=cl, prior=pl, angle=self.row_angle)
+        right = estimate_camera(mr, cfg.right, cfg, counts=cr, prior=pr, angle=self.row_angle)
         if self._scale > 1:
             left = self._full_res(left, ml, left_frame, self.rows.left)
             right = self._full_res(right, mr, right_frame, self.rows.right)

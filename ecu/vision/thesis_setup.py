@@ -24,11 +24,11 @@ import itertools
 from dataclasses import dataclass
 from typing import Iterable, Sequence
 
-import cv2
 import numpy as np
 
+from ecu.sim.realset import iou
 from ecu.vision.config import PlantConfig
-from ecu.vision.plants import hsv_bounds, open_mask, threshold
+from ecu.vision.plants import hsv_bounds, open_mask, threshold, to_hsv
 
 __all__ = ["GRID", "BandScore", "band_iou", "fit_band", "neighbours"]
 
@@ -54,12 +54,6 @@ class BandScore:
         return base.replace(**dict(self.limits))
 
 
-def _iou(pred: np.ndarray, truth: np.ndarray) -> float:
-    p, t = pred > 0, truth > 0
-    union = int(np.count_nonzero(p | t))
-    return 1.0 if union == 0 else int(np.count_nonzero(p & t)) / union
-
-
 def band_iou(hsv_frames: Sequence[np.ndarray], truths: Sequence[np.ndarray],
              cfg: PlantConfig) -> float:
     """Mean vegetation IoU of the band-pass ``cfg`` (thesis method) on frames already in HSV
@@ -67,7 +61,7 @@ def band_iou(hsv_frames: Sequence[np.ndarray], truths: Sequence[np.ndarray],
     vals = []
     for hsv, truth in zip(hsv_frames, truths):
         lower, upper = hsv_bounds(hsv, cfg)
-        vals.append(_iou(open_mask(threshold(hsv, lower, upper), cfg.opening_kernel_px), truth))
+        vals.append(iou(open_mask(threshold(hsv, lower, upper), cfg.opening_kernel_px), truth))
     return float(np.mean(vals))
 
 
@@ -86,7 +80,7 @@ def fit_band(frames_bgr: Sequence[np.ndarray], truths: Sequence[np.ndarray],
     others stay ``base``'s) scored on the set-up frames (BGR ``uint8``) against their plant
     masks, best first (ties: the earlier candidate of the grid's order)."""
     base = (base or PlantConfig()).replace(method="thesis")
-    hsv = [cv2.cvtColor(f, cv2.COLOR_BGR2HSV) for f in frames_bgr]
+    hsv = [to_hsv(f) for f in frames_bgr]
     scored = []
     for i, d in enumerate(_candidates(grid or GRID)):
         s = band_iou(hsv, truths, base.replace(**d))

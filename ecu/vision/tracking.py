@@ -1087,15 +1087,14 @@ class GroundTracker(Tracker):
         noise cannot accumulate.  Without chaining (first frame, slow, a rejected frame) zeta
         restarts at 0; below :data:`RELIEF_MIN_PX` it is held (the view hardly moved on)."""
         e, tp, delta, var_d, var_v = relief
-        if abs(tp) < RELIEF_MIN_PX:
-            return d_px - e * (tp * self._zeta / (1.0 + self._zeta))
-        var_v *= RELIEF_VIEW_SD ** 2
-        if delta is None:
-            self._zeta, self._zeta_var = 0.0, var_v
-        else:
-            pred, pv = self._zeta + delta, self._zeta_var + var_d
-            g = var_v / (var_v + pv)
-            self._zeta, self._zeta_var = g * pred, g * pv
+        if abs(tp) >= RELIEF_MIN_PX:
+            var_v *= RELIEF_VIEW_SD ** 2
+            if delta is None:
+                self._zeta, self._zeta_var = 0.0, var_v
+            else:
+                pred, pv = self._zeta + delta, self._zeta_var + var_d
+                g = var_v / (var_v + pv)
+                self._zeta, self._zeta_var = g * pred, g * pv
         return d_px - e * (tp * self._zeta / (1.0 + self._zeta))
 
     def _fine(self, prev: np.ndarray, cur: np.ndarray, coarse: np.ndarray

@@ -197,6 +197,7 @@ def test_row_angle_of_rendered_turned_frames_is_minus_the_turn(yaw_deg):
     # independent frames (0.37 m apart) on rows without meander
     f = RowField("soy", 8.0, "medium", seed=13, length_m=4.0, meander_cm=0.0)
     det = RowDetector(rows=RowConfig(crop="soy"))
+    det.row_angle = True
     ang = [det.estimate_one(f.frame(0.0, 0.37 * i, 2.5, yaw_rad=math.radians(yaw_deg))[0],
                             det.rows.left).angle_deg for i in range(8)]
     assert np.all(np.isfinite(ang))
