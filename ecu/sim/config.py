@@ -65,8 +65,9 @@ class AnalogControllerConfig(Section):
 class DriverConfig(Section):
     """The tractor driven by hand (no auto-steer): set speed and lateral wander.
 
-    The wander's lateral speed (``v sin(heading)``) is the coloured process and the position its
-    integral, pulled back by the driver (see :mod:`ecu.sim.field`), so the path is smooth."""
+    The wander's random part is the driver's steering error; heading and position follow from it
+    through his corrections (the position is the integral of ``v sin(heading)``, see
+    :mod:`ecu.sim.field`), so the path is smooth."""
 
     speed_kmh: float = bounded(6.0, 0.5, 40.0, "km/h")
     speed_jitter_pct: float = bounded(1.0, 0.0, 20.0, "%", "slow speed variation (1 sigma)")
@@ -76,9 +77,12 @@ class DriverConfig(Section):
                                   "time over which the driver steers a drift back to his line "
                                   "(the position's first-order pull-back)")
     heading_tau_s: float = bounded(0.5, 0.02, 10.0, "s",
-                                   "correlation time of the heading's steering errors (the "
-                                   "lateral speed's Ornstein-Uhlenbeck time): how long a "
-                                   "steering-wheel offset lasts before the driver moves it")
+                                   "time over which the driver straightens a heading error (the "
+                                   "heading's first-order lag behind his steering)")
+    steering_tau_s: float = bounded(0.2, 0.02, 10.0, "s",
+                                    "correlation time of the driver's steering error: how long "
+                                    "a steering-wheel offset lasts before his hands move it "
+                                    "(hand-arm steering bandwidth ~1 Hz)")
     correction_per_min: float = bounded(2.0, 0.0, 60.0, "1/min", "rate of larger corrections")
     correction_cm: float = bounded(8.0, 0.0, 100.0, "cm", "typical size of a correction")
     correction_s: float = bounded(1.5, 0.1, 20.0, "s", "duration of a correction")

@@ -4,19 +4,22 @@ Rows are straight and parallel to x, ``row_spacing_cm`` apart (76 cm = 30 in), r
 ``y = k * spacing``.  The tractor is driven by hand, without auto-steer, at a set speed.
 
 **Lateral wander.**  A tractor cannot move sideways by itself: its lateral speed is
-``u = v sin(heading)``, and the heading changes only as fast as the driver turns the wheel and the
-tyres follow.  So the coloured process is the lateral speed, and the position is its integral::
+``dy/dt = v sin(heading)``, the heading turns at the yaw rate ``v tan(steer) / wheelbase``, and
+the steering angle changes only as fast as the driver's hands move the wheel.  So the random
+part is the driver's steering error, and heading and position follow from it through the
+driver's own corrections (three first-order lags in series, all speeds as ``v sin(angle)``)::
 
-    du/dt = -u / tau_u + noise          (Ornstein-Uhlenbeck, sd sigma_u, time tau_u = heading_tau_s)
-    dy/dt =  u - y / T                  (the driver pulls the drift back over T = wander_tau_s)
+    ds/dt = -s / tau_s + noise      steering error, correlation time tau_s = steering_tau_s
+    du/dt = (s - u) / tau_h         heading follows the steering; the driver straightens it
+                                    over tau_h = heading_tau_s
+    dy/dt =  u - y / T              position: the heading's integral, the driver steering a
+                                    drift back to his line over T = wander_tau_s
 
-``u`` is the heading's small steering errors (continuous: the heading does not jump), ``-y / T``
-the driver's slow steering back towards the row he aims at.  ``y`` is the output of two
-first-order lags in series, so it is smooth (its slope is the continuous ``u``); its standard
-deviation is ``wander_cm`` (``sigma_u = sigma_y sqrt((tau_u + T) / (tau_u T^2))``, e.g. 3 cm,
-T = 2 s, tau_u = 0.5 s: sigma_u = 3.4 cm/s, a heading of 1.2 deg rms at 6 km/h).  The
-position's sd is the same at every speed (a driver holds the row to a distance, not to an
-angle); the heading it implies is ``asin(u / v)`` (:meth:`TractorPath.heading_rad`).
+Position, lateral speed and lateral acceleration (``v`` x yaw rate) are all continuous: the
+path is as smooth as a tractor's.  The noise is scaled so the position's standard deviation is
+``wander_cm`` at every speed (a driver holds the row to a distance, not to an angle); the lateral
+speed's sd follows (:func:`wander_lateral_speed_sd`: 2.4 cm/s at the defaults, a heading of
+0.8 deg rms at 6 km/h, 0.4 deg at 12 km/h; :meth:`TractorPath.heading_rad`).
 
 On top come occasional larger corrections (a Poisson process of smooth raised-cosine steps of
 about ``correction_cm`` over ``correction_s``, signs random, pulled back towards the row), and
@@ -31,6 +34,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import scipy.linalg
 
 from ecu.sim.config import DriverConfig, FieldConfig
 
@@ -47,42 +51,62 @@ def row_error_cm(y_m: float, spacing_m: float) -> float:
     return (y_m - nearest_row_m(y_m, spacing_m)) * 100.0
 
 
+def _wander_system(driver: DriverConfig) -> tuple[np.ndarray, np.ndarray]:
+    """The wander's linear system ``x' = A x + B w`` (state steering, heading, position; ``w``
+    unit white noise) and the noise gain that gives the position sd ``wander_cm``, as (A, B)."""
+    ts, th, tp = driver.steering_tau_s, driver.heading_tau_s, driver.wander_tau_s
+    A = np.array([[-1.0 / ts, 0.0, 0.0],
+                  [1.0 / th, -1.0 / th, 0.0],
+                  [0.0, 1.0, -1.0 / tp]])
+    B = np.array([[1.0], [0.0], [0.0]])
+    P = scipy.linalg.solve_continuous_lyapunov(A, -B @ B.T)
+    return A, B * (driver.wander_cm / 100.0 / math.sqrt(P[2, 2]))
+
+
+def wander_covariance(driver: DriverConfig) -> np.ndarray:
+    """Stationary covariance of (steering, heading, position, lateral speed) of the wander, in
+    m/s and m (heading and steering as the lateral speed they ask for, ``v sin(angle)``)."""
+    A, B = _wander_system(driver)
+    P = scipy.linalg.solve_continuous_lyapunov(A, -B @ B.T)
+    # lateral speed dy/dt = heading - position / T: a linear read-out of the state
+    c = np.array([[1, 0, 0], [0, 1, 0], [0, 0, 1], [0, 1, -1.0 / driver.wander_tau_s]])
+    return c @ P @ c.T
+
+
 def wander_lateral_speed_sd(driver: DriverConfig) -> float:
-    """Standard deviation (m/s) of the wander's lateral speed ``u`` that gives the position
-    standard deviation ``wander_cm`` (see the module docstring)."""
-    tu, tp = driver.heading_tau_s, driver.wander_tau_s
-    return driver.wander_cm / 100.0 * math.sqrt((tu + tp) / (tu * tp * tp))
+    """Standard deviation (m/s) of the wander's lateral speed ``dy/dt``."""
+    return math.sqrt(wander_covariance(driver)[3, 3])
 
 
 def wander(driver: DriverConfig, n: int, dt: float,
            rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    """The wander's lateral speed ``u`` (m/s) and position ``y`` (m) on ``n`` steps of ``dt``:
-    ``u`` an exact OU discretisation, ``y`` the exact response of ``dy/dt = u - y / T`` to ``u``
-    linear over each step, both started in their joint stationary distribution."""
-    tu, tp = driver.heading_tau_s, driver.wander_tau_s
-    su = wander_lateral_speed_sd(driver)
-    sy = driver.wander_cm / 100.0
+    """The wander's heading term ``u`` (m/s, ``v sin(heading)`` before the pull-back) and
+    position ``y`` (m) on ``n`` steps of ``dt``: the exact discretisation of the linear system
+    (Van Loan: transition ``expm(A dt)``, noise covariance over the step), started in its
+    stationary distribution."""
     u = np.zeros(n)
     y = np.zeros(n)
-    if sy == 0.0 or n == 0:
+    if driver.wander_cm == 0.0 or n == 0:
         return u, y
-    a = math.exp(-dt / tu)
-    z0 = rng.normal()                          # first, so the rest is a prefix of a longer path
-    noise = rng.normal(0.0, su * math.sqrt(1.0 - a * a), n)
-    # stationary start: cov(u, y) = su^2 tu T / (tu + T)
-    c_uy = su * su * tu * tp / (tu + tp)
-    u[0] = noise[0] / math.sqrt(1.0 - a * a)
-    y0_sd = math.sqrt(max(0.0, sy * sy - c_uy * c_uy / (su * su)))
-    y[0] = c_uy / (su * su) * u[0] + z0 * y0_sd
+    A, B = _wander_system(driver)
+    m = A.shape[0]
+    # Van Loan: expm([[-A, BB'], [0, A']] dt) holds the step's transition and noise covariance
+    M = np.zeros((2 * m, 2 * m))
+    M[:m, :m] = -A
+    M[:m, m:] = B @ B.T
+    M[m:, m:] = A.T
+    E = scipy.linalg.expm(M * dt)
+    F = E[m:, m:].T
+    Q = F @ E[:m, m:]
+    Lq = np.linalg.cholesky(0.5 * (Q + Q.T) + 1e-30 * np.eye(m))
+    P = scipy.linalg.solve_continuous_lyapunov(A, -B @ B.T)
+    z = rng.normal(size=(n, m))                # one draw per step, in time order
+    x = np.empty((n, m))
+    x[0] = np.linalg.cholesky(P) @ z[0]
+    kick = z @ Lq.T
     for i in range(1, n):
-        u[i] = a * u[i - 1] + noise[i]
-    # y' = u - y/T with u linear between samples: exact step
-    b = math.exp(-dt / tp)
-    k1 = tp * (1.0 - b)                       # weight of a constant u over the step
-    k2 = tp - tp * tp * (1.0 - b) / dt        # extra weight of its linear change
-    for i in range(1, n):
-        y[i] = b * y[i - 1] + k1 * u[i - 1] + k2 * (u[i] - u[i - 1])
-    return u, y
+        x[i] = F @ x[i - 1] + kick[i]
+    return x[:, 1].copy(), x[:, 2].copy()
 
 
 class TractorPath:
@@ -103,6 +127,8 @@ class TractorPath:
         dt = 1.0 / GRID_HZ
         self.t = np.arange(n) * dt
         self.u, w = wander(driver, n, dt, rng_w)
+        #: the wander's lateral speed dy/dt (m/s): v sin(heading)
+        self.vy = self.u - w / driver.wander_tau_s if driver.wander_cm > 0 else np.zeros(n)
         # occasional larger corrections (the driver notices the drift and steers back)
         corr = np.zeros(n)
         rate_hz = driver.correction_per_min / 60.0
@@ -118,8 +144,11 @@ class TractorPath:
             step = sign * abs(size)
             self.corrections.append((float(t_ev), float(step)))
             i0 = int(t_ev * GRID_HZ)
-            i1 = min(n, i0 + max(1, int(dur * GRID_HZ)))
-            ramp = 0.5 - 0.5 * np.cos(np.linspace(0.0, math.pi, i1 - i0))
+            n_ramp = max(1, int(dur * GRID_HZ))
+            i1 = min(n, i0 + n_ramp)
+            # the whole step's shape, cut at the end of the trial (so it is the same in a
+            # longer trial of the seed)
+            ramp = (0.5 - 0.5 * np.cos(np.linspace(0.0, math.pi, n_ramp)))[:i1 - i0]
             # each correction adds its own smooth step (a sum of smooth steps is smooth, also
             # when one starts before the last one ended)
             corr[i0:i1] += step * ramp
@@ -162,10 +191,11 @@ class TractorPath:
 
     def lateral_speed_mps(self, t_s: float) -> float:
         """Lateral speed of the wander (m/s) at ``t_s``, without the corrections' steps."""
-        return self._interp(self.u, t_s)
+        return self._interp(self.vy, t_s)
 
     def heading_rad(self, t_s: float) -> float:
-        """The tractor's heading from the rows (rad) that the wander's lateral speed implies."""
+        """The tractor's heading from the rows (rad) that the wander's lateral speed implies
+        (``asin(dy/dt / v)``)."""
         v = self.speed_mps(t_s)
         return math.asin(max(-1.0, min(1.0, self.lateral_speed_mps(t_s) / v)))
 

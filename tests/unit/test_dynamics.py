@@ -11,7 +11,8 @@ from ecu.errors import ConfigError, InputError
 from ecu.sim.config import AnalogControllerConfig, DriverConfig, ImplementConfig
 from ecu.sim.dynamics import (AnalogController, Cylinder, HitchRig, Implement,
                               sensitivity_deg_per_v, tracking_deg)
-from ecu.sim.field import GRID_HZ, Field, TractorPath, crop_stage, row_error_cm
+from ecu.sim.field import (GRID_HZ, Field, TractorPath, crop_stage, row_error_cm,
+                           wander_lateral_speed_sd)
 
 
 @pytest.mark.parametrize("knob,deg_per_v", [(1, 7.7), (10, 18.8), (5.5, (7.7 + 18.8) / 2)])
@@ -136,6 +137,50 @@ def test_tractor_path_is_deterministic_coloured_and_a_few_cm():
     assert r > 0.99
     assert a.speed_mps(10.0) == pytest.approx(6 / 3.6, rel=0.05)
     assert a.distance_m(60.0) == pytest.approx(60 * 6 / 3.6, rel=0.05)
+
+
+def test_wander_position_has_its_sd_and_its_lateral_speed_is_the_smooth_integrand():
+    """The wander's position sd is ``wander_cm``; its slope (the tractor's lateral speed
+    v sin(heading)) has the sd the model gives, a few cm/s, not the tens of cm/s of a position
+    drawn as noise; the slope changes little from one 10 ms step to the next (the heading does
+    not jump), and the position is the integral of the logged lateral speed."""
+    d = DriverConfig(wander_cm=3.0, wander_tau_s=2.0, heading_tau_s=0.5, steering_tau_s=0.2,
+                     correction_per_min=0.0)
+    paths = [TractorPath(d, 600.0, seed=k) for k in range(8)]
+    y = np.concatenate([p.y for p in paths])
+    assert np.std(y) * 100 == pytest.approx(3.0, rel=0.1)
+    su = wander_lateral_speed_sd(d)
+    assert 0.015 < su < 0.035                                  # m/s: a heading of ~1 deg
+    slope = np.concatenate([np.diff(p.y) * GRID_HZ for p in paths])
+    assert np.std(slope) == pytest.approx(su, rel=0.1)
+    assert np.max(np.abs(slope)) < 6.0 * su                    # bounded: a Gaussian's tail
+    # smooth: the slope's change per 10 ms step is a small part of the slope's sd (the heading
+    # turns at a yaw rate, it does not jump; a heading drawn as noise changes by ~0.4 sd a step)
+    accel = np.abs(np.diff(np.diff(paths[0].y) * GRID_HZ))
+    assert np.percentile(accel, 99) < 0.15 * su
+    # the position is the integral of the lateral speed
+    p = paths[0]
+    dy = np.diff(p.y)
+    want = 0.5 * (p.vy[1:] + p.vy[:-1]) / GRID_HZ
+    assert np.max(np.abs(dy - want)) < 0.02 * np.max(np.abs(dy))
+    # the heading it implies: small, and the lateral speed over the ground speed
+    t = 100.0
+    assert math.sin(p.heading_rad(t)) * p.speed_mps(t) == pytest.approx(p.lateral_speed_mps(t))
+    assert max(abs(p.heading_rad(k * 0.5)) for k in range(1200)) < math.radians(6.0)
+
+
+def test_wander_scales_with_its_settings_and_a_shorter_trial_is_the_start_of_a_longer_one():
+    base = DriverConfig(correction_per_min=4.0)
+    long = TractorPath(base, 60.0, seed=7)
+    short = TractorPath(base, 30.0, seed=7)
+    n = len(short.y) - 2
+    assert np.array_equal(short.y[:n], long.y[:n]) and np.array_equal(short.x[:n], long.x[:n])
+    still = TractorPath(base.replace(wander_cm=0.0, correction_per_min=0.0), 30.0, seed=7)
+    assert np.all(still.y == 0.0) and np.all(still.u == 0.0)
+    # slower corrections of the heading or of the steering at the same position sd: a slower
+    # lateral speed
+    for slow in (DriverConfig(heading_tau_s=2.0), DriverConfig(steering_tau_s=1.0)):
+        assert wander_lateral_speed_sd(slow) < wander_lateral_speed_sd(DriverConfig())
 
 
 def test_tractor_corrections_happen_and_are_larger():
