@@ -18,7 +18,9 @@ class ImplementConfig(Section):
 
     hitch: str = choice("stabilizer", ("stabilizer", "pivot", "sideshift"),
                         "stabilizer: floating tool-bar steered by stabilizer discs (thesis rig); "
-                        "pivot: tool-bar swings about a drawbar pin; sideshift: cylinder shifts it")
+                        "pivot: hitch cylinders turn the implement about its hitch pivot and "
+                        "its coulters carry it the way it points (tool-pivoting guidance); "
+                        "sideshift: cylinder shifts it")
     stabilizer_distance_m: float = bounded(1.65, 0.1, 10.0, "m",
                                            "stabilizer axle behind the tool-bar")
     travel_deg: float = bounded(75.0, 1.0, 89.0, "deg", "stabilizer travel each side")
@@ -29,7 +31,14 @@ class ImplementConfig(Section):
                                   "travel over which the linkage pulls the tool-bar back behind "
                                   "the tractor (1/e distance)")
     sway_limit_cm: float = bounded(30.0, 1.0, 200.0, "cm", "lateral float of the linkage each side")
-    pivot_distance_m: float = bounded(1.2, 0.1, 10.0, "m", "drawbar pin ahead of the tool-bar")
+    pivot_distance_m: float = bounded(1.2, 0.1, 10.0, "m",
+                                      "pivot hitch: the hitch pivot ahead of the tool-bar")
+    pivot_travel_deg: float = bounded(10.0, 0.5, 30.0, "deg",
+                                      "pivot hitch: swing of the implement each side (AcuraTrak "
+                                      "style: 5, up to 10)")
+    pivot_rate_deg_s: float = bounded(20.0, 0.1, 500.0, "deg/s",
+                                      "pivot hitch: swing rate at full valve (a full swing in "
+                                      "about 1 s, like the stabilizer rig's 22 deg/s cylinder)")
     sideshift_stroke_cm: float = bounded(30.0, 1.0, 200.0, "cm", "side-shift travel each side")
     sideshift_rate_cm_s: float = bounded(12.0, 0.1, 200.0, "cm/s")
 

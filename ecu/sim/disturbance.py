@@ -13,8 +13,9 @@ linkage pulls the tool-bar back to (``Implement.step``'s ``side_m``), a band-lim
 process in *distance* with its power at the wavelength ``soil_wavelength_m`` (one octave wide,
 log-normal in wavenumber): in time its frequency is ``v / wavelength``, so a faster pass shakes
 the tool-bar faster.  The wavelength is the soil texture's: loose sand crumbles into short
-patches, clay breaks into large clods and long compacted streaks.  (Stabilizer rig only: a
-pivot pin or a side-shift cylinder holds the tool-bar rigidly.)
+patches, clay breaks into large clods and long compacted streaks.  (Floating tool-bars only, the
+stabilizer rig and a pivot hitch on its loose arms: a side-shift cylinder holds the tool-bar
+rigidly.)
 
 **Row irregularity.**  ``row_wander_cm``: the seed drill itself wandered when the field was
 sown (its hitch sways, the driver corrected), so the row line deviates from straight by a

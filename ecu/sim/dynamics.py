@@ -20,17 +20,31 @@ Three hitch kinematics (``ImplementConfig.hitch``):
     tractor (0.34 m at 10 deg), and the time to get there shrinks with speed: a hitch whose
     authority grows with speed, as the real one does.
 ``pivot``
-    The implement swings about a drawbar pin ``pivot_distance_m`` (a) ahead of the tool-bar;
-    the steered stabilizers, ``l = a + 1.65 m`` behind the pin, obey the rolling constraint of
-    a single-track trailer: with implement heading ``p`` (rad),
-    ``dp/dt = (dy_pin/dt cos(p + d) - v sin(p + d)) / (l cos d)``; at rest ``p = -d`` and the
-    tool-bar sits ``a sin d`` to the side of the pin.
+    Tool-pivoting guidance (Sunco AcuraTrak style; SARE, *Steel in the Field*, "Tool-Pivoting
+    Guidance"): two opposing hydraulic cylinders push and pull the implement's two lower
+    hitch points, so the whole implement, tool-bar and cameras, turns about the hitch pivot
+    (``pivot_distance_m`` ahead of the tool-bar) by the hitch angle ``h`` (the actuator,
+    +-``pivot_travel_deg`` at ``pivot_rate_deg_s``); the three-point arms are left loose and
+    rigid stabilizing coulters on the implement anchor its rear, so the implement travels the
+    way it points.  The linkage sways parallel (no yaw), as for the stabilizer rig, so the
+    implement's yaw from the rows is the hitch angle, ``p = h``; the tool-bar (the coulters'
+    anchor) moves sideways at ``steer_gain * v * sin(p)`` (the coulters slip like the discs)
+    and the loose arms pull it back behind the tractor over ``relaxation_m`` (with the soil's
+    side push, as for the stabilizer rig)::
+
+        dy/dt = steer_gain * v * sin(p) + (y_tractor + side - y) * v / L
+
+    A pivot hitch moves the tool sideways by yawing it: per degree as the stabilizer discs do
+    (so the same controller gains hold), but the tool-bar and its cameras turn with it, which
+    the row-camera orientation compensates (:mod:`ecu.vision.orientation`).  A change of the
+    hitch angle swings the front about the anchored rear: the tool-bar does not jump.
 ``sideshift``
     A cylinder shifts the tool-bar sideways relative to the tractor at a limited rate; the
     "angle" input is then a lateral set-point: full travel = full stroke.
 
 The stabilizer cylinder (:class:`Cylinder`) is rate-limited (22 deg/s at full valve) and
-travel-limited (+-75 deg).  The analog controller (:class:`AnalogController`) of an Auto-Guide
+travel-limited (+-75 deg); a pivot hitch's cylinders by ``pivot_rate_deg_s`` and
+``pivot_travel_deg``.  The analog controller (:class:`AnalogController`) of an Auto-Guide
 style hitch compares the guidance-signal voltage with its potentiometer: target angle =
 ``(V - V_centre) * deg_per_V + tracking_deg``, sensitivity knob 1..10 = 7.7..18.8 deg/V,
 tracking knob -3..+3 = -25..+25 deg, and runs the valve bang-bang with hysteresis.
@@ -136,7 +150,8 @@ class ImplementState:
     """Where the implement is (field frame)."""
 
     y_m: float = 0.0          # tool-bar centre, lateral
-    yaw_rad: float = 0.0      # implement yaw relative to the rows (pivot model only)
+    yaw_rad: float = 0.0      # implement yaw relative to the rows (pivot model only), + = its
+    #                           front turned towards +y
     x_m: float = 0.0          # distance travelled along the rows
 
 
@@ -144,15 +159,14 @@ class Implement:
     """Tool-bar kinematics for one of the three hitch kinds (see the module docstring).
 
     ``step(dt_s, tractor_y_m, speed_mps, actuator)`` advances the state; ``actuator`` is the
-    stabilizer angle (deg) for ``stabilizer`` and ``pivot``, and the same angle read as a fraction
-    of travel -> fraction of stroke for ``sideshift``.
+    stabilizer angle (deg) for ``stabilizer``, the hitch angle (deg) for ``pivot``, and the
+    stabilizer angle read as a fraction of travel -> fraction of stroke for ``sideshift``.
     """
 
     def __init__(self, cfg: ImplementConfig | None = None, y_m: float = 0.0) -> None:
         self.cfg = cfg or ImplementConfig()
         self.state = ImplementState(y_m=y_m)
         self._shift_m = 0.0
-        self._prev_tractor_y: float | None = None
 
     @property
     def y_m(self) -> float:
@@ -164,8 +178,8 @@ class Implement:
 
         ``side_m``: the soil's side force on the tool-bar as the lateral displacement (m) it
         causes through the linkage's compliance (:mod:`ecu.sim.disturbance`): the point the
-        linkage pulls a floating (stabilizer) tool-bar back to moves by it; a pin (pivot) or a
-        cylinder (sideshift) holds the tool-bar, so there it is ignored."""
+        linkage pulls a floating (stabilizer, pivot on its loose arms) tool-bar back to moves by
+        it; the side-shift cylinder holds the tool-bar, so there it is ignored."""
         c = self.cfg
         s = self.state
         v = max(0.0, float(speed_mps))
@@ -178,22 +192,15 @@ class Implement:
             lim = c.sway_limit_cm / 100.0
             s.y_m = max(tractor_y_m - lim, min(tractor_y_m + lim, y))
         elif c.hitch == "pivot":
-            # Single-track trailer.  Pin P on the tractor at y_p; implement heading psi (rad,
-            # from the wheels W towards P); tool-bar a behind P, wheels l = a + stabilizer
-            # distance behind P, steered by d (discs slip: effective angle steer_gain * d).
-            # Rolling constraint at W (its velocity along psi + d) gives
-            #   dpsi/dt = (dy_p/dt cos(psi + d) - v sin(psi + d)) / (l cos d)
-            # and at rest psi = -d, so the tool-bar y_p - a sin(psi) sits a sin(d) to +y.
-            a = c.pivot_distance_m
-            l_w = a + c.stabilizer_distance_m
-            de = d * c.steer_gain
-            prev = self._prev_tractor_y if self._prev_tractor_y is not None else tractor_y_m
-            vy_p = (tractor_y_m - prev) / dt_s if dt_s > 0 else 0.0
-            self._prev_tractor_y = tractor_y_m
-            dpsi = (vy_p * math.cos(s.yaw_rad + de) - v * math.sin(s.yaw_rad + de)) / \
-                (l_w * math.cos(de))
-            s.yaw_rad = max(-1.4, min(1.4, s.yaw_rad + dpsi * dt_s))
-            s.y_m = tractor_y_m - a * math.sin(s.yaw_rad)
+            # the hitch cylinders set the implement's angle on the (parallel-swaying) linkage,
+            # which is its yaw from the rows; the coulters make it travel the way it points
+            s.yaw_rad = math.radians(max(-c.pivot_travel_deg, min(c.pivot_travel_deg,
+                                                                  actuator_deg)))
+            vy = c.steer_gain * v * math.sin(s.yaw_rad) + \
+                (tractor_y_m + side_m - s.y_m) * v / c.relaxation_m
+            y = s.y_m + vy * dt_s
+            lim = c.sway_limit_cm / 100.0
+            s.y_m = max(tractor_y_m - lim, min(tractor_y_m + lim, y))
         else:  # sideshift
             target = c.sideshift_stroke_cm / 100.0 * (actuator_deg / c.travel_deg)
             step = c.sideshift_rate_cm_s / 100.0 * dt_s
@@ -217,7 +224,10 @@ class HitchRig:
         self.implement = Implement(implement)
         ic = self.implement.cfg
         self.controller = AnalogController(analog)
-        self.cylinder = Cylinder(ic.travel_deg, ic.rate_deg_s, lag_s=self.controller.cfg.valve_lag_s)
+        # a pivot hitch's cylinders swing the implement (its potentiometer reads that angle)
+        travel, rate = (ic.pivot_travel_deg, ic.pivot_rate_deg_s) if ic.hitch == "pivot" else \
+            (ic.travel_deg, ic.rate_deg_s)
+        self.cylinder = Cylinder(travel, rate, lag_s=self.controller.cfg.valve_lag_s)
         #: the soil's side push (m, see :meth:`Implement.step`), set by the simulator each step
         self.side_m = 0.0
 

@@ -57,10 +57,14 @@ def test_a_steady_side_force_displaces_the_floating_toolbar_by_its_displacement(
     for _ in range(4000):                          # 20 s at 2 m/s, straight discs
         imp.step(0.005, 0.0, 2.0, 0.0, side_m=0.03)
     assert imp.y_m == pytest.approx(0.03, abs=1e-4)
-    piv = Implement(Implement().cfg.replace(hitch="pivot"))
-    for _ in range(400):
+    piv = Implement(Implement().cfg.replace(hitch="pivot"))   # floats on its loose arms
+    for _ in range(4000):
         piv.step(0.005, 0.0, 2.0, 0.0, side_m=0.03)
-    assert piv.y_m == pytest.approx(0.0, abs=1e-9)     # a pin holds it: ignored
+    assert piv.y_m == pytest.approx(0.03, abs=1e-4)
+    shift = Implement(Implement().cfg.replace(hitch="sideshift"))
+    for _ in range(400):
+        shift.step(0.005, 0.0, 2.0, 0.0, side_m=0.03)
+    assert shift.y_m == pytest.approx(0.0, abs=1e-9)   # the cylinder holds it: ignored
 
 
 def test_bounce_moves_the_camera_view_at_the_bounce_frequency():

@@ -109,10 +109,33 @@ def test_stabilizer_follows_tractor_with_a_lag():
     assert 0.10 * (1 - math.exp(-1.0 / 2.5)) == pytest.approx(imp.y_m, rel=0.02)
 
 
-def test_pivot_rests_at_a_sin_d():
-    cfg = ImplementConfig(hitch="pivot", pivot_distance_m=1.2, steer_gain=1.0)
-    imp = _settle(cfg, 10.0, 2.0, 20.0)
-    assert imp.y_m == pytest.approx(1.2 * math.sin(math.radians(10.0)), rel=1e-3)
+def test_pivot_travels_the_way_it_points_and_its_yaw_is_the_hitch_angle():
+    """Tool-pivoting guidance: the hitch angle is the implement's yaw, the coulters carry it the
+    way it points (steer_gain v sin), the loose arms pull it back: at rest it sits
+    steer_gain x L x sin(angle) to the side, like the stabilizer rig per degree."""
+    cfg = ImplementConfig(hitch="pivot", steer_gain=0.8, relaxation_m=2.5, sway_limit_cm=100)
+    imp = _settle(cfg, 5.0, 2.0, 20.0)
+    assert imp.state.yaw_rad == pytest.approx(math.radians(5.0))
+    assert imp.y_m == pytest.approx(0.8 * 2.5 * math.sin(math.radians(5.0)), rel=1e-3)
+    # the rear is anchored: turning the implement does not move the tool-bar at once, it
+    # starts to travel at steer_gain v sin(angle)
+    imp = Implement(cfg)
+    imp.step(0.005, 0.0, 2.0, 5.0)
+    assert abs(imp.y_m) <= 0.8 * 2.0 * math.sin(math.radians(5.0)) * 0.005 * 1.0001
+    # the hitch's swing is limited to pivot_travel_deg (not the stabilizer's travel)
+    wide = _settle(cfg.replace(pivot_travel_deg=4.0), 30.0, 2.0, 1.0)
+    assert wide.state.yaw_rad == pytest.approx(math.radians(4.0))
+
+
+def test_pivot_rig_swings_at_the_hitch_cylinders_rate():
+    rig = HitchRig(ImplementConfig(hitch="pivot", pivot_rate_deg_s=10.0, pivot_travel_deg=8.0),
+                   AnalogControllerConfig(valve_lag_s=0.0))
+    for _ in range(int(0.5 / 0.005)):                  # full valve for 0.5 s
+        rig.cylinder.step(1.0, 0.005)
+    assert rig.cylinder.angle_deg == pytest.approx(5.0)
+    for _ in range(200):
+        rig.cylinder.step(1.0, 0.005)
+    assert rig.cylinder.angle_deg == pytest.approx(8.0)
 
 
 def test_sideshift_moves_at_its_rate_to_the_stroke_fraction():
