@@ -16,13 +16,15 @@ from ecu.configlib import Section, bounded, choice, section
 class ImplementConfig(Section):
     """Implement and hitch kinematics (see :mod:`ecu.sim.dynamics`)."""
 
+    REMOVED = {"stabilizer_distance_m": "only the old drawbar-pin pivot model read it; the "
+                                        "stabilizer rig's lateral dynamics are its steer_gain "
+                                        "and relaxation_m"}
+
     hitch: str = choice("stabilizer", ("stabilizer", "pivot", "sideshift"),
                         "stabilizer: floating tool-bar steered by stabilizer discs (thesis rig); "
                         "pivot: hitch cylinders turn the implement about its hitch pivot and "
                         "its coulters carry it the way it points (tool-pivoting guidance); "
                         "sideshift: cylinder shifts it")
-    stabilizer_distance_m: float = bounded(1.65, 0.1, 10.0, "m",
-                                           "stabilizer axle behind the tool-bar")
     travel_deg: float = bounded(75.0, 1.0, 89.0, "deg", "stabilizer travel each side")
     rate_deg_s: float = bounded(22.0, 0.1, 500.0, "deg/s", "cylinder speed at full valve")
     steer_gain: float = bounded(0.8, 0.0, 2.0, "",

@@ -231,3 +231,10 @@ def test_row_error_wraps_to_nearest_row():
     assert row_error_cm(0.76 - 0.03, 0.76) == pytest.approx(-3.0)
     assert Field().error_cm(-0.01) == pytest.approx(-1.0)
     assert [crop_stage(h) for h in (5, 10, 15, 20)] == ["<10", "10-15", "10-15", ">15"]
+
+
+def test_removed_stabilizer_distance_is_named():
+    from ecu.sim.config import SimConfig
+
+    with pytest.raises(ConfigError, match=r"implement.stabilizer_distance_m: removed"):
+        SimConfig.from_dict({"implement": {"stabilizer_distance_m": 1.65}})
