@@ -17,12 +17,14 @@
 
 from __future__ import annotations
 
+import collections
 import functools
 import importlib.util
 import json
 import logging
 import math
 import os
+import shutil
 import signal
 import threading
 import time
@@ -48,6 +50,7 @@ TABLE_COLUMNS = ("run_id", "status", *SETTING_COLUMNS, *METRIC_COLUMNS)
 POLL_S = 0.5                 # progress / hard-timeout check period of the Dask executor
 HARD_TIMEOUT_FACTOR = 2.0    # a task still running past this x timeout_s (+30 s) is given up
 BATCH_MAX = 4                # runs sharing a rendered scene per Dask task, at most
+SCENE_DIR = ".scenes"        # under the campaign's folder: scenes its processes share
 #: Dask settings of the LocalCluster of ``--workers N``.  With as many workers as cores, every
 #: CPU second Dask spends on its own housekeeping is taken from the runs.  Measured on the
 #: 2-core build machine (8 rendered 10 s runs on 2 workers, load 8, CPU seconds): the workers'
@@ -344,7 +347,6 @@ class DaskExecutor:
         worker never holds a second task (so a worker that dies implicates only its run, and
         the shrinking tail batches go to whichever worker is free first), whatever Dask's
         queuing heuristics make of a few tasks of one group."""
-        import collections
 
         from distributed import wait
 
@@ -439,6 +441,40 @@ def scene_key(config: dict) -> str | None:
                       sort_keys=True, default=str)
 
 
+def ground_key(config: dict) -> str | None:
+    """What the ground scene of a run depends on (one per seed and surface, shared by the runs
+    of every crop stage); None without rendered scenes."""
+    if config.get("run", {}).get("vision") != "render":
+        return None
+    e = config["ecu"]
+    sim = e["sim"]
+    return json.dumps([sim["field"].get("surface"), sim["seed"], sim["ground_width_px"],
+                       sim["ground_height_px"], (e.get("ground") or {}).get("mm_per_px")],
+                      sort_keys=True, default=str)
+
+
+def interleave_ground(runs: Sequence[RunSpec]) -> list[RunSpec]:
+    """``runs`` (grouped by :func:`scene_key`) with the groups reordered so that consecutive
+    groups have different ground scenes: s1a s2a s3a s1b s2b s3b ... instead of s1a s1b s2a
+    ..., for seeds s and crop stages a, b.  Workers that start groups at the same time then
+    render different ground scenes, and a later group of the same seed loads its ground scene
+    from the campaign's shared scene folder instead of rendering it again."""
+    groups: dict[Any, list[RunSpec]] = {}
+    for k, r in enumerate(runs):
+        key = scene_key(r.config)
+        groups.setdefault(k if key is None else key, []).append(r)
+    rank: dict[Any, int] = {}
+    first: dict[Any, int] = {}
+    keyed = []
+    for g in groups.values():
+        gk = ground_key(g[0].config)
+        first.setdefault(gk, len(first))
+        keyed.append(((rank.get(gk, 0), first[gk]), g))
+        rank[gk] = rank.get(gk, 0) + 1
+    keyed.sort(key=lambda kg: kg[0])          # stable: ties keep their order
+    return [r for _, g in keyed for r in g]
+
+
 def batches(jobs: Sequence[Job], threads: int) -> list[list[Job]]:
     """Runs grouped by :func:`scene_key` (in order of first appearance) so that a worker renders
     a scene once for all the runs of a batch; runs without scenes are one batch each.
@@ -448,7 +484,8 @@ def batches(jobs: Sequence[Job], threads: int) -> list[list[Job]]:
     limit), so batches shrink towards the end and the last ones are single runs.  The Dask
     executor hands them out in this order to whichever worker is free, so the workers finish
     within about one run of each other instead of one whole batch (the runs of one scene cost
-    alike, those of different scenes do not).
+    alike, those of different scenes do not).  The parts of a cut group are not next to each
+    other where another group's batch can go between.
     """
     groups: dict[Any, list[Job]] = {}
     for k, job in enumerate(jobs):
@@ -465,6 +502,19 @@ def batches(jobs: Sequence[Job], threads: int) -> list[list[Job]]:
             out.append(g[i:i + size])
             i += size
             left -= size
+    # the parts of a cut group apart (g1 h1 g2 h2, not g1 g2 h1 h2): batches next to each other
+    # start at about the same time on two workers, which would render the same scene at once;
+    # apart, the second part finds it rendered (in its worker or in the shared scene folder).
+    # Greedy: each next batch is the first one left of another scene than the last one.
+    left_b = collections.deque(out)
+    out, last = [], object()
+    while left_b:
+        k = next((i for i, b in enumerate(left_b)
+                  if scene_key(b[0][1]) is None or scene_key(b[0][1]) != last), 0)
+        b = left_b[k]
+        del left_b[k]
+        out.append(b)
+        last = scene_key(b[0][1])
     return out
 
 
@@ -534,8 +584,6 @@ def run_campaign(spec: CampaignSpec, out: str | Path, *, workers: int | None = N
     :func:`~ecu.campaign.run.run_safe` (tests).  A KeyboardInterrupt stops the campaign after
     writing the table of what is done, then propagates.
     """
-    if fn is None:
-        fn = functools.partial(run_safe, log_level=run_log_level)
     runs = spec.runs()
     store = Store(out)
     store.write_manifest(spec, runs)
@@ -550,6 +598,14 @@ def run_campaign(spec: CampaignSpec, out: str | Path, *, workers: int | None = N
     children0 = _children_cpu()
     bar = ProgressBar(len(runs), rep.skipped, stream) if progress else None
     executor = make_executor(workers, scheduler, retries) if todo else SerialExecutor()
+    # several processes: each scene is rendered by one of them and loaded by the others from
+    # a folder of this campaign's, removed at its end (one process keeps its own in memory)
+    scene_dir = Path(out) / SCENE_DIR if isinstance(executor, DaskExecutor) else None
+    if scene_dir is not None:
+        todo = interleave_ground(todo)
+    if fn is None:
+        fn = functools.partial(run_safe, log_level=run_log_level,
+                               scene_dir=None if scene_dir is None else str(scene_dir))
     startup_s = time.monotonic() - t0
     rep.executor = executor.label
     running = [0]
@@ -613,6 +669,8 @@ def run_campaign(spec: CampaignSpec, out: str | Path, *, workers: int | None = N
         threads = getattr(executor, "threads", 1)
         local = scheduler is None
         executor.close()
+        if scene_dir is not None:
+            shutil.rmtree(scene_dir, ignore_errors=True)
         rep.elapsed_s = time.monotonic() - t0
         if bar:
             bar.update(rep.ok, rep.failed, 0, final=True)

@@ -74,6 +74,8 @@ def summarise(timings: Iterable[dict], *, threads: int, t0: float, elapsed_s: fl
         "setup_cpu_s": sum(total[k] for k in ("import_cpu_s", "config_cpu_s", "build_cpu_s")),
         **{k: total[k] for k in PHASES},
         "scene_renders": sum(int(t.get("scene_renders", 0) or 0) for t in ts),
+        # scenes a run found rendered by another process of the campaign (the shared folder)
+        "scenes_loaded": sum(int(t.get("scenes_loaded", 0) or 0) for t in ts),
         "mean_run_wall_s": total["wall_s"] / n if n else None,
         "mean_run_cpu_s": total["cpu_s"] / n if n else None,
         "driver_cpu_s": driver_cpu_s,

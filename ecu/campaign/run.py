@@ -40,6 +40,7 @@ def run(config: dict, timeout_s: float | None = None, channel: str | None = None
         (``timing``: ``import_cpu_s`` (the simulator's modules, the first run in a process
         only), ``config_cpu_s``, ``build_cpu_s`` (scenes, ECU, emulators), ``scene_renders`` /
         ``scene_cpu_s`` (scenes this run rendered, not found in the process's cache),
+        ``scenes_loaded`` (scenes another process of the campaign had rendered),
         ``teardown_cpu_s``).
     """
     c0 = time.thread_time()
@@ -67,18 +68,21 @@ def run(config: dict, timeout_s: float | None = None, channel: str | None = None
     timing = {"import_cpu_s": c1 - c0, "config_cpu_s": c2 - c1, "build_cpu_s": sim.build_cpu_s,
               "scene_renders": simulator.SCENE_STATS["renders"] - scenes0["renders"],
               "scene_cpu_s": simulator.SCENE_STATS["cpu_s"] - scenes0["cpu_s"],
+              "scenes_loaded": simulator.SCENE_STATS["loaded"] - scenes0["loaded"],
               "teardown_cpu_s": sim.teardown_cpu_s}
     return {"summary": summary, "trial": r.trial, "timing": timing}
 
 
 def run_safe(config: dict, timeout_s: float | None = None,
-             log_level: int | None = None) -> dict:
+             log_level: int | None = None, scene_dir: str | None = None) -> dict:
     """:func:`run`, with a failure returned as ``{"status": "failed" | "timeout", "error",
     "traceback"}`` instead of raised (so a worker reports it with its traceback).
 
     :param log_level: level of the ``ecu`` loggers during the run (a campaign keeps the
         warnings every run logs at start-up, such as "no address claimed", out of the way:
         they are in each run's health events), restored afterwards.
+    :param scene_dir: a folder the campaign's processes share rendered scenes through
+        (:func:`ecu.sim.simulator.set_scene_dir`; best-effort, results do not depend on it).
 
     Either way the result has a ``timing`` mapping (machine-dependent, not a result of the
     run): ``worker`` (``host:pid``), ``start`` / ``end`` (epoch s), ``wall_s``, ``cpu_s`` (CPU
@@ -95,6 +99,9 @@ def run_safe(config: dict, timeout_s: float | None = None,
     before = logger.level
     if log_level is not None:
         logger.setLevel(log_level)
+    from ecu.sim import simulator
+
+    simulator.set_scene_dir(scene_dir)
     try:
         out = run(config, timeout_s, channel)
         out["status"] = "ok"

@@ -20,14 +20,19 @@ Faults can be scheduled (:class:`Fault`) to exercise the runtime's health handli
 
 from __future__ import annotations
 
+import functools
+import hashlib
 import logging
 import math
+import os
+import pickle
 import random
 import threading
 import time
 import uuid
 from array import array
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Callable
 
 import can
@@ -92,9 +97,69 @@ class SimCamera:
 
 _GROUND_CACHE: dict[tuple, Any] = {}
 _ROW_CACHE: dict[tuple, Any] = {}
-#: scenes this process rendered (cache misses of the two caches below) and their CPU seconds;
-#: read by campaigns to tell per-run scene set-up from the run itself
-SCENE_STATS = {"renders": 0, "cpu_s": 0.0}
+#: scenes this process rendered (cache misses of the two caches below) and their CPU seconds,
+#: and those it loaded from :data:`SCENE_DIR` instead; read by campaigns to tell per-run scene
+#: set-up from the run itself
+SCENE_STATS = {"renders": 0, "cpu_s": 0.0, "loaded": 0}
+#: a folder the processes of one campaign share (:func:`set_scene_dir`): a scene one of them
+#: rendered is loaded there by the others instead of rendered again (a ground scene costs about
+#: 1.7 CPU-s, a row field 0.6; loading them 0.03); None: each process keeps its own only
+SCENE_DIR: Path | None = None
+
+
+def set_scene_dir(path: str | Path | None) -> None:
+    """Share rendered scenes through ``path`` (created when missing; None: stop sharing)."""
+    global SCENE_DIR
+    SCENE_DIR = None if path is None else Path(path)
+
+
+@functools.lru_cache(maxsize=1)
+def _renderer_version() -> str:
+    """Digest of the simulator's source files: a scene saved by other renderer code is never
+    loaded (a campaign resumed after the code changed renders again)."""
+    h = hashlib.sha256()
+    for f in sorted(Path(__file__).parent.glob("*.py")):
+        h.update(f.name.encode() + b"\0" + f.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def _scene_file(kind: str, key: tuple) -> Path | None:
+    if SCENE_DIR is None:
+        return None
+    name = hashlib.sha256(repr((kind, key, _renderer_version())).encode()).hexdigest()[:24]
+    return SCENE_DIR / f"{kind}-{name}.pickle"
+
+
+def _scene(kind: str, cache: dict, limit: int, key: tuple, build: Callable[[], Any]) -> Any:
+    """The scene ``key`` from this process's ``cache``, else from :data:`SCENE_DIR`, else
+    ``build()`` (counted in :data:`SCENE_STATS`) and saved there for the other processes.
+    The folder is best-effort: one that cannot be read or written only costs renders."""
+    if key in cache:
+        return cache[key]
+    path = _scene_file(kind, key)
+    scene = None
+    if path is not None and path.exists():
+        try:
+            scene = pickle.loads(path.read_bytes())
+            SCENE_STATS["loaded"] += 1
+        except (OSError, pickle.UnpicklingError, EOFError) as e:
+            log.debug("scene %s: not loaded (%s)", path, e)
+    if scene is None:
+        t0 = time.thread_time()
+        scene = build()
+        _count_render(t0)
+        if path is not None:
+            try:
+                path.parent.mkdir(parents=True, exist_ok=True)
+                tmp = path.with_suffix(f".{os.getpid()}.tmp")
+                tmp.write_bytes(pickle.dumps(scene, protocol=pickle.HIGHEST_PROTOCOL))
+                os.replace(tmp, path)       # readers see the whole file or none
+            except OSError as e:
+                log.debug("scene %s: not saved (%s)", path, e)
+    if len(cache) > limit:
+        cache.clear()
+    cache[key] = scene
+    return scene
 
 
 def _count_render(t0: float) -> None:
@@ -106,13 +171,8 @@ def _ground_scene(surface: str, seed: int, mm_per_px: float, size: tuple[int, in
     from ecu.sim.groundscene import GroundScene
 
     key = (surface, seed, mm_per_px, size)
-    if key not in _GROUND_CACHE:
-        if len(_GROUND_CACHE) > 4:
-            _GROUND_CACHE.clear()
-        t0 = time.thread_time()
-        _GROUND_CACHE[key] = GroundScene(surface, seed, mm_per_px, size)
-        _count_render(t0)
-    return _GROUND_CACHE[key]
+    return _scene("ground", _GROUND_CACHE, 4, key,
+                  lambda: GroundScene(surface, seed, mm_per_px, size))
 
 
 def _row_field(crop: str, height_cm: float, weeds: str, seed: int, spacing_cm: float,
@@ -120,15 +180,11 @@ def _row_field(crop: str, height_cm: float, weeds: str, seed: int, spacing_cm: f
     from ecu.sim.rowscene import RowField
 
     key = (crop, height_cm, weeds, seed, spacing_cm, cm_per_px, plant_scatter_cm)
-    if key not in _ROW_CACHE:
-        if len(_ROW_CACHE) > 16:
-            _ROW_CACHE.clear()
-        t0 = time.thread_time()
-        _ROW_CACHE[key] = RowField(crop, height_cm, weeds, seed=seed, row_spacing_cm=spacing_cm,
-                                   cm_per_px=cm_per_px, lateral_range_cm=ROW_CAMERA_LATERAL_RANGE_CM,
-                                   meander_phase=0.7, plant_jitter_cm=plant_scatter_cm)
-        _count_render(t0)
-    return _ROW_CACHE[key]
+    return _scene("row", _ROW_CACHE, 16, key,
+                  lambda: RowField(crop, height_cm, weeds, seed=seed, row_spacing_cm=spacing_cm,
+                                   cm_per_px=cm_per_px,
+                                   lateral_range_cm=ROW_CAMERA_LATERAL_RANGE_CM,
+                                   meander_phase=0.7, plant_jitter_cm=plant_scatter_cm))
 
 
 @dataclass

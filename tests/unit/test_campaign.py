@@ -155,11 +155,68 @@ def test_batches_group_runs_of_one_scene():
     # 4 scenes x 6 runs: a scene's 6 runs in two halves (at most BATCH_MAX = 4 a task), then
     # smaller towards the end (at most runs left / (2 x threads)), the last 2 x threads single
     assert BATCH_MAX == 4
-    assert [len(b) for b in got] == [3, 3, 3, 3, 3, 3, 2, 1, 1, 1, 1]
+    # (the parts of one scene apart where another scene's batch can go between)
+    assert [len(b) for b in got] == [3, 3, 3, 3, 3, 2, 3, 1, 1, 1, 1]
+    keys = [scene_key(b[0][1]) for b in got]
+    assert [keys[k] == keys[k - 1] for k in range(1, len(keys))] == [False] * 7 + [True] * 3
     assert [len(b) for b in batches(jobs[:8], threads=2)] == [2, 2, 1, 1, 1, 1]
     assert [len(b) for b in batches(jobs, threads=6)] == [2] * 6 + [1] * 12
     truth = [(r.run_id, r.config) for r in _spec({"speed_kmh": [6, 8]}).runs()]
     assert scene_key(truth[0][1]) is None and [len(b) for b in batches(truth, 2)] == [1, 1]
+
+
+def test_groups_of_different_ground_scenes_alternate():
+    from ecu.campaign.engine import ground_key, interleave_ground, scene_key
+
+    spec = _spec({"speed_kmh": [6, 8], "crop": ["soy", "corn"]}, fixed={"vision": "render"},
+                 seeds=(1, 2, 3))
+    runs = spec.runs()
+    got = interleave_ground(runs)
+    assert sorted(r.run_id for r in got) == sorted(r.run_id for r in runs)
+    # the runs of one scene stay together
+    keys = [scene_key(r.config) for r in got]
+    assert [k for i, k in enumerate(keys) if i == 0 or k != keys[i - 1]] == \
+        list(dict.fromkeys(keys))
+    # seed by group: every seed once before any seed again (each one's ground scene is
+    # rendered by the worker that starts it, and loaded by the next)
+    seeds = [got[i].config["ecu"]["sim"]["seed"] for i in range(0, len(got), 2)]
+    assert seeds == [1, 2, 3, 1, 2, 3]
+    assert len({ground_key(r.config) for r in runs}) == 3
+    assert ground_key(_spec({"speed_kmh": [6]}).runs()[0].config) is None    # truth: no scene
+
+
+def test_scene_rendered_in_one_process_is_loaded_by_another(tmp_path, monkeypatch):
+    """With a shared scene folder, a process that has not rendered a scene loads the one
+    another process saved (the same frames), and renders it again only when the renderer's code
+    differs or the folder cannot be written."""
+    import ecu.sim.simulator as simulator
+
+    monkeypatch.setattr(simulator, "_GROUND_CACHE", {})
+    monkeypatch.setattr(simulator, "SCENE_DIR", None)
+    simulator.set_scene_dir(tmp_path / "scenes")
+    stats0 = dict(simulator.SCENE_STATS)
+    a = simulator._ground_scene("asphalt", 3, 1.0, (64, 48))
+    assert simulator.SCENE_STATS["renders"] - stats0["renders"] == 1
+    assert len(list((tmp_path / "scenes").glob("ground-*.pickle"))) == 1
+    simulator._GROUND_CACHE.clear()                     # "another process": nothing in memory
+    b = simulator._ground_scene("asphalt", 3, 1.0, (64, 48))
+    assert b is not a
+    assert simulator.SCENE_STATS["renders"] - stats0["renders"] == 1
+    assert simulator.SCENE_STATS["loaded"] - stats0["loaded"] == 1
+    np.testing.assert_array_equal(a.frame(1.0, 0.2, 0.01, rng=np.random.default_rng(4)),
+                                  b.frame(1.0, 0.2, 0.01, rng=np.random.default_rng(4)))
+    # other renderer code: not loaded
+    simulator._GROUND_CACHE.clear()
+    monkeypatch.setattr(simulator, "_renderer_version", lambda: "other code")
+    simulator._ground_scene("asphalt", 3, 1.0, (64, 48))
+    assert simulator.SCENE_STATS["renders"] - stats0["renders"] == 2
+    # a folder that cannot be made (a file is in the way): rendered, nothing breaks
+    (tmp_path / "file").write_text("x")
+    simulator.set_scene_dir(tmp_path / "file" / "scenes")
+    simulator._GROUND_CACHE.clear()
+    simulator._ground_scene("asphalt", 3, 1.0, (64, 48))
+    assert simulator.SCENE_STATS["renders"] - stats0["renders"] == 3
+    simulator.set_scene_dir(None)
 
 
 def test_progress_bar_counts_and_eta():
