@@ -208,7 +208,8 @@ def _dies_at_10_kmh(config: dict, timeout_s: float | None = None) -> dict:
 def test_a_run_that_kills_its_worker_is_recorded_and_the_rest_go_on(spec_and_serial, tmp_path,
                                                                      monkeypatch):
     """Batched as if the runs of a seed shared one scene (seed 1: 2 runs a task, the 10 km/h
-    run with the bogus-interface one; seed 2, the tail: one run a task), so the batch that
+    run with the bogus-interface one; seed 2, the tail: one run a task; the two seeds' batches
+    alternate), so the batch that
     loses its worker is split and its other run gets its own result."""
     import cloudpickle
     import dask
@@ -219,7 +220,7 @@ def test_a_run_that_kills_its_worker_is_recorded_and_the_rest_go_on(spec_and_ser
     spec, serial = spec_and_serial
     monkeypatch.setattr(engine, "scene_key", lambda config: config["ecu"]["sim"]["seed"])
     assert [len(b) for b in engine.batches([(r.run_id, r.config) for r in
-                                            load_spec(spec).runs()], 2)] == [2, 2, 1, 1, 1, 1]
+                                            load_spec(spec).runs()], 2)] == [2, 1, 2, 1, 1, 1]
     cloudpickle.register_pickle_by_value(sys.modules[__name__])   # the workers lack tests/
     try:
         with dask.config.set({"distributed.scheduler.allowed-failures": 0}):
