@@ -10,6 +10,12 @@ whether its results table equals the serial one (every column but the wall time)
 overhead report of :mod:`ecu.campaign.overhead` (per-run set-up CPU, run and driver CPU,
 worker utilisation, the tail) and the speed-up explained as utilisation x per-run slow-down,
 with the speed-up that model predicts for the full thesis matrix (80 runs) of such runs.
+
+``--ceiling`` adds what the machine itself allows, without any campaign engine: the first
+``2 x N`` runs of the matrix each in a plain process of its own, first one at a time, then N at
+once; each run's wall time (from inside its process, so start-up is not in it) at once over
+alone is the slow-down that N simulations cause each other on this machine's cores, caches and
+memory, and N / that slow-down the best speed-up any engine can reach with these runs.
 """
 
 from __future__ import annotations
@@ -40,6 +46,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--cluster", action="store_true",
                    help="a third pass on a LocalCluster of --workers processes started in "
                         "another process, reached over TCP")
+    p.add_argument("--ceiling", action="store_true",
+                   help="also the machine's own ceiling: 2 x --workers runs in plain "
+                        "processes, alone and --workers at once (no engine)")
 
 
 def run(args: argparse.Namespace) -> dict:
@@ -100,12 +109,60 @@ def run(args: argparse.Namespace) -> dict:
         # and what the same model predicts for the full thesis matrix (16 cells x 5 seeds) of
         # runs like these (same duration and vision)
         p["explained"] = explain(serial["overhead"], p["overhead"], runs=THESIS_RUNS)
+    out = {}
+    if args.ceiling:
+        out["ceiling"] = machine_ceiling([r.config for r in spec.runs()[:2 * args.workers]],
+                                         args.workers)
     return {"runs": serial["runs"],
             "cells": len(spec.axes["speed_kmh"]) * len(spec.axes["cell"]), "seeds": args.seeds,
             "duration_s": args.duration, "vision": args.vision, "workers": args.workers,
             **passes,
             "speedup": passes["parallel"]["speedup"],
-            "identical_results": all(p.get("identical_results", True) for p in passes.values())}
+            "identical_results": all(p.get("identical_results", True) for p in passes.values()),
+            **out}
+
+
+_ONE_RUN = ("import json, sys\n"
+            "from ecu.campaign.run import run_safe\n"
+            "r = run_safe(json.load(sys.stdin))\n"
+            "print(json.dumps({'status': r['status'], 'wall_s': r['timing']['wall_s'], "
+            "'cpu_s': r['timing']['cpu_s']}))\n")
+
+
+def machine_ceiling(configs: list[dict], n: int) -> dict:
+    """Each of ``configs`` as one run in a plain process of its own (``run_safe``), one at a
+    time, then ``n`` at once: per-run wall and CPU alone and together, the slow-down (mean wall
+    together / mean wall alone) and the ceiling ``n`` / slow-down (see the module docstring)."""
+    import json
+    import subprocess
+    import sys
+
+    def start(cfg: dict) -> subprocess.Popen:
+        p = subprocess.Popen([sys.executable, "-c", _ONE_RUN], stdin=subprocess.PIPE,
+                             stdout=subprocess.PIPE, text=True)
+        p.stdin.write(json.dumps(cfg))
+        p.stdin.close()
+        return p
+
+    def finish(p: subprocess.Popen) -> dict:
+        r = json.loads(p.stdout.read())
+        p.wait()
+        if r["status"] != "ok":
+            raise RuntimeError(f"bench campaign --ceiling: a run ended {r['status']}")
+        return r
+
+    alone = [finish(start(c)) for c in configs]
+    together: list[dict] = []
+    for i in range(0, len(configs), n):
+        procs = [start(c) for c in configs[i:i + n]]
+        together += [finish(p) for p in procs]
+    mean = lambda rs, k: sum(r[k] for r in rs) / len(rs)  # noqa: E731
+    slow = mean(together, "wall_s") / mean(alone, "wall_s")
+    return {"runs": len(configs), "at_once": n,
+            "alone_wall_s": [round(r["wall_s"], 3) for r in alone],
+            "together_wall_s": [round(r["wall_s"], 3) for r in together],
+            "cpu_factor": mean(together, "cpu_s") / mean(alone, "cpu_s"),
+            "slowdown": slow, "ceiling_speedup": n / slow}
 
 
 def start_cluster(workers: int):

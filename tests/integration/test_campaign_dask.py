@@ -236,3 +236,21 @@ def test_a_run_that_kills_its_worker_is_recorded_and_the_rest_go_on(spec_and_ser
     for rid, row in got.items():
         if row["status"] == "ok":
             assert row == want[rid]
+
+
+def test_machine_ceiling_runs_each_run_alone_then_together():
+    """`ecu bench campaign --ceiling`: the runs in plain processes (no engine), one at a time,
+    then two at once; the slow-down is the ratio of the mean walls, the ceiling 2 / it."""
+    from ecu.bench.campaign import machine_ceiling
+    from ecu.campaign import builtin_spec
+
+    spec = builtin_spec("matrix")
+    spec.fixed.update(duration=2, vision="truth")
+    got = machine_ceiling([r.config for r in spec.runs()[:4]], 2)
+    assert got["runs"] == 4 and got["at_once"] == 2
+    assert len(got["alone_wall_s"]) == len(got["together_wall_s"]) == 4
+    assert all(w > 0 for w in got["alone_wall_s"] + got["together_wall_s"])
+    mean = lambda xs: sum(xs) / len(xs)  # noqa: E731
+    assert got["slowdown"] == pytest.approx(mean(got["together_wall_s"]) /
+                                            mean(got["alone_wall_s"]), rel=1e-2)
+    assert got["ceiling_speedup"] == pytest.approx(2 / got["slowdown"])
