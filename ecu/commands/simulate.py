@@ -277,6 +277,14 @@ def _matrix(args, cfg) -> int:
     spec.fixed.update({k: getattr(args, k) for k in ("weeds", "hitch", "implement",
                                                      "row_sensor", "field_difficulty")
                        if getattr(args, k)})
+    # the orientation compensation as in a single run (a pivot hitch compensates by default)
+    if getattr(args, "orientation", None) == "truth":
+        raise InputError("--matrix: --orientation truth is for a single run (the true yaw is "
+                         "the simulator's own); use none or row_cameras")
+    source = getattr(args, "orientation", None) or (
+        "row_cameras" if args.implement == "pivot" else None)
+    if source:
+        spec.fixed["orientation.source"] = source
     spec.fixed.update(vision=args.vision, firmware=args.firmware, interface=args.interface,
                       duration=args.duration if args.duration is not None else
                       (cfg.sim.duration_s if getattr(args, "config", None) else 20.0))

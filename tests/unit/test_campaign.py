@@ -306,6 +306,32 @@ def test_simulate_matrix_runs_as_a_campaign(tmp_path, capsys):
         capsys.readouterr().err
 
 
+def test_simulate_matrix_compensates_a_pivot_hitch_as_a_single_run_does(tmp_path, monkeypatch,
+                                                                         capsys):
+    import ecu.commands.campaign as campaign_cmd
+
+    seen = []
+
+    class Stop(Exception):
+        pass
+
+    def execute(args, spec):
+        seen.append({r.config["ecu"]["orientation"]["source"] for r in spec.runs()})
+        raise Stop
+
+    monkeypatch.setattr(campaign_cmd, "execute", execute)
+    for extra, want in ((["--implement", "pivot"], {"row_cameras"}),
+                        (["--implement", "pivot", "--orientation", "none"], {"none"}),
+                        ([], {"none"})):
+        with pytest.raises(Stop):
+            main(["simulate", "--matrix", "--vision", "truth", "--out", str(tmp_path / "m"),
+                  *extra])
+        assert seen.pop() == want
+    assert main(["simulate", "--matrix", "--implement", "pivot", "--orientation", "truth",
+                 "--out", str(tmp_path / "m")]) == 2
+    assert "--orientation truth is for a single run" in capsys.readouterr().err
+
+
 def test_campaign_cli_set_and_exit_code(tmp_path, capsys):
     spec = tmp_path / "s.toml"
     spec.write_text('[campaign]\nseeds = [4]\n[axes]\ninterface = ["virtual", "bogus"]\n')
