@@ -208,7 +208,8 @@ def _dies_at_10_kmh(config: dict, timeout_s: float | None = None) -> dict:
 def test_a_run_that_kills_its_worker_is_recorded_and_the_rest_go_on(spec_and_serial, tmp_path,
                                                                      monkeypatch):
     """Batched as if the runs of a seed shared one scene (seed 1: 2 runs a task, the 10 km/h
-    run with the bogus-interface one; seed 2, the tail: one run a task), so the batch that
+    run with the bogus-interface one; seed 2, the tail: one run a task; the two seeds' batches
+    alternate), so the batch that
     loses its worker is split and its other run gets its own result."""
     import cloudpickle
     import dask
@@ -219,7 +220,7 @@ def test_a_run_that_kills_its_worker_is_recorded_and_the_rest_go_on(spec_and_ser
     spec, serial = spec_and_serial
     monkeypatch.setattr(engine, "scene_key", lambda config: config["ecu"]["sim"]["seed"])
     assert [len(b) for b in engine.batches([(r.run_id, r.config) for r in
-                                            load_spec(spec).runs()], 2)] == [2, 2, 1, 1, 1, 1]
+                                            load_spec(spec).runs()], 2)] == [2, 1, 2, 1, 1, 1]
     cloudpickle.register_pickle_by_value(sys.modules[__name__])   # the workers lack tests/
     try:
         with dask.config.set({"distributed.scheduler.allowed-failures": 0}):
@@ -235,3 +236,21 @@ def test_a_run_that_kills_its_worker_is_recorded_and_the_rest_go_on(spec_and_ser
     for rid, row in got.items():
         if row["status"] == "ok":
             assert row == want[rid]
+
+
+def test_machine_ceiling_runs_each_run_alone_then_together():
+    """`ecu bench campaign --ceiling`: the runs in plain processes (no engine), one at a time,
+    then two at once; the slow-down is the ratio of the mean walls, the ceiling 2 / it."""
+    from ecu.bench.campaign import machine_ceiling
+    from ecu.campaign import builtin_spec
+
+    spec = builtin_spec("matrix")
+    spec.fixed.update(duration=2, vision="truth")
+    got = machine_ceiling([r.config for r in spec.runs()[:4]], 2)
+    assert got["runs"] == 4 and got["at_once"] == 2
+    assert len(got["alone_wall_s"]) == len(got["together_wall_s"]) == 4
+    assert all(w > 0 for w in got["alone_wall_s"] + got["together_wall_s"])
+    mean = lambda xs: sum(xs) / len(xs)  # noqa: E731
+    assert got["slowdown"] == pytest.approx(mean(got["together_wall_s"]) /
+                                            mean(got["alone_wall_s"]), rel=1e-2)
+    assert got["ceiling_speedup"] == pytest.approx(2 / got["slowdown"])
