@@ -714,8 +714,8 @@ class Simulation:
         """The lateral position (cm, from its row) that row camera ``name`` looks at: the
         tool-bar's from the (wandering) row line, plus the bounce's move of the view
         (:meth:`FieldDisturbances.view_cm`), plus, when the pivot model has turned the tool-bar,
-        the camera's sideways move about the pin relative to the tool-bar (C.1, the cameras where ``rows.<name>.pivot_*`` says, the
-        tool-bar ``implement.pivot_distance_m`` behind the pin); clamped to the render range."""
+        the camera's sideways move about the hitch pivot relative to the tool-bar (C.1, the cameras where ``rows.<name>.pivot_*`` says, the
+        tool-bar ``implement.pivot_distance_m`` behind the pivot); clamped to the render range."""
         from ecu.vision.orientation import false_lateral_cm
 
         c = self._row_lateral_cm() + self.disturb.view_cm(self.t)

@@ -90,7 +90,7 @@ class RowCameraConfig(Section):
     pivot_forward_cm: float = bounded(-70.0, -1000.0, 1000.0, "cm",
                                       "the same along travel, + ahead of the pivot (default: "
                                       "the simulator's rig, cameras 50 cm ahead of a tool-bar "
-                                      "120 cm behind the drawbar pin)")
+                                      "120 cm behind the hitch pivot)")
 
 
 @dataclass(frozen=True)

@@ -1,4 +1,4 @@
-"""Pivot hitch in the simulator: the row frames turn with the tool-bar about the pin, the trial
+"""Pivot hitch in the simulator: the row frames turn with the tool-bar about the hitch pivot, the trial
 log carries the true and estimated yaw, and stabilizer runs are not touched."""
 
 from __future__ import annotations
@@ -34,7 +34,7 @@ def test_pivot_row_frames_turn_with_the_tool_bar_about_the_pin():
         imp.yaw_rad = math.radians(7.0)
         cam = s.ecu_cfg.rows.left
         # the tool-bar from the (wandering) row line, the view moved by the bounce, and the
-        # camera's sideways move about the pin
+        # camera's sideways move about the pivot
         base = s._row_lateral_cm() + s.disturb.view_cm(s.t)
         want = base + false_lateral_cm(
             imp.yaw_rad, cam.pivot_lateral_cm, cam.pivot_forward_cm,
