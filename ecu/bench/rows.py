@@ -33,7 +33,7 @@ def run(args: argparse.Namespace) -> dict:
     left, _ = fl.frame(3.0, 0.5, 1.5, "normal")
     right, _ = fr.frame(3.0, 0.5, 1.5, "normal")
     n = args.repeat
-    bar = progress_of(args, 20)     # the 19 timed stages, then the real photos
+    bar = progress_of(args, 21)     # the 20 timed stages, then the real photos
 
     def time_ms(fn, repeat):
         r = _time_ms(fn, repeat)
@@ -54,6 +54,7 @@ def run(args: argparse.Namespace) -> dict:
     stages = {
         "index": time_ms(lambda: P.index_u8(left, pc.channels), n),
         "index_threshold": time_ms(lambda: P.index_threshold(idx, left, pc.channels), n),
+        "index_sharpen": time_ms(lambda: P.sharpen_index(idx, pc.psf_sigma_px), n),
         "index_binarise": time_ms(lambda: cv2.threshold(idx, thr, 255, cv2.THRESH_BINARY), n),
         "index_mask": time_ms(lambda: P.plant_mask(left, pc), n),
         "thesis_hsv": time_ms(lambda: P.to_hsv(left), n),
@@ -125,7 +126,10 @@ def _advanced(bar, value):
 
 def real_photos(repeat: int) -> dict:
     """Vegetation IoU on ``../shared/realdata/carrot-weed`` at 320 x 240 for the configured
-    default, the thesis method and the ExG + Otsu baseline, and ms per photo frame."""
+    default, the same without the PSF sharpening, the thesis method and the ExG + Otsu
+    baseline, and ms per photo frame."""
+    import dataclasses
+
     from ecu.bench import time_ms
     from ecu.sim import realset
     from ecu.vision.config import PlantConfig
@@ -140,6 +144,8 @@ def real_photos(repeat: int) -> dict:
     out = {"available": True, "set": "carrot-weed", "frame": [320, 240],
            "default": {"method": pc.method, **realset.segmentation_scores(
                photos, lambda f: plant_mask(f, pc))},
+           "index_unsharpened": realset.segmentation_scores(
+               photos, lambda f: plant_mask(f, dataclasses.replace(pc, psf_sigma_px=0.0))),
            "exg_otsu_baseline": realset.segmentation_scores(photos, realset.exg_otsu_baseline),
            "thesis": realset.segmentation_scores(photos, lambda f: plant_mask(f, tc))}
     v = [realset.iou(plant_mask(realset.nir_false_colour(p), nir), p.plant) for p in photos]

@@ -54,6 +54,7 @@ TUNABLE_PREFIXES = (
     "plants.method", "plants.hue_min_deg", "plants.hue_max_deg", "plants.sat_lo_pct",
     "plants.sat_hi_pct",
     "plants.val_lo_pct", "plants.val_hi_pct", "plants.opening_kernel_px",
+    "plants.psf_sigma_px",
     "rows.left.cm_per_px", "rows.left.mount_offset_cm", "rows.right.cm_per_px",
     "rows.right.mount_offset_cm", "rows.crop", "rows.peak_percentile", "rows.agree_px",
     "rows.min_plant_px", "rows.centroid", "rows.peak_band_px", "rows.band_frac", "rows.smooth_px",

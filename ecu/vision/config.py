@@ -42,6 +42,12 @@ class PlantConfig(Section):
     channels: str = text("bgr", "what each channel of the decoded frame holds, in order, three "
                          "letters from b g r n (n = near-infrared): bgr (OpenCV's decode), "
                          "rgb, or e.g. rnr for a red/NIR/red false-colour camera")
+    psf_sigma_px: float = bounded(0.8, 0.0, 2.0, "px", "index method: standard deviation of the "
+                                  "camera's blur (optics, sensor, demosaicing, compression) at "
+                                  "the frame's resolution, as a Gaussian point spread "
+                                  "function; the index is sharpened by the first-order inverse "
+                                  "of that blur before the threshold (0 = off; 0.7-0.9 px "
+                                  "measured on the carrot-weed photos at 320 x 240)")
     hue_min_deg: float = bounded(45.0, 0.0, 360.0, "deg", "thesis method: lowest plant hue")
     hue_max_deg: float = bounded(105.0, 0.0, 360.0, "deg", "thesis method: highest plant hue")
     sat_lo_pct: float = bounded(33.0, 0.0, 100.0, "%", "thesis method: saturation floor, this "

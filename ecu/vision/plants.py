@@ -16,6 +16,14 @@ Two methods (``PlantConfig.method``):
     classes) but never below a physical floor (:data:`INDEX_FLOOR`): the target band must
     exceed the reference by a fraction of the frame's mean brightness, so that a frame of bare
     soil gives an empty mask instead of Otsu's split of the soil into two halves.
+    The camera blurs: optics, sensor, demosaicing and compression spread each point over its
+    neighbours (a Gaussian point spread function of ``PlantConfig.psf_sigma_px``), so a thin
+    leaf's pixels read below half cover and the soil pixels beside a leaf above it.  Before the
+    threshold the index is sharpened by the first-order inverse of that blur (unsharp masking
+    with gain 1, :func:`sharpen_index`); a pixel is then a plant when its sharpened index is
+    above the threshold *and* its measured index is above the floor (sharpening amplifies
+    noise about 1.7x; the floor's noise margin holds for the measured index, so bare soil
+    and camera noise still give an empty mask).
 
 ``"thesis"`` -- the thesis band-pass (BPPD): hue in ``hue_min_deg..hue_max_deg``, saturation
     and value between per-frame percentiles (thesis values 45-105 deg, saturation 33-99 %,
@@ -24,7 +32,8 @@ Two methods (``PlantConfig.method``):
 
 Every stage is a public ndarray-in, ndarray-out function: :func:`band_means` (target and
 reference band of a frame), :func:`index_u8` (the index as ``uint8``, 128 + index),
-:func:`index_threshold` (Otsu with the floor), and for the thesis method :func:`to_hsv`,
+:func:`index_floor` (the floor), :func:`index_threshold` (Otsu with the floor),
+:func:`sharpen_index` (the inverse of the camera blur), and for the thesis method :func:`to_hsv`,
 :func:`hsv_bounds`, :func:`threshold`, :func:`open_mask`.  :func:`plant_mask` runs the chosen
 method and returns a ``uint8`` mask, 255 = plant, 0 = background, with the frame's height and
 width.
@@ -46,7 +55,7 @@ from ecu.vision.config import BANDS, PlantConfig, parse_channels  # noqa: F401 (
 log = logging.getLogger(__name__)
 
 __all__ = ["validate_frame", "parse_channels", "index_bands", "band_means", "index_u8",
-           "index_threshold", "noise_sigma", "INDEX_FLOOR", "NOISE_K", "to_hsv", "histogram_u8", "percentile_u8", "percentiles_from_hist",
+           "index_threshold", "index_floor", "sharpen_index", "noise_sigma", "INDEX_FLOOR", "NOISE_K", "to_hsv", "histogram_u8", "percentile_u8", "percentiles_from_hist",
            "hsv_bounds", "threshold", "open_mask", "plant_mask", "hue_bounds"]
 
 
@@ -138,18 +147,46 @@ def noise_sigma(index: np.ndarray) -> float:
     return med / (0.6745 * math.sqrt(2.0))
 
 
-def index_threshold(index: np.ndarray, frame: np.ndarray, channels: str = "bgr") -> int:
-    """Threshold on an :func:`index_u8` image: a pixel is a plant when its value is above it.
-
-    Otsu's threshold of ``index``, raised to the floor ``128 + INDEX_FLOOR[target] * mean
-    brightness + NOISE_K * noise`` when it lies below: the target band must exceed the
+def index_floor(index: np.ndarray, frame: np.ndarray, channels: str = "bgr") -> int:
+    """The floor on an :func:`index_u8` image, ``ceil(128 + INDEX_FLOOR[target] * mean
+    brightness + NOISE_K * noise)`` (at most 255): above it the target band exceeds the
     reference by a physical margin (:data:`INDEX_FLOOR`) and by more than the camera's noise
     can (:func:`noise_sigma`, :data:`NOISE_K`)."""
     target, _, _ = index_bands(channels)
-    otsu, _ = cv2.threshold(index, 0, 255, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
     mean_b = float(np.mean(cv2.mean(frame)[:3]))
     floor = 128.0 + INDEX_FLOOR[target] * mean_b + NOISE_K * noise_sigma(index)
-    return int(min(255, max(int(otsu), math.ceil(floor))))
+    return int(min(255, math.ceil(floor)))
+
+
+def index_threshold(index: np.ndarray, frame: np.ndarray, channels: str = "bgr",
+                    floor: int | None = None) -> int:
+    """Threshold on an :func:`index_u8` image: a pixel is a plant when its value is above it.
+
+    Otsu's threshold of ``index``, raised to :func:`index_floor` (or ``floor`` when given)
+    when it lies below."""
+    otsu, _ = cv2.threshold(index, 0, 255, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
+    if floor is None:
+        floor = index_floor(index, frame, channels)
+    return int(max(int(otsu), floor))
+
+
+@lru_cache(maxsize=8)
+def _psf_ksize(psf_sigma_px: float) -> int:
+    return 2 * int(round(1.5 * psf_sigma_px)) + 1
+
+
+def sharpen_index(index: np.ndarray, psf_sigma_px: float) -> np.ndarray:
+    """The :func:`index_u8` image with the camera's blur undone to first order (``uint8``).
+
+    A Gaussian blur ``G`` of standard deviation ``s`` is ``1 + (s^2 / 2) Laplacian`` to first
+    order, so its inverse is ``2 - G``: ``2 index - G(index)`` (unsharp masking with gain 1;
+    the 128 offset is kept since ``G`` sums to 1), saturated at 0 and 255.  ``G`` is sampled
+    on ``2 round(1.5 s) + 1`` pixels (3 x 3 at 0.8 px).  ``psf_sigma_px`` 0 returns ``index``."""
+    if psf_sigma_px <= 0.0:
+        return index
+    k = _psf_ksize(float(psf_sigma_px))
+    blur = cv2.GaussianBlur(index, (k, k), float(psf_sigma_px))
+    return cv2.addWeighted(index, 2.0, blur, -1.0, 0.0)
 
 
 def to_hsv(frame: np.ndarray, channels: str = "bgr") -> np.ndarray:
@@ -273,5 +310,9 @@ def plant_mask(frame: np.ndarray, cfg: PlantConfig | None = None) -> np.ndarray:
         lower, upper = hsv_bounds(hsv, cfg)
         return open_mask(threshold(hsv, lower, upper), cfg.opening_kernel_px)
     idx = index_u8(frame, cfg.channels)
-    t = index_threshold(idx, frame, cfg.channels)
-    return cv2.threshold(idx, t, 255, cv2.THRESH_BINARY)[1]
+    floor = index_floor(idx, frame, cfg.channels)
+    t = index_threshold(idx, frame, cfg.channels, floor)
+    if cfg.psf_sigma_px <= 0.0:
+        return cv2.threshold(idx, t, 255, cv2.THRESH_BINARY)[1]
+    sharp = cv2.threshold(sharpen_index(idx, cfg.psf_sigma_px), t, 255, cv2.THRESH_BINARY)[1]
+    return cv2.bitwise_and(sharp, cv2.threshold(idx, floor, 255, cv2.THRESH_BINARY)[1])

@@ -1,9 +1,10 @@
 """Plant segmentation on real field photographs (``../shared/realdata/carrot-weed``).
 
 The photos stay outside the repository (licence); CI has the folder.  Figures measured on this
-machine (320 x 240, vegetation IoU, mean / worst image over 39 photos): default (index) method
-0.876 / 0.837; ExG + Otsu, the classic two-line baseline, 0.876 / 0.835; thesis band-pass 0.49 /
-0.26.  Anything chosen on these photos was chosen on the ``tune`` half; the degradation check
+machine (320 x 240, vegetation IoU, mean / worst image over 39 photos): default (index method,
+sharpened by the camera's PSF) 0.884 / 0.845 (tune 0.890 / 0.845, held out 0.879 / 0.856);
+without the sharpening 0.876 / 0.837 (tune 0.882 / 0.837, held out 0.870 / 0.844); ExG + Otsu,
+the classic two-line baseline, 0.876 / 0.835; thesis band-pass 0.49 / 0.26.  Anything chosen on these photos was chosen on the ``tune`` half; the degradation check
 runs on the ``holdout`` half only.
 """
 
@@ -14,7 +15,7 @@ import pytest
 from ecu.sim import degrade
 from ecu.sim import realset
 from ecu.vision.config import PlantConfig
-from ecu.vision.plants import plant_mask
+from ecu.vision.plants import index_u8, plant_mask
 
 
 @pytest.fixture(scope="module")
@@ -34,8 +35,28 @@ def test_default_segmentation_on_real_photos(photos):
     v = _ious([(p.frame, p.plant) for p in photos])
     base = np.array([realset.iou(realset.exg_otsu_baseline(p.frame), p.plant) for p in photos])
     assert len(v) == 39
-    assert v.mean() >= 0.87 and v.min() >= 0.83
-    assert v.mean() >= base.mean() - 0.005     # the floor costs nothing where plants are
+    assert v.mean() >= 0.88 and v.min() >= 0.84
+    assert v.mean() >= base.mean() + 0.005     # the floor costs nothing where plants are
+
+
+def test_the_camera_blur_is_measured_and_undone_on_the_tune_half_and_holds_out(photos):
+    """The premise of PlantConfig.psf_sigma_px: the photos' index is the truth cover blurred
+    by the camera (on the tune half it correlates best with the cover blurred by 0.7-0.9 px:
+    0.945 unblurred, 0.962 at 0.8 px, 0.957 at 1.2 px).  Sharpening by that PSF then helps the
+    held-out half, on the mean and on the worst photo."""
+    tune, held = realset.split(photos, "tune"), realset.split(photos, "holdout")
+    psf = PlantConfig().psf_sigma_px
+
+    def corr(sigma):
+        c = [np.corrcoef(index_u8(p.frame).ravel().astype(np.float64),
+                         (cv2.GaussianBlur(p.cover, (0, 0), sigma) if sigma else p.cover).ravel())
+             [0, 1] for p in tune]
+        return float(np.mean(c))
+
+    assert corr(psf) > corr(0.0) + 0.01 and corr(psf) > corr(1.5 * psf)
+    on = _ious([(p.frame, p.plant) for p in held])
+    off = _ious([(p.frame, p.plant) for p in held], PlantConfig(psf_sigma_px=0.0))
+    assert on.mean() > off.mean() + 0.005 and on.min() > off.min(), (on, off)
 
 
 def test_thesis_band_pass_fails_on_real_photos_as_measured(photos):
@@ -49,7 +70,8 @@ def test_thesis_band_pass_fails_on_real_photos_as_measured(photos):
 def test_holdout_photos_degraded_as_cameras_degrade_them(photos, name):
     """White balance off by 1000 K either way, -2 EV, +1.5 EV, JPEG q50, motion blur: each
     applied at the camera's own resolution (the stored 816 x 612), then the ECU's area resize to
-    320 x 240; on the held-out half the mean IoU drops by at most 0.05."""
+    320 x 240; on the held-out half the mean IoU drops by at most 0.05 (measured at most 0.048,
+    JPEG q50), and the sharpening is no worse degraded than without it (0.001-0.011 better)."""
     held = realset.split(photos, "holdout")
     fn = degrade.DEGRADATIONS[name]
     clean = _ious([(p.frame, p.plant) for p in held])
@@ -57,10 +79,15 @@ def test_holdout_photos_degraded_as_cameras_degrade_them(photos, name):
                          interpolation=cv2.INTER_AREA) for p in held]
     v = _ious(list(zip(frames, [p.plant for p in held])))
     assert clean.mean() - v.mean() <= 0.05, (name, clean.mean(), v.mean())
+    off = _ious(list(zip(frames, [p.plant for p in held])), PlantConfig(psf_sigma_px=0.0))
+    assert v.mean() >= off.mean() - 0.002, (name, v.mean(), off.mean())
 
 
 def test_nir_false_colour_frames_are_segmented_with_rnr(photos):
-    """A red / NIR / red camera's frames of the same scenes (realset.nir_false_colour's model)."""
+    """A red / NIR / red camera's frames of the same scenes (realset.nir_false_colour's model).
+    The model's NIR band is built from the sharp truth cover, so it is sharper than a camera's
+    (best correlation with the cover unblurred): the default sharpening costs 0.005 here
+    (0.911 / 0.815 without it, 0.906 / 0.801 with)."""
     cfg = PlantConfig(channels="rnr")
     v = _ious([(realset.nir_false_colour(p), p.plant) for p in photos], cfg)
     assert v.mean() >= 0.89 and v.min() >= 0.8

@@ -155,6 +155,73 @@ def test_camera_noise_alone_finds_no_plant(sigma):
     assert ex == pytest.approx(sigma * math.sqrt(1.5), rel=0.15)   # sd of G - (R + B) / 2
 
 
+def _blurred_strips(psf_px, scale=8):
+    """Soil with leaf strips 0.6-3 px wide at sub-pixel positions, as a camera of Gaussian blur
+    ``psf_px`` (at 320 x 240) sees it, and the truth (more than half of the pixel is leaf)."""
+    rng = np.random.default_rng(9)
+    h, w = 240 * scale, 320 * scale
+    leaf = np.zeros((h, w), np.float32)
+    y = 10.0
+    while y < 225:              # strips along the image rows (the noise estimate runs along them)
+        wid = rng.uniform(0.6, 3.0)
+        leaf[int(y * scale):int((y + wid) * scale)] = 1.0
+        y += wid + rng.uniform(3.0, 9.0)
+    soil, green = np.array([85, 112, 145], np.float32), np.array([60, 150, 95], np.float32)
+    img = soil + leaf[..., None] * (green - soil)
+    if psf_px > 0:
+        img = cv2.GaussianBlur(img, (0, 0), psf_px * scale)
+    frame = cv2.resize(img, (320, 240), interpolation=cv2.INTER_AREA)
+    frame = np.clip(frame + rng.normal(0, 2, frame.shape), 0, 255).astype(np.uint8)
+    cover = cv2.resize(leaf, (320, 240), interpolation=cv2.INTER_AREA)
+    return frame, cover > 0.5
+
+
+def _iou(mask, truth):
+    m = mask > 0
+    return np.count_nonzero(m & truth) / np.count_nonzero(m | truth)
+
+
+def test_sharpening_undoes_the_camera_blur_on_thin_leaves():
+    """A camera that blurs by 0.8 px spreads a thin leaf: its pixels read below half cover, the
+    soil beside it above.  Cut at the half-cover index, the frame sharpened by the same PSF has
+    far fewer pixels on the wrong side; a sharp camera's frame is made worse (the knob is the
+    camera's); and the whole mask finds the blurred leaves better with it than without."""
+    half = 128 + round(((150 - (60 + 95) / 2) + (112 - (85 + 145) / 2)) / 2)   # leaf, soil
+    frame, truth = _blurred_strips(0.8)
+    idx = P.index_u8(frame)
+    wrong = lambda m: int(np.count_nonzero(m != truth))          # noqa: E731
+    assert wrong(P.sharpen_index(idx, 0.8) > half) < 0.7 * wrong(idx > half)
+    sharp, truth_s = _blurred_strips(0.0)
+    s_idx = P.index_u8(sharp)
+    assert (np.count_nonzero((P.sharpen_index(s_idx, 0.8) > half) != truth_s)
+            > np.count_nonzero((s_idx > half) != truth_s))
+    assert (_iou(P.plant_mask(frame, PlantConfig(psf_sigma_px=0.8)), truth)
+            > _iou(P.plant_mask(frame, PlantConfig(psf_sigma_px=0.0)), truth))
+
+
+def test_sharpen_index_keeps_flat_regions_and_the_offset():
+    flat = np.full((20, 30), 140, np.uint8)
+    assert np.array_equal(P.sharpen_index(flat, 0.8), flat)
+    idx = np.full((20, 30), 128, np.uint8)
+    idx[:, 15:] = 168
+    s = P.sharpen_index(idx, 0.8).astype(int)
+    assert s[5, 14] < 128 < 168 < s[5, 15]            # overshoot on both sides of the edge
+    assert s[5, 2] == 128 and s[5, 28] == 168
+    assert P.sharpen_index(idx, 0.0) is idx
+
+
+def test_sharpening_keeps_noise_out_of_the_mask():
+    """Sharpening amplifies pixel noise ~1.7x; a pixel must still exceed the floor (4 noise
+    standard deviations) in the measured index, so noise alone still gives no plant."""
+    rng = np.random.default_rng(8)
+    img = np.clip(rng.normal((90, 118, 150), 12.0, (240, 320, 3)), 0, 255).astype(np.uint8)
+    idx = P.index_u8(img)
+    floor = P.index_floor(idx, img)
+    assert P.index_threshold(idx, img) == floor          # bare soil: the floor binds
+    assert np.count_nonzero(P.sharpen_index(idx, 0.8) > floor) > 50     # sharpened noise passes
+    assert np.count_nonzero(P.plant_mask(img)) <= 10
+
+
 def test_nir_false_colour_frame_uses_the_nir_band():
     """A red / NIR / red camera ('rnr'): leaves are bright in NIR, soil about like its red.
     With channels = 'rnr' the index is NIR - red and finds the leaves, not the soil."""
