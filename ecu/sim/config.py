@@ -16,11 +16,15 @@ from ecu.configlib import Section, bounded, choice, section
 class ImplementConfig(Section):
     """Implement and hitch kinematics (see :mod:`ecu.sim.dynamics`)."""
 
+    REMOVED = {"stabilizer_distance_m": "only the old drawbar-pin pivot model read it; the "
+                                        "stabilizer rig's lateral dynamics are its steer_gain "
+                                        "and relaxation_m"}
+
     hitch: str = choice("stabilizer", ("stabilizer", "pivot", "sideshift"),
                         "stabilizer: floating tool-bar steered by stabilizer discs (thesis rig); "
-                        "pivot: tool-bar swings about a drawbar pin; sideshift: cylinder shifts it")
-    stabilizer_distance_m: float = bounded(1.65, 0.1, 10.0, "m",
-                                           "stabilizer axle behind the tool-bar")
+                        "pivot: hitch cylinders turn the implement about its hitch pivot and "
+                        "its coulters carry it the way it points (tool-pivoting guidance); "
+                        "sideshift: cylinder shifts it")
     travel_deg: float = bounded(75.0, 1.0, 89.0, "deg", "stabilizer travel each side")
     rate_deg_s: float = bounded(22.0, 0.1, 500.0, "deg/s", "cylinder speed at full valve")
     steer_gain: float = bounded(0.8, 0.0, 2.0, "",
@@ -29,7 +33,14 @@ class ImplementConfig(Section):
                                   "travel over which the linkage pulls the tool-bar back behind "
                                   "the tractor (1/e distance)")
     sway_limit_cm: float = bounded(30.0, 1.0, 200.0, "cm", "lateral float of the linkage each side")
-    pivot_distance_m: float = bounded(1.2, 0.1, 10.0, "m", "drawbar pin ahead of the tool-bar")
+    pivot_distance_m: float = bounded(1.2, 0.1, 10.0, "m",
+                                      "pivot hitch: the hitch pivot ahead of the tool-bar")
+    pivot_travel_deg: float = bounded(10.0, 0.5, 30.0, "deg",
+                                      "pivot hitch: swing of the implement each side (AcuraTrak "
+                                      "style: 5, up to 10)")
+    pivot_rate_deg_s: float = bounded(20.0, 0.1, 500.0, "deg/s",
+                                      "pivot hitch: swing rate at full valve (a full swing in "
+                                      "about 1 s, like the stabilizer rig's 22 deg/s cylinder)")
     sideshift_stroke_cm: float = bounded(30.0, 1.0, 200.0, "cm", "side-shift travel each side")
     sideshift_rate_cm_s: float = bounded(12.0, 0.1, 200.0, "cm/s")
 
@@ -63,12 +74,26 @@ class AnalogControllerConfig(Section):
 
 @dataclass(frozen=True)
 class DriverConfig(Section):
-    """The tractor driven by hand (no auto-steer): set speed and lateral wander."""
+    """The tractor driven by hand (no auto-steer): set speed and lateral wander.
+
+    The wander's random part is the driver's steering error; heading and position follow from it
+    through his corrections (the position is the integral of ``v sin(heading)``, see
+    :mod:`ecu.sim.field`), so the path is smooth."""
 
     speed_kmh: float = bounded(6.0, 0.5, 40.0, "km/h")
     speed_jitter_pct: float = bounded(1.0, 0.0, 20.0, "%", "slow speed variation (1 sigma)")
-    wander_cm: float = bounded(3.0, 0.0, 100.0, "cm", "coloured lateral wander (1 sigma)")
-    wander_tau_s: float = bounded(2.0, 0.05, 60.0, "s", "correlation time of the wander")
+    wander_cm: float = bounded(3.0, 0.0, 100.0, "cm",
+                               "lateral position wander of the hitch point (1 sigma)")
+    wander_tau_s: float = bounded(2.0, 0.05, 60.0, "s",
+                                  "time over which the driver steers a drift back to his line "
+                                  "(the position's first-order pull-back)")
+    heading_tau_s: float = bounded(0.5, 0.02, 10.0, "s",
+                                   "time over which the driver straightens a heading error (the "
+                                   "heading's first-order lag behind his steering)")
+    steering_tau_s: float = bounded(0.2, 0.02, 10.0, "s",
+                                    "correlation time of the driver's steering error: how long "
+                                    "a steering-wheel offset lasts before his hands move it "
+                                    "(hand-arm steering bandwidth ~1 Hz)")
     correction_per_min: float = bounded(2.0, 0.0, 60.0, "1/min", "rate of larger corrections")
     correction_cm: float = bounded(8.0, 0.0, 100.0, "cm", "typical size of a correction")
     correction_s: float = bounded(1.5, 0.1, 20.0, "s", "duration of a correction")
