@@ -136,11 +136,13 @@ def noise_sigma(index: np.ndarray) -> float:
     From the differences of horizontally adjacent pixels: for independent noise of standard
     deviation ``s`` they have standard deviation ``s sqrt(2)``, and their median absolute value is
     ``0.6745 s sqrt(2)``; plant edges are a small share of the pixel pairs and barely move the
-    median (Immerkaer's idea with a median instead of a mean).  Every second image row is
-    enough for the median (38 k pairs of a 320 x 240 frame) and halves the cost."""
+    median (Immerkaer's idea with a median instead of a mean).  Every fourth image row is
+    enough for the median (19 k pairs of a 320 x 240 frame: its standard error is under 1 % of
+    the noise) and quarters the cost (every second row from 16 rows, every row below)."""
     if index.shape[1] < 2:
         return 0.0
-    rows = index[::2] if index.shape[0] >= 16 else index
+    h = index.shape[0]
+    rows = index[::4] if h >= 64 else index[::2] if h >= 16 else index
     d = cv2.absdiff(rows[:, 1:], rows[:, :-1])
     hist = cv2.calcHist([d], [0], None, [256], (0, 256)).ravel()
     med = float(np.searchsorted(np.cumsum(hist), hist.sum() / 2.0))
@@ -184,9 +186,19 @@ def sharpen_index(index: np.ndarray, psf_sigma_px: float) -> np.ndarray:
     on ``2 round(1.5 s) + 1`` pixels (3 x 3 at 0.8 px).  ``psf_sigma_px`` 0 returns ``index``."""
     if psf_sigma_px <= 0.0:
         return index
+    return _unsharp(index, _psf_blur(index, psf_sigma_px))
+
+
+def _psf_blur(index: np.ndarray, psf_sigma_px: float) -> np.ndarray:
     k = _psf_ksize(float(psf_sigma_px))
-    blur = cv2.GaussianBlur(index, (k, k), float(psf_sigma_px))
-    return cv2.addWeighted(index, 2.0, blur, -1.0, 0.0)
+    return cv2.GaussianBlur(index, (k, k), float(psf_sigma_px))
+
+
+def _unsharp(index: np.ndarray, blur: np.ndarray) -> np.ndarray:
+    """``index + (index - blur)`` saturated to 0..255, exactly, in ``uint8`` (of the two
+    saturated differences one is 0, so the saturated add and subtract give the exact value
+    wherever it lies in 0..255; cheaper than a float ``addWeighted``)."""
+    return cv2.subtract(cv2.add(index, cv2.subtract(index, blur)), cv2.subtract(blur, index))
 
 
 def to_hsv(frame: np.ndarray, channels: str = "bgr") -> np.ndarray:
@@ -314,5 +326,8 @@ def plant_mask(frame: np.ndarray, cfg: PlantConfig | None = None) -> np.ndarray:
     t = index_threshold(idx, frame, cfg.channels, floor)
     if cfg.psf_sigma_px <= 0.0:
         return cv2.threshold(idx, t, 255, cv2.THRESH_BINARY)[1]
-    sharp = cv2.threshold(sharpen_index(idx, cfg.psf_sigma_px), t, 255, cv2.THRESH_BINARY)[1]
-    return cv2.bitwise_and(sharp, cv2.threshold(idx, floor, 255, cv2.THRESH_BINARY)[1])
+    # the sharpened index of the pixels above the floor; a pixel at or below it reads 0 (its
+    # sharpened value is 0 - blur, saturated), never above t >= floor
+    above = cv2.threshold(idx, floor, 0, cv2.THRESH_TOZERO)[1]
+    sharp = _unsharp(above, _psf_blur(idx, cfg.psf_sigma_px))
+    return cv2.threshold(sharp, t, 255, cv2.THRESH_BINARY)[1]
