@@ -122,9 +122,9 @@ def run(args: argparse.Namespace) -> dict:
             **out}
 
 
-_ONE_RUN = ("import json, sys\n"
+_ONE_RUN = ("import json, logging, sys\n"
             "from ecu.campaign.run import run_safe\n"
-            "r = run_safe(json.load(sys.stdin))\n"
+            "r = run_safe(json.load(sys.stdin), log_level=logging.ERROR)\n"
             "print(json.dumps({'status': r['status'], 'wall_s': r['timing']['wall_s'], "
             "'cpu_s': r['timing']['cpu_s']}))\n")
 

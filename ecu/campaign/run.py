@@ -89,6 +89,7 @@ def run_safe(config: dict, timeout_s: float | None = None,
     of the thread that ran it), ``process_cpu_s`` (of its whole process meanwhile: the rest is
     what else the process did, e.g. a Dask worker's own threads), and :func:`run`'s phases.
     """
+    _undo_malloc_trim()
     t0, c0, p0 = time.time(), time.thread_time(), time.process_time()
     channel = f"sim-{uuid.uuid4().hex[:8]}"      # as ecu.sim.simulator names its own
     import cv2
@@ -118,6 +119,33 @@ def run_safe(config: dict, timeout_s: float | None = None,
                      "wall_s": t1 - t0, "cpu_s": time.thread_time() - c0,
                      "process_cpu_s": time.process_time() - p0, **out.get("timing", {})}
     return out
+
+
+#: glibc's largest dynamic mmap threshold on 64-bit (``DEFAULT_MMAP_THRESHOLD_MAX``): blocks
+#: below it come from the heap and are reused, as in a process with glibc's defaults
+MMAP_THRESHOLD_MAX = 32 * 1024 * 1024
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3      # mallopt parameters (malloc.h)
+
+
+def _undo_malloc_trim() -> bool:
+    """Give a process started with ``MALLOC_TRIM_THRESHOLD_`` set (a Dask nanny sets it to
+    64 kB for its workers, to return memory to the OS quickly) glibc's default allocation of
+    large blocks back.  Setting the trim threshold freezes glibc's mmap threshold at 128 kB, so
+    every frame-sized array (a 640 x 480 frame is 0.9 MB, a simulation step makes several) is a
+    fresh ``mmap`` whose pages fault in zeroed, and is unmapped when freed: a 60 s run took 12.4
+    CPU-s in place of 10.4 (measured on the 2-core build machine, plain processes, same run).
+    Raising both thresholds to the dynamic maximum serves those blocks from the heap again.
+    True when it changed something (glibc only; elsewhere nothing to undo)."""
+    if "MALLOC_TRIM_THRESHOLD_" not in os.environ:
+        return False
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None)
+        ok = libc.mallopt(_M_MMAP_THRESHOLD, MMAP_THRESHOLD_MAX) == 1
+        return libc.mallopt(_M_TRIM_THRESHOLD, 2 * MMAP_THRESHOLD_MAX) == 1 and ok
+    except (OSError, AttributeError):       # no glibc: no such setting to undo
+        return False
 
 
 def failure(status: str, error: str, tb: str = "") -> dict[str, Any]:

@@ -462,3 +462,36 @@ def test_ctrl_c_swallowed_inside_a_run_still_stops_the_campaign(tmp_path):
         signal.signal(signal.SIGINT, before)
     assert len(calls) == 2                                  # stopped after the second run
     assert len(_rows(tmp_path / "results.csv")) == 4        # the table was written
+
+
+def test_a_run_in_a_dask_worker_allocates_frames_as_a_plain_process_does():
+    """A Dask nanny starts its workers with MALLOC_TRIM_THRESHOLD_ set, which freezes glibc's
+    mmap threshold at 128 kB: every frame-sized array is then a fresh mapping whose pages fault
+    in (a 60 s run ~18 % slower).  ``run_safe`` undoes it: after that, allocating and freeing
+    1 MB arrays reuses the heap instead of faulting new pages in each time."""
+    import subprocess
+    import sys
+
+    code = (
+        "import resource, numpy as np\n"
+        "from ecu.campaign.run import _undo_malloc_trim\n"
+        "def faults():\n"
+        "    f0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt\n"
+        "    for _ in range(50):\n"
+        "        a = np.ones(1_000_000, np.uint8)\n"
+        "        del a\n"
+        "    return resource.getrusage(resource.RUSAGE_SELF).ru_minflt - f0\n"
+        "before = faults()\n"
+        "changed = _undo_malloc_trim()\n"
+        "faults()\n"
+        "print(before, changed, faults())\n")
+    env = {**os.environ, "MALLOC_TRIM_THRESHOLD_": "65536"}
+    before, changed, after = subprocess.run([sys.executable, "-c", code], env=env, check=True,
+                                            capture_output=True, text=True).stdout.split()
+    assert changed == "True"
+    assert int(before) > 50 * 100            # ~245 pages of each 1 MB array faulted in
+    assert int(after) < int(before) / 10
+    env.pop("MALLOC_TRIM_THRESHOLD_")
+    out = subprocess.run([sys.executable, "-c", code], env=env, check=True, capture_output=True,
+                         text=True).stdout.split()
+    assert out[1] == "False"                 # a plain process: nothing to undo
