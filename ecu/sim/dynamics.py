@@ -184,19 +184,16 @@ class Implement:
         s = self.state
         v = max(0.0, float(speed_mps))
         s.x_m += v * dt_s
-        d = math.radians(max(-c.travel_deg, min(c.travel_deg, actuator_deg)))
-        if c.hitch == "stabilizer":
+        if c.hitch in ("stabilizer", "pivot"):
+            if c.hitch == "pivot":
+                # the hitch cylinders set the implement's angle on the (parallel-swaying)
+                # linkage, which is its yaw from the rows; the coulters make it travel the way
+                # it points, as the stabilizer discs carry the tool-bar at their angle
+                s.yaw_rad = d = math.radians(max(-c.pivot_travel_deg,
+                                                 min(c.pivot_travel_deg, actuator_deg)))
+            else:
+                d = math.radians(max(-c.travel_deg, min(c.travel_deg, actuator_deg)))
             vy = c.steer_gain * v * math.sin(d) + \
-                (tractor_y_m + side_m - s.y_m) * v / c.relaxation_m
-            y = s.y_m + vy * dt_s
-            lim = c.sway_limit_cm / 100.0
-            s.y_m = max(tractor_y_m - lim, min(tractor_y_m + lim, y))
-        elif c.hitch == "pivot":
-            # the hitch cylinders set the implement's angle on the (parallel-swaying) linkage,
-            # which is its yaw from the rows; the coulters make it travel the way it points
-            s.yaw_rad = math.radians(max(-c.pivot_travel_deg, min(c.pivot_travel_deg,
-                                                                  actuator_deg)))
-            vy = c.steer_gain * v * math.sin(s.yaw_rad) + \
                 (tractor_y_m + side_m - s.y_m) * v / c.relaxation_m
             y = s.y_m + vy * dt_s
             lim = c.sway_limit_cm / 100.0

@@ -51,23 +51,24 @@ def row_error_cm(y_m: float, spacing_m: float) -> float:
     return (y_m - nearest_row_m(y_m, spacing_m)) * 100.0
 
 
-def _wander_system(driver: DriverConfig) -> tuple[np.ndarray, np.ndarray]:
+def _wander_system(driver: DriverConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The wander's linear system ``x' = A x + B w`` (state steering, heading, position; ``w``
-    unit white noise) and the noise gain that gives the position sd ``wander_cm``, as (A, B)."""
+    unit white noise) with the noise gain that gives the position sd ``wander_cm``, and its
+    stationary covariance ``P``, as (A, B, P)."""
     ts, th, tp = driver.steering_tau_s, driver.heading_tau_s, driver.wander_tau_s
     A = np.array([[-1.0 / ts, 0.0, 0.0],
                   [1.0 / th, -1.0 / th, 0.0],
                   [0.0, 1.0, -1.0 / tp]])
     B = np.array([[1.0], [0.0], [0.0]])
     P = scipy.linalg.solve_continuous_lyapunov(A, -B @ B.T)
-    return A, B * (driver.wander_cm / 100.0 / math.sqrt(P[2, 2]))
+    k = driver.wander_cm / 100.0 / math.sqrt(P[2, 2])
+    return A, B * k, P * (k * k)
 
 
 def wander_covariance(driver: DriverConfig) -> np.ndarray:
     """Stationary covariance of (steering, heading, position, lateral speed) of the wander, in
     m/s and m (heading and steering as the lateral speed they ask for, ``v sin(angle)``)."""
-    A, B = _wander_system(driver)
-    P = scipy.linalg.solve_continuous_lyapunov(A, -B @ B.T)
+    _, _, P = _wander_system(driver)
     # lateral speed dy/dt = heading - position / T: a linear read-out of the state
     c = np.array([[1, 0, 0], [0, 1, 0], [0, 0, 1], [0, 1, -1.0 / driver.wander_tau_s]])
     return c @ P @ c.T
@@ -88,7 +89,7 @@ def wander(driver: DriverConfig, n: int, dt: float,
     y = np.zeros(n)
     if driver.wander_cm == 0.0 or n == 0:
         return u, y
-    A, B = _wander_system(driver)
+    A, B, P = _wander_system(driver)
     m = A.shape[0]
     # Van Loan: expm([[-A, BB'], [0, A']] dt) holds the step's transition and noise covariance
     M = np.zeros((2 * m, 2 * m))
@@ -99,7 +100,6 @@ def wander(driver: DriverConfig, n: int, dt: float,
     F = E[m:, m:].T
     Q = F @ E[:m, m:]
     Lq = np.linalg.cholesky(0.5 * (Q + Q.T) + 1e-30 * np.eye(m))
-    P = scipy.linalg.solve_continuous_lyapunov(A, -B @ B.T)
     z = rng.normal(size=(n, m))                # one draw per step, in time order
     x = np.empty((n, m))
     x[0] = np.linalg.cholesky(P) @ z[0]
