@@ -600,8 +600,9 @@ def run_campaign(spec: CampaignSpec, out: str | Path, *, workers: int | None = N
     executor = make_executor(workers, scheduler, retries) if todo else SerialExecutor()
     # several processes: each scene is rendered by one of them and loaded by the others from
     # a folder of this campaign's, removed at its end (one process keeps its own in memory)
-    scene_dir = Path(out) / SCENE_DIR if isinstance(executor, DaskExecutor) else None
+    scene_dir = Path(out).resolve() / SCENE_DIR if isinstance(executor, DaskExecutor) else None
     if scene_dir is not None:
+        scene_dir.mkdir(parents=True, exist_ok=True)
         todo = interleave_ground(todo)
     if fn is None:
         fn = functools.partial(run_safe, log_level=run_log_level,

@@ -108,7 +108,9 @@ SCENE_DIR: Path | None = None
 
 
 def set_scene_dir(path: str | Path | None) -> None:
-    """Share rendered scenes through ``path`` (created when missing; None: stop sharing)."""
+    """Share rendered scenes through the folder ``path`` (None: stop sharing).  It is used
+    only where it exists (the campaign makes it on its own machine; a worker elsewhere that
+    does not see it renders its own scenes and leaves nothing behind)."""
     global SCENE_DIR
     SCENE_DIR = None if path is None else Path(path)
 
@@ -150,7 +152,6 @@ def _scene(kind: str, cache: dict, limit: int, key: tuple, build: Callable[[], A
         _count_render(t0)
         if path is not None:
             try:
-                path.parent.mkdir(parents=True, exist_ok=True)
                 tmp = path.with_suffix(f".{os.getpid()}.tmp")
                 tmp.write_bytes(pickle.dumps(scene, protocol=pickle.HIGHEST_PROTOCOL))
                 os.replace(tmp, path)       # readers see the whole file or none

@@ -188,11 +188,19 @@ def test_groups_of_different_ground_scenes_alternate():
 def test_scene_rendered_in_one_process_is_loaded_by_another(tmp_path, monkeypatch):
     """With a shared scene folder, a process that has not rendered a scene loads the one
     another process saved (the same frames), and renders it again only when the renderer's code
-    differs or the folder cannot be written."""
+    differs or the folder is missing or cannot be written."""
     import ecu.sim.simulator as simulator
 
     monkeypatch.setattr(simulator, "_GROUND_CACHE", {})
     monkeypatch.setattr(simulator, "SCENE_DIR", None)
+    # a folder that does not exist (a worker on another machine): rendered, nothing made
+    simulator.set_scene_dir(tmp_path / "elsewhere")
+    stats0 = dict(simulator.SCENE_STATS)
+    simulator._ground_scene("asphalt", 3, 1.0, (64, 48))
+    assert simulator.SCENE_STATS["renders"] - stats0["renders"] == 1
+    assert not (tmp_path / "elsewhere").exists()
+    simulator._GROUND_CACHE.clear()
+    (tmp_path / "scenes").mkdir()
     simulator.set_scene_dir(tmp_path / "scenes")
     stats0 = dict(simulator.SCENE_STATS)
     a = simulator._ground_scene("asphalt", 3, 1.0, (64, 48))
@@ -210,9 +218,9 @@ def test_scene_rendered_in_one_process_is_loaded_by_another(tmp_path, monkeypatc
     monkeypatch.setattr(simulator, "_renderer_version", lambda: "other code")
     simulator._ground_scene("asphalt", 3, 1.0, (64, 48))
     assert simulator.SCENE_STATS["renders"] - stats0["renders"] == 2
-    # a folder that cannot be made (a file is in the way): rendered, nothing breaks
+    # a folder that cannot be written (a file is in the way): rendered, nothing breaks
     (tmp_path / "file").write_text("x")
-    simulator.set_scene_dir(tmp_path / "file" / "scenes")
+    simulator.set_scene_dir(tmp_path / "file")
     simulator._GROUND_CACHE.clear()
     simulator._ground_scene("asphalt", 3, 1.0, (64, 48))
     assert simulator.SCENE_STATS["renders"] - stats0["renders"] == 3
