@@ -506,15 +506,13 @@ def batches(jobs: Sequence[Job], threads: int) -> list[list[Job]]:
     # start at about the same time on two workers, which would render the same scene at once;
     # apart, the second part finds it rendered (in its worker or in the shared scene folder).
     # Greedy: each next batch is the first one left of another scene than the last one.
-    left_b = collections.deque(out)
+    left_b = collections.deque((scene_key(b[0][1]), b) for b in out)
     out, last = [], object()
     while left_b:
-        k = next((i for i, b in enumerate(left_b)
-                  if scene_key(b[0][1]) is None or scene_key(b[0][1]) != last), 0)
-        b = left_b[k]
+        k = next((i for i, (key, _) in enumerate(left_b) if key is None or key != last), 0)
+        last, b = left_b[k]
         del left_b[k]
         out.append(b)
-        last = scene_key(b[0][1])
     return out
 
 
