@@ -441,6 +441,16 @@ def scene_key(config: dict) -> str | None:
                       sort_keys=True, default=str)
 
 
+def _scene_groups(items: Sequence[Any], config_of: Callable[[Any], dict]) -> list[list[Any]]:
+    """``items`` grouped by the :func:`scene_key` of their config, in order of first appearance;
+    an item without scenes is a group of its own."""
+    groups: dict[Any, list[Any]] = {}
+    for k, item in enumerate(items):
+        key = scene_key(config_of(item))
+        groups.setdefault(("item", k) if key is None else key, []).append(item)
+    return list(groups.values())
+
+
 def ground_key(config: dict) -> str | None:
     """What the ground scene of a run depends on (one per seed and surface, shared by the runs
     of every crop stage); None without rendered scenes."""
@@ -459,14 +469,10 @@ def interleave_ground(runs: Sequence[RunSpec]) -> list[RunSpec]:
     ..., for seeds s and crop stages a, b.  Workers that start groups at the same time then
     render different ground scenes, and a later group of the same seed loads its ground scene
     from the campaign's shared scene folder instead of rendering it again."""
-    groups: dict[Any, list[RunSpec]] = {}
-    for k, r in enumerate(runs):
-        key = scene_key(r.config)
-        groups.setdefault(k if key is None else key, []).append(r)
     rank: dict[Any, int] = {}
     first: dict[Any, int] = {}
     keyed = []
-    for g in groups.values():
+    for g in _scene_groups(runs, lambda r: r.config):
         gk = ground_key(g[0].config)
         first.setdefault(gk, len(first))
         keyed.append(((rank.get(gk, 0), first[gk]), g))
@@ -487,13 +493,9 @@ def batches(jobs: Sequence[Job], threads: int) -> list[list[Job]]:
     alike, those of different scenes do not).  The parts of a cut group are not next to each
     other where another group's batch can go between.
     """
-    groups: dict[Any, list[Job]] = {}
-    for k, job in enumerate(jobs):
-        key = scene_key(job[1])
-        groups.setdefault(k if key is None else key, []).append(job)
     left = len(jobs)
     out = []
-    for g in groups.values():
+    for g in _scene_groups(jobs, lambda job: job[1]):
         i = 0
         while i < len(g):
             limit = max(1, min(BATCH_MAX, math.ceil(left / max(1, 2 * threads))))

@@ -8,6 +8,7 @@ the per-step wall timings in ``runtime``) depend on the machine.
 
 from __future__ import annotations
 
+import functools
 import logging
 import os
 import socket
@@ -127,6 +128,7 @@ MMAP_THRESHOLD_MAX = 32 * 1024 * 1024
 _M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3      # mallopt parameters (malloc.h)
 
 
+@functools.lru_cache(maxsize=1)
 def _undo_malloc_trim() -> bool:
     """Give a process started with ``MALLOC_TRIM_THRESHOLD_`` set (a Dask nanny sets it to
     64 kB for its workers, to return memory to the OS quickly) glibc's default allocation of
@@ -135,7 +137,8 @@ def _undo_malloc_trim() -> bool:
     fresh ``mmap`` whose pages fault in zeroed, and is unmapped when freed: a 60 s run took 12.4
     CPU-s in place of 10.4 (measured on the 2-core build machine, plain processes, same run).
     Raising both thresholds to the dynamic maximum serves those blocks from the heap again.
-    True when it changed something (glibc only; elsewhere nothing to undo)."""
+    True when it changed something (glibc only; elsewhere nothing to undo).  Once per process:
+    the settings hold for the process's later runs."""
     if "MALLOC_TRIM_THRESHOLD_" not in os.environ:
         return False
     try:

@@ -132,13 +132,19 @@ def _configs(args: argparse.Namespace):
     sim = sim.replace(**changes)
     if args.hitch:
         cfg = cfg.replace(hitch=cfg.hitch.replace(output=args.hitch))
-    source = getattr(args, "orientation", None) or (
-        "row_cameras" if args.implement == "pivot" else None)
+    source = _orientation_source(args)
     if source == "truth":
         source = "row_cameras"     # the hook the true yaw replaces (Simulation orientation_truth)
     if source:
         cfg = cfg.replace(orientation=cfg.orientation.replace(source=source))
     return cfg, sim
+
+
+def _orientation_source(args) -> str | None:
+    """``--orientation``, else ``row_cameras`` for a pivot hitch (its tool-bar turns), else
+    None (the config's own)."""
+    return getattr(args, "orientation", None) or (
+        "row_cameras" if args.implement == "pivot" else None)
 
 
 def _fmt(v, nd=2, unit=""):
@@ -281,8 +287,7 @@ def _matrix(args, cfg) -> int:
     if getattr(args, "orientation", None) == "truth":
         raise InputError("--matrix: --orientation truth is for a single run (the true yaw is "
                          "the simulator's own); use none or row_cameras")
-    source = getattr(args, "orientation", None) or (
-        "row_cameras" if args.implement == "pivot" else None)
+    source = _orientation_source(args)
     if source:
         spec.fixed["orientation.source"] = source
     spec.fixed.update(vision=args.vision, firmware=args.firmware, interface=args.interface,
