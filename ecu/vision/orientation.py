@@ -70,6 +70,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import statistics
 from collections import deque
 from dataclasses import dataclass
 from typing import Any, Callable
@@ -151,26 +152,33 @@ NO_FRAME = "no previous frame"
 
 def ncc_lags(a: np.ndarray, b: np.ndarray, lags: int, n: int) -> np.ndarray:
     """Normalised cross-correlation of ``b[:n]`` with ``a[k:k + n]`` for ``k = 0..lags - 1``
-    (1-D arrays, ``a.size >= lags + n - 1``): one value in -1..1 per lag (OpenCV's
-    ``TM_CCOEFF_NORMED``, float32; 0 where a window or ``b`` is flat)."""
-    img = np.ascontiguousarray(a[:lags + n - 1], dtype=np.float32).reshape(1, -1)
-    tpl = np.ascontiguousarray(b[:n], dtype=np.float32).reshape(1, -1)
-    if np.ptp(tpl) == 0 or np.ptp(img) == 0:
-        return np.zeros(lags)
-    c = cv2.matchTemplate(img, tpl, cv2.TM_CCOEFF_NORMED).ravel().astype(np.float64)
-    return np.nan_to_num(np.clip(c, -1.0, 1.0), nan=0.0)
+    (1-D ``float32`` arrays, ``a.size >= lags + n - 1``): one value in -1..1 per lag, up to
+    rounding (OpenCV's ``TM_CCOEFF_NORMED``; 0 where a window or ``b`` is flat)."""
+    img = np.asarray(a[:lags + n - 1], dtype=np.float32).reshape(1, -1)
+    tpl = np.asarray(b[:n], dtype=np.float32).reshape(1, -1)
+    lo, hi = cv2.minMaxLoc(tpl)[:2]
+    lo2, hi2 = cv2.minMaxLoc(img)[:2]
+    if lo == hi or lo2 == hi2:
+        return np.zeros(lags, dtype=np.float32)
+    c = cv2.matchTemplate(img, tpl, cv2.TM_CCOEFF_NORMED).ravel()
+    bad = np.isnan(c)
+    if bad.any():
+        c[bad] = 0.0
+    return c
 
 
 def ncc_peak(c: np.ndarray) -> tuple[float, float, bool]:
     """(sub-sample lag of the maximum by a parabola through its neighbours, the maximum, whether
-    it lies inside the range rather than at an end)."""
+    it lies inside the range rather than at an end); the maximum clipped to 1 (rounding)."""
     k = int(np.argmax(c))
     inside = 0 < k < c.size - 1
+    top = float(c[k])
     if inside:
-        den = c[k - 1] - 2.0 * c[k] + c[k + 1]
+        cl, cr = float(c[k - 1]), float(c[k + 1])
+        den = cl - 2.0 * top + cr
         if den < 0:
-            return k + 0.5 * float(c[k - 1] - c[k + 1]) / float(den), float(c[k]), True
-    return float(k), float(c[k]), inside
+            return k + 0.5 * (cl - cr) / den, min(1.0, top), True
+    return float(k), min(1.0, top), inside
 
 
 #: largest ground motion along travel searched, as a fraction of the travel length of the frame
@@ -272,8 +280,7 @@ class MotionOrientation:
             rp = cv2.reduce(pg[:, a + di:a + di + half], 1, cv2.REDUCE_SUM,
                             dtype=cv2.CV_32F).ravel()
             # this frame's row v shows the previous frame's row v - e
-            out.append(ncc_peak(ncc_lags(rp.astype(np.float64), rc[lat:].astype(np.float64),
-                                         2 * lat + 1, h - 2 * lat)))
+            out.append(ncc_peak(ncc_lags(rp, rc[lat:], 2 * lat + 1, h - 2 * lat)))
         (k1, ra, ia), (k2, rb, ib) = out
         e1, e2 = lat - k1, lat - k2
         return (d, 0.5 * (e1 + e2), -(e2 - e1) / max(1, half), min(r1, ra, rb),
@@ -283,7 +290,7 @@ class MotionOrientation:
         """Feed the next frame (``uint8``); returns the orientation after it."""
         cfg = self.cfg
         g = self._grey(frame)
-        col = cv2.reduce(g, 0, cv2.REDUCE_SUM, dtype=cv2.CV_32F).ravel().astype(np.float64)
+        col = cv2.reduce(g, 0, cv2.REDUCE_SUM, dtype=cv2.CV_32F).ravel()
         self.frames += 1
         prev, self._prev = self._prev, (g, col)
         raw = shift = resp = math.nan
@@ -313,7 +320,7 @@ class MotionOrientation:
         if not why:
             if math.isfinite(raw):
                 self._raw.append(raw)
-                med = float(np.median(self._raw))
+                med = statistics.median(self._raw)
                 old = self._motion
                 self._motion = med if old is None else old + cfg.filter_gain * (med - old)
             # the frame's rotation carries the orientation from frame to frame; until a row

@@ -336,6 +336,7 @@ def row_angle_deg(counts: np.ndarray, centre_px: float, segment_px: int,
     cfg = cfg or RowConfig()
     lat, k = counts.shape
     u = np.arange(k, dtype=np.float64) + 0.5 - k / 2.0        # segment centres, in segments
+    us = u.tolist()
     half = cfg.line_band_px / 2.0
     slope, b = 0.0, float(centre_px)
     for _ in range(ANGLE_PASSES):
@@ -344,20 +345,26 @@ def row_angle_deg(counts: np.ndarray, centre_px: float, segment_px: int,
         hi = min(lat, int(math.ceil(b + abs(slope) * k / 2.0 + half)) + 1)
         if hi <= lo:
             return math.nan
-        idx = np.arange(lo, hi, dtype=np.float64)[:, None]
-        w = counts[lo:hi] * (np.abs(idx - (b + slope * u)) <= half)
-        n = w.sum(axis=0)
-        ok = n >= cfg.line_min_px
-        if int(np.count_nonzero(ok)) < ANGLE_MIN_SEGMENTS:
+        idx = np.arange(lo, hi, dtype=np.float64)
+        w = counts[lo:hi] * (np.abs(idx[:, None] - (b + slope * u)) <= half)
+        # per segment: plant pixels in the band, and their index sum (a 16-element fit below)
+        ns, ms = w.sum(axis=0).tolist(), (idx @ w).tolist()
+        pts = [(uj, mj / nj, nj) for uj, nj, mj in zip(us, ns, ms) if nj >= cfg.line_min_px]
+        if len(pts) < ANGLE_MIN_SEGMENTS:
             return math.nan
-        cents = (idx[:, 0] @ w[:, ok]) / n[ok]
-        uu, ww = u[ok], n[ok].astype(np.float64)                 # weights sqrt(n) squared
-        sw, su, sc = ww.sum(), ww @ uu, ww @ cents
-        den = sw * (ww @ (uu * uu)) - su * su
+        # least squares of centroid on u, weights sqrt(n) squared
+        sw = su = sc = suu = suc = 0.0
+        for uj, cj, nj in pts:
+            sw += nj
+            su += nj * uj
+            sc += nj * cj
+            suu += nj * uj * uj
+            suc += nj * uj * cj
+        den = sw * suu - su * su
         if den <= 0:
             return math.nan
-        slope = float((sw * (ww @ (uu * cents)) - su * sc) / den)
-        b = float((sc - slope * su) / sw)
+        slope = (sw * suc - su * sc) / den
+        b = (sc - slope * su) / sw
     return math.degrees(math.atan(slope / max(1, int(segment_px))))
 
 
