@@ -24,6 +24,10 @@ class PidConfig(Section):
     kp: float = bounded(1.0, 0.0, 100.0)
     ki: float = bounded(4.0, 0.0, 100.0)
     kd: float = bounded(0.5, 0.0, 100.0)
+    ki_hold: float = bounded(0.0, 0.0, 100.0, "1/s",
+                             "true integral beside the thesis's 1 s window: units per cm of "
+                             "error per second, kept until the error is gone (0 = the thesis "
+                             "form); see ecu.control.pid, 'Holding a steady hitch angle'")
     n_integral: int = bounded(16, 1, 1000)
     m_derivative: int = bounded(8, 1, 1000)
     rate_hz: float = bounded(16.0, 1.0, 200.0, "Hz")

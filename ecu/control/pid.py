@@ -28,6 +28,21 @@ Clamps, freeze, reset
   adds no difference (no derivative kick across the gap).
 * :meth:`Pid.reset` empties the windows and the output.
 
+Holding a steady hitch angle
+----------------------------
+The thesis's "integral" is a mean over the last N samples (1 s): a proportional term seen
+through a 1 s window, not an integral.  A hitch that must *hold* an angle to keep the tool-bar
+off the tractor's line (the driver steering a few cm off the row for seconds, a side hill, the
+soil's side force; a stabilizer or pivot hitch's linkage pulls the tool-bar back behind the
+tractor) then needs a standing error: angle / (Kp + Ki) in cm.  ``ki_hold`` (units per cm of
+error per second, 0 = the thesis form) adds a true integral beside the window,
+``ki_hold * sum(e_j dt_j)``, which holds that angle with no standing error.  It is integrated
+conditionally (not while the output is saturated the way the error pushes it: no wind-up at a
+clamp), frozen with the rest, emptied by :meth:`Pid.reset`, kept by :meth:`Pid.retuned`, and
+counted in the integral term (so ``integral_limit`` bounds both).  Its time constant
+``(Kp + Ki) / ki_hold`` should be well slower than the loop (the row loop crosses over at about
+0.5-1 Hz): ``ki_hold`` 1 with the thesis gains is 5 s.
+
 Gain scheduling
 ---------------
 ``PidConfig.schedule`` is a table of rows ``(speed_mps, kp, ki, kd)`` sorted by speed; the row
@@ -99,6 +114,7 @@ class Pid:
         self._ints: collections.deque[float] = collections.deque(maxlen=cfg.n_integral)
         self._diffs: collections.deque[float] = collections.deque(maxlen=cfg.m_derivative)
         self._prev_error: float | None = None
+        self._hold = 0.0     # the true integral (units), ki_hold * sum(e dt)
         self._frozen = False
         self.last: PidTerms | None = None
 
@@ -119,6 +135,7 @@ class Pid:
         new._ints.extend(self._ints)
         new._diffs.extend(self._diffs)
         new._prev_error = self._prev_error
+        new._hold = self._hold if cfg.ki_hold > 0 else 0.0
         new._frozen = self._frozen
         new.last = self.last
         return new
@@ -128,6 +145,7 @@ class Pid:
         self._ints.clear()
         self._diffs.clear()
         self._prev_error = None
+        self._hold = 0.0
         self.last = None
 
     def freeze(self) -> None:
@@ -165,9 +183,19 @@ class Pid:
             self._diffs.append((error - self._prev_error) * t0 / dt_s)
         self._prev_error = error
         p = g.kp * error
-        i = _clamp(g.ki / self.cfg.n_integral * sum(self._ints), self.cfg.integral_limit)
+        window = g.ki / self.cfg.n_integral * sum(self._ints)
         d = g.kd / self.cfg.m_derivative * sum(self._diffs)
+        ilim, olim = self.cfg.integral_limit, self.cfg.output_limit
+        if self.cfg.ki_hold > 0:
+            # conditional integration: not while a clamp holds the output the way the error
+            # pushes it (the integral would wind up behind the clamp)
+            hold = self._hold + self.cfg.ki_hold * error * dt_s
+            i_raw, u_raw = window + hold, p + window + hold + d
+            excess = i_raw if abs(i_raw) > ilim else u_raw if abs(u_raw) > olim else 0.0
+            if excess * error <= 0:
+                self._hold = hold
+        i = _clamp(window + self._hold, ilim)
         raw = p + i + d
-        u = _clamp(raw, self.cfg.output_limit)
+        u = _clamp(raw, olim)
         self.last = PidTerms(p, i, d, u, u != raw, False, g)
         return u

@@ -189,5 +189,9 @@ class SimConfig(Section):
                              "what steers the hitch: the ECU's row vision, or guiding rods "
                              "wired to the analog controller (pwm hitch; the ECU still logs "
                              "its vision estimate)")
+    truth_noise_cm: float = bounded(0.3, 0.0, 20.0, "cm",
+                                    "--vision truth: scatter (1 sigma, white per estimate) "
+                                    "added to the true row offset in place of the vision's; "
+                                    "the rendered pipeline scatters ~0.9 cm on soy < 10 cm")
     disturbance: DisturbanceConfig = section(DisturbanceConfig)
     rods: RodsConfig = section(RodsConfig)

@@ -413,7 +413,7 @@ class Simulation:
             # lateral position: the row is at y = 0
             detector = TruthRowDetector(
                 lambda t: -self._true_error_cm() - self.disturb.view_cm(t), self.clock,
-                noise_cm=0.3, rng=random.Random(s.seed))
+                noise_cm=s.truth_noise_cm, rng=random.Random(s.seed))
             tracker = TruthGroundTracker(self.path.speed_mps, noise_mps=0.005,
                                          rng=random.Random(s.seed + 1))
         if s.row_sensor == "rods":

@@ -45,7 +45,7 @@ EVENTS_SENT = 40              # newest events in a snapshot
 
 # Fields the operator may change live (dotted paths; "plants" = every field of the section).
 TUNABLE_PREFIXES = (
-    "hitch.pid.kp", "hitch.pid.ki", "hitch.pid.kd", "hitch.pid.n_integral",
+    "hitch.pid.kp", "hitch.pid.ki", "hitch.pid.kd", "hitch.pid.ki_hold", "hitch.pid.n_integral",
     "hitch.pid.m_derivative", "hitch.pid.output_limit", "hitch.pid.integral_limit",
     "hitch.pid.schedule",
     "hitch.j1939_percent_per_unit", "hitch.canopen_percent_per_unit",

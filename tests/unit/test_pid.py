@@ -155,3 +155,60 @@ def test_no_schedule_uses_base_gains():
 def test_unsorted_schedule_rejected():
     with pytest.raises(ConfigError, match=r"schedule\[1\].speed_mps: expected > 3 m/s"):
         PidConfig(schedule=(GainRow(speed_mps=3.0), GainRow(speed_mps=1.0)))
+
+
+# ------------------------------------------------------------------ ki_hold: the true integral
+def test_ki_hold_adds_the_integral_of_the_error_beside_the_window():
+    pid = Pid(PidConfig(ki_hold=0.8, output_limit=1e6, integral_limit=1e6))
+    errors = [2.0] * 40 + [-1.0] * 10
+    for e in errors:
+        u = pid.update(e, T0)
+    hold = 0.8 * sum(errors) * T0
+    assert u == pytest.approx(thesis(errors) + hold)
+    assert pid.last.i == pytest.approx(4.0 / 16 * sum(errors[-16:]) + hold)
+
+
+def _standing_error(ki_hold: float, seconds: float = 40.0) -> float:
+    """A plant that must be held at u = 6 units to keep the error at 0 (a hitch holding an
+    angle against the linkage's pull back): e' = (6 - u) / 0.5 s."""
+    pid = Pid(PidConfig(ki_hold=ki_hold))
+    e = 3.0
+    for _ in range(int(seconds / T0)):
+        u = pid.update(e, T0)
+        e += (6.0 - u) / 0.5 * T0 * 0.2
+    return e
+
+
+def test_ki_hold_removes_the_standing_error_the_window_leaves():
+    # the thesis form holds u = 6 with (Kp + Ki) e = 6: e = 1.2 cm for ever
+    assert _standing_error(0.0) == pytest.approx(6.0 / 5.0, abs=0.01)
+    assert abs(_standing_error(1.0)) < 0.01
+
+
+def test_ki_hold_does_not_wind_up_behind_the_output_clamp():
+    pid = Pid(PidConfig(ki_hold=2.0, output_limit=10.0))
+    for _ in range(200):                       # 12.5 s pinned at the clamp
+        assert pid.update(20.0, T0) == 10.0
+    stuck = pid._hold
+    assert stuck < 10.0                        # it stopped growing at the clamp
+    # once the error turns, the output leaves the clamp within the window, not after
+    # unwinding 12.5 s of integral
+    outs = [pid.update(-2.0, T0) for _ in range(16)]
+    assert outs[-1] < 0.0
+
+
+def test_ki_hold_is_frozen_reset_and_kept_by_a_retune():
+    pid = Pid(PidConfig(ki_hold=1.0))
+    for _ in range(32):
+        pid.update(1.0, T0)
+    held = pid._hold
+    assert held == pytest.approx(32 * T0)
+    pid.freeze()
+    pid.update(50.0, T0)
+    assert pid._hold == held
+    pid.unfreeze()
+    again = pid.retuned(PidConfig(ki_hold=1.0, kp=2.0))
+    assert again._hold == held
+    assert pid.retuned(PidConfig())._hold == 0.0              # retuned to the thesis form
+    pid.reset()
+    assert pid._hold == 0.0
