@@ -39,9 +39,14 @@ error per second, 0 = the thesis form) adds a true integral beside the window,
 ``ki_hold * sum(e_j dt_j)``, which holds that angle with no standing error.  It is integrated
 conditionally (not while the output is saturated the way the error pushes it: no wind-up at a
 clamp), frozen with the rest, emptied by :meth:`Pid.reset`, kept by :meth:`Pid.retuned`, and
-counted in the integral term (so ``integral_limit`` bounds both).  Its time constant
-``(Kp + Ki) / ki_hold`` should be well slower than the loop (the row loop crosses over at about
-0.5-1 Hz): ``ki_hold`` 1 with the thesis gains is 5 s.
+counted in the integral term (so ``integral_limit`` bounds both).  With ``ki = 0`` it is the
+textbook PID, integral time ``Kp / ki_hold``.
+
+The window also costs phase where it matters: a mean over the last second lags by half a second,
+108 deg at 0.6 Hz, the frequency at which the row loop rings at 12 km/h, and passes half its
+gain there (2 units per cm with Ki 4); a true integral lags 90 deg at every frequency and its
+gain falls as 1 / f (0.53 units per cm at 0.6 Hz with ki_hold 2).  The pivot-hitch profile
+(``examples/pivot-hitch.toml``) therefore replaces the window by the integral.
 
 Gain scheduling
 ---------------
