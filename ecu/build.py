@@ -17,6 +17,7 @@ from typing import Any, Callable, Iterable, Mapping
 import can
 
 from ecu.config import EcuConfig
+from ecu.errors import ConfigError
 
 CAMERAS = ("left", "right", "ground")
 
@@ -45,6 +46,7 @@ class EcuParts:
     isobus: Any = None       # :class:`ecu.parts.IsobusPart` of the five above
     canopy: Any = None       # canopy-height estimator (ground.canopy_estimation, needs a bus)
     canopy_sender: Any = None
+    hitch_angle: Any = None  # hitch angle receiver (orientation.source bus, needs a bus)
     cameras: dict[str, Any] = field(default_factory=dict)
 
 
@@ -53,8 +55,9 @@ def build_isobus(cfg: EcuConfig, bus: can.BusABC, clock: Callable[[], float], *,
                  listeners: Iterable[can.Listener] = (),
                  rng: random.Random | None = None) -> dict[str, Any]:
     """Our control function on ``bus``: the runner, the node (NAME, address claim, heartbeat),
-    the ground-based speed sender (``isobus.speed_period_ms``) and the wheel / GNSS speed
-    receivers (stale after ``isobus.speed_stale_ms``)."""
+    the ground-based speed sender (``isobus.speed_period_ms``), the wheel / GNSS speed
+    receivers (stale after ``isobus.speed_stale_ms``) and, with ``orientation.source`` bus,
+    the hitch angle receiver (from ``orientation.bus_address``, -1 = any claimed sender)."""
     from ecu.isobus.name import Name
     from ecu.isobus.node import Node
     from ecu.isobus.runner import BusRunner
@@ -73,9 +76,16 @@ def build_isobus(cfg: EcuConfig, bus: can.BusABC, clock: Callable[[], float], *,
     wheel.attach(node)
     gnss = GnssSpeedReceiver(stale_s=stale_s)
     gnss.attach(node)
+    hitch_angle = None
+    if cfg.orientation.source == "bus":
+        from ecu.isobus.hitch_angle import HitchAngleReceiver
+
+        addr = cfg.orientation.bus_address
+        hitch_angle = HitchAngleReceiver(address=None if addr < 0 else addr)
+        hitch_angle.attach(node)
     runner.add(node)
     return {"runner": runner, "node": node, "speed_sender": sender, "wheel": wheel,
-            "gnss": gnss}
+            "gnss": gnss, "hitch_angle": hitch_angle}
 
 
 def make_ground_tracker(cfg: Any) -> Any:
@@ -125,6 +135,10 @@ def build_ecu(cfg: EcuConfig, bus: can.BusABC | None = None, *,
                      pid=Pid(cfg.hitch.pid), tracker=tracker)
     if parts.tracker is None and "ground" in cams:
         parts.tracker = make_ground_tracker(cfg.ground)
+    if bus is None and cfg.orientation.source == "bus":
+        raise ConfigError("orientation.source: bus reads the hitch angle sensor on the ISOBUS, "
+                          "but the ECU is built without a bus (expected none, row_cameras or "
+                          "ground_camera, or a bus)")
     if bus is not None:
         from ecu.parts import IsobusPart
 

@@ -1,8 +1,9 @@
 """The parts of the ECU that have their own ``step(now)`` and ``health``.
 
 :class:`IsobusPart` -- our control function on the ISOBUS: the bus runner (pump), the node
-(address claim, requests, heartbeat), the ground-based speed sender and the wheel / GNSS speed
-receivers; its health is two rows of the health table, ``bus`` and ``network``.
+(address claim, requests, heartbeat), the ground-based speed sender, the wheel / GNSS speed
+receivers and the hitch angle receiver (``orientation.source = "bus"``; the row-guidance part
+reads it); its health is two rows of the health table, ``bus`` and ``network``.
 
 :class:`GroundSpeedPart` -- optical ground speed: each ground camera frame through the tracker
 into the speed sender; its health is the ``ground_speed`` row.
@@ -43,9 +44,10 @@ class IsobusPart:
     """
 
     def __init__(self, bus: can.BusABC, runner: Any, node: Any, speed_sender: Any,
-                 wheel: Any, gnss: Any) -> None:
+                 wheel: Any, gnss: Any, hitch_angle: Any = None) -> None:
         self.bus, self.runner, self.node = bus, runner, node
         self.speed_sender, self.wheel, self.gnss = speed_sender, wheel, gnss
+        self.hitch_angle = hitch_angle      # orientation.source bus, else None
         self.claim_retries = 0
         self._claim_lost_since: float | None = None
         self._bus_error_at: float | None = None
@@ -75,12 +77,15 @@ class IsobusPart:
 
     def stats(self) -> dict[str, Any]:
         r = self.runner
-        return {"bus": {"rx": r.rx, "tx": r.tx, "tx_errors": r.tx_errors,
-                        "rx_errors": r.rx_errors, "rx_error_frames": r.rx_error_frames,
-                        "rx_remote_frames": r.rx_remote_frames, "rx_dropped": r.rx_dropped},
-                "address": self.node.address,
-                "claim_send_failed": self.node.stats.claim_send_failed,
-                "ground_speed_sent": self.speed_sender.sent}
+        out = {"bus": {"rx": r.rx, "tx": r.tx, "tx_errors": r.tx_errors,
+                       "rx_errors": r.rx_errors, "rx_error_frames": r.rx_error_frames,
+                       "rx_remote_frames": r.rx_remote_frames, "rx_dropped": r.rx_dropped},
+               "address": self.node.address,
+               "claim_send_failed": self.node.stats.claim_send_failed,
+               "ground_speed_sent": self.speed_sender.sent}
+        if self.hitch_angle is not None:
+            out["hitch_angle"] = self.hitch_angle.stats()
+        return out
 
     def _bus_health(self, now: float) -> Health:
         r = self.runner
@@ -276,13 +281,16 @@ class RowGuidancePart:
 
     :param speed: the latest valid optical speed (m/s) or None (the PID's gain schedule).
     :param bus_health: the ``bus`` row of the health table as of the last step, or None.
+    :param hitch_angle: the ISOBUS part's hitch angle receiver (``orientation.source`` bus):
+        each control step hands its newest message to the orientation before the detector.
     """
 
     def __init__(self, cfg: Any, detector: Any, pid: Any, hitch: Any, clock: Callable[[], float],
                  *, node: Any = None, speed: Callable[[], float | None] = lambda: None,
                  bus_health: Callable[[], Health | None] = lambda: None,
-                 has_row_cameras: bool = True) -> None:
+                 has_row_cameras: bool = True, hitch_angle: Any = None) -> None:
         self.detector, self.pid, self.hitch, self.clock, self.node = detector, pid, hitch, clock, node
+        self.hitch_angle = hitch_angle
         self.orientation = row_orientation(cfg, detector)    # pivot hitches; None = off
         self.period_s = 1.0 / cfg.hitch.pid.rate_hz
         self._speed, self._bus_health = speed, bus_health
@@ -369,6 +377,8 @@ class RowGuidancePart:
         return fresh[0], fresh[1]
 
     def _control(self, now: float) -> ControlOutcome:
+        if self.orientation is not None and self.hitch_angle is not None:
+            self.orientation.observe_bus(self.hitch_angle.latest, now)
         lf, rf = self._fresh_row_frames(now)
         est = self.detector.estimate(lf.image if lf else None, rf.image if rf else None) \
             if (lf or rf) else None

@@ -9,7 +9,8 @@ ground speed, row guidance); ``ecu run`` sleeps in the bus until :meth:`EcuRunti
 (control slot, node timers, camera periods, health).  One ``step(now)``:
 
 1. steps the ISOBUS part (:class:`ecu.parts.IsobusPart`): received frames go to the node
-   (address claim, requests, heartbeat) and the wheel / GNSS speed receivers; the node ticks the
+   (address claim, requests, heartbeat), the wheel / GNSS speed receivers and, with
+   ``orientation.source = "bus"``, the hitch angle receiver; the node ticks the
    ground-based speed sender (every ``isobus.speed_period_ms``, "not available" while the
    optical speed is not valid, never older than ``isobus.speed_stale_ms``);
 2. pulls every new frame from the row and ground sources (each timestamped at capture) and
@@ -376,7 +377,8 @@ class EcuRuntime:
         self.guidance = RowGuidancePart(
             cfg, parts.detector, parts.pid, self.hitch, self.clock, node=self.node,
             speed=self.optical_speed, bus_health=lambda: self._health.get("bus"),
-            has_row_cameras=any(self.sources[k] is not None for k in ROW_KEYS))
+            has_row_cameras=any(self.sources[k] is not None for k in ROW_KEYS),
+            hitch_angle=parts.hitch_angle)
         self._init_state()
 
     def _init_state(self) -> None:

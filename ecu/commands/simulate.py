@@ -27,11 +27,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--weeds", choices=("none", "low", "medium", "high"), default=None)
     p.add_argument("--hitch", choices=("pwm", "j1939", "canopen"), default=None)
     p.add_argument("--implement", choices=("stabilizer", "pivot", "sideshift"), default=None)
-    p.add_argument("--orientation", choices=("none", "row_cameras", "ground_camera", "truth"),
+    p.add_argument("--orientation",
+                   choices=("none", "row_cameras", "ground_camera", "bus", "truth"),
                    default=None, help="pivot hitch orientation compensation (orientation.source"
-                   "; default: row_cameras with --implement pivot, else the config's); truth "
-                   "(sim only): compensate with the true tool-bar yaw, the ceiling of the "
-                   "compensation")
+                   "; default: row_cameras with --implement pivot, else the config's); bus: "
+                   "the pivot carries a hitch angle sensor broadcasting its angle (HitchAngle, "
+                   "dbc/hitch_angle.dbc); truth (sim only): compensate with the true tool-bar "
+                   "yaw, the ceiling of the compensation")
     p.add_argument("--row-sensor", choices=("vision", "rods"), default=None,
                    help="what steers the hitch (sim.row_sensor): the ECU's vision (default) or "
                         "guiding rods on the analog controller (pwm; the vision still logs)")
@@ -51,7 +53,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    type=_fault_arg,
                    help="inject a fault from START to END (simulated s); repeatable. KIND: "
                         "camera_dead, camera_frozen, black_frame, saturated_frame, row_lost, "
-                        "bus_off, send_fail, serial_unplug, claim_lost; TARGET (cameras): "
+                        "bus_off, send_fail, serial_unplug, claim_lost, "
+                        "angle_sensor_stopped, angle_sensor_error (--orientation bus: the "
+                        "hitch angle sensor sends nothing / sends error); TARGET (cameras): "
                         "left, right, ground, both (default left)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--matrix", action="store_true",

@@ -41,6 +41,16 @@ class ImplementConfig(Section):
     pivot_rate_deg_s: float = bounded(20.0, 0.1, 500.0, "deg/s",
                                       "pivot hitch: swing rate at full valve (a full swing in "
                                       "about 1 s, like the stabilizer rig's 22 deg/s cylinder)")
+    angle_sensor_noise_deg: float = bounded(0.02, 0.0, 5.0, "deg",
+                                            "pivot hitch, orientation.source bus: standard "
+                                            "deviation of the hitch angle sensor's white noise "
+                                            "per message (a Hall-effect rotary sensor's "
+                                            "repeatability is a few hundredths of a degree)")
+    angle_sensor_offset_deg: float = bounded(0.1, -5.0, 5.0, "deg",
+                                             "pivot hitch, orientation.source bus: the sensor's "
+                                             "zero error, what is left of zeroing it with the "
+                                             "tool-bar set straight along the rows by eye "
+                                             "(0.1 deg = 1.7 mm over a 1 m bar)")
     sideshift_stroke_cm: float = bounded(30.0, 1.0, 200.0, "cm", "side-shift travel each side")
     sideshift_rate_cm_s: float = bounded(12.0, 0.1, 200.0, "cm/s")
 

@@ -56,7 +56,10 @@ _SCORED = ("t_s", "true_error_cm", "optical_speed_mps", "true_speed_mps", "gnss_
            "est_valid", "est_offset_cm")
 REALTIME_SLIP_S = 0.02       # --realtime: further behind wall time than this -> resynchronise
 FAULT_KINDS = ("camera_dead", "camera_frozen", "black_frame", "saturated_frame", "row_lost",
-               "bus_off", "send_fail", "serial_unplug", "claim_lost")
+               "bus_off", "send_fail", "serial_unplug", "claim_lost", "angle_sensor_stopped",
+               "angle_sensor_error")
+#: faults of the hitch angle sensor, which is on the bus only with orientation.source bus
+ANGLE_SENSOR_FAULTS = ("angle_sensor_stopped", "angle_sensor_error")
 
 
 @dataclass(frozen=True)
@@ -282,6 +285,18 @@ def _check_modes(firmware: str, vision: str, faults: tuple[Fault, ...]) -> None:
             raise InputError(f"fault: expected one of {', '.join(FAULT_KINDS)}, got {f.kind!r}")
 
 
+def _check_orientation(source: str, truth: bool, faults: tuple[Fault, ...]) -> None:
+    """``orientation.source`` against the truth orientation and the angle sensor's faults."""
+    if truth and source == "none":
+        raise InputError("orientation truth: expected orientation.source row_cameras, "
+                         "ground_camera or bus (the compensation the true yaw feeds), got "
+                         "'none'")
+    for f in faults:
+        if f.kind in ANGLE_SENSOR_FAULTS and source != "bus":
+            raise InputError(f"fault {f.kind}: the hitch angle sensor is on the bus only with "
+                             f"orientation.source bus, got {source!r}")
+
+
 class Simulation:
     """One closed-loop trial (see the module docstring).
 
@@ -328,9 +343,7 @@ class Simulation:
         self.sim = sim or SimConfig()
         self.ecu_cfg = ecu or EcuConfig()
         self.orientation_truth = bool(orientation_truth)
-        if self.orientation_truth and self.ecu_cfg.orientation.source == "none":
-            raise InputError("orientation truth: expected orientation.source row_cameras or "
-                             "ground_camera (the compensation the true yaw feeds), got 'none'")
+        _check_orientation(self.ecu_cfg.orientation.source, self.orientation_truth, faults)
         if self.ecu_cfg.rows.crop == "generic":
             # the operator tells the ECU which crop it guides in (unless the config says)
             self.ecu_cfg = self.ecu_cfg.replace(
@@ -368,6 +381,7 @@ class Simulation:
         self.stopped_at_s: float | None = None   # set when should_stop() ended the run early
         self.health_log: list[dict] = []
         self._rogue = None
+        self.angle_sensor: Any = None   # the hitch angle sensor (orientation.source bus)
         self.ui: Any = None     # an ecu.ui.bridge.UiBridge the runtime publishes to (--ui)
 
     # ------------------------------------------------------------------ setup
@@ -435,6 +449,7 @@ class Simulation:
         self.ecu = EcuRuntime(parts, on_step=self._on_step)
         if self.orientation_truth and self.ecu.orientation is not None:
             self.ecu.orientation.truth = lambda: math.degrees(self.rig.implement.state.yaw_rad)
+        self.angle_sensor = self._make_angle_sensor()
         self._barrier = self._make_barrier()
         self.tractor = None
         self._tractor_runner = None
@@ -643,6 +658,30 @@ class Simulation:
 
         return opener, step_simavr
 
+    def _make_angle_sensor(self) -> Any:
+        """With ``orientation.source`` bus, the pivot hitch's angle sensor on its own bus object
+        (it claims its own address, :mod:`ecu.sim.hitch_angle_sensor`): it broadcasts the pivot
+        cylinders' angle (the implement's yaw; 0 on hitches whose tool-bar does not turn) with
+        ``implement.angle_sensor_offset_deg`` and ``angle_sensor_noise_deg``.  Else None."""
+        if self.ecu_cfg.orientation.source != "bus":
+            return None
+        from ecu.isobus.runner import BusRunner
+        from ecu.sim.hitch_angle_sensor import HitchAngleSensorEmu
+
+        bus = self._open()
+        self._buses.append(bus)
+        runner = BusRunner(bus, clock=self.clock)
+        ic, rig = self.sim.implement, self.rig
+        pivot = ic.hitch == "pivot"
+        emu = HitchAngleSensorEmu.on_bus(
+            runner.send, lambda: rig.cylinder.angle_deg if pivot else 0.0,
+            rng=random.Random(self.sim.seed + 11), noise_deg=ic.angle_sensor_noise_deg,
+            offset_deg=ic.angle_sensor_offset_deg)
+        runner.add(emu.node)
+        emu.node.start(0.0)
+        self._extra_runners.append(runner)
+        return emu
+
     def _make_tractor(self):
         """The tractor emulator (TECU + GNSS) on its own bus object on the same channel."""
         import random
@@ -805,6 +844,9 @@ class Simulation:
                 port.unplug()
             else:
                 port.unplugged = False
+        if self.angle_sensor is not None:
+            self.angle_sensor.stopped = self._fault("angle_sensor_stopped")
+            self.angle_sensor.error = self._fault("angle_sensor_error")
         if self._fault("claim_lost"):
             if self._rogue is None:
                 self._rogue = self._start_rogue()

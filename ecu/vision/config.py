@@ -165,7 +165,9 @@ class RowConfig(Section):
 class OrientationConfig(Section):
     """Tool-bar orientation for pivot hitches and the compensation of the row offsets (thesis
     appendix C; see :mod:`ecu.vision.orientation`).  Angles: + = the tool-bar turned from the
-    travel axis towards the larger lateral pixel index at its front (the simulator's yaw_rad)."""
+    travel axis towards the larger lateral pixel index at its front (the simulator's yaw_rad).
+    Sources: ``row_cameras`` and ``ground_camera`` estimate it from images, ``bus`` reads a hitch
+    angle sensor (:mod:`ecu.isobus.hitch_angle`), ``none`` does not compensate."""
 
     REMOVED = {"crab_steps": "the row's direction now comes from the row line's angle in each "
                              "frame (orientation.row_angle_gain), not a fit of row offsets over "
@@ -177,7 +179,9 @@ class OrientationConfig(Section):
                          "tool-bar does not turn); row_cameras: direction of the ground motion "
                          "in the row cameras' own frames; ground_camera: the ground tracker's "
                          "motion heading (only when the ground camera is on the tool-bar); bus: "
-                         "a hitch angle sensor (not supported yet: no message in dbc/)")
+                         "a hitch angle sensor on the pivot broadcasting the implement's yaw "
+                         "(HitchAngle, Proprietary B PGN 65353, dbc/hitch_angle.dbc; see "
+                         "bus_address and bus_timeout_s)")
     tool_forward_cm: float = bounded(-120.0, -1000.0, 1000.0, "cm",
                                      "the guided line of the tool-bar (whose lateral error is "
                                      "steered to 0) relative to the pivot along travel, "
@@ -200,9 +204,14 @@ class OrientationConfig(Section):
                                     "carried from frame to frame by the frames' rotation")
     hold_frames: int = bounded(6, 1, 100, "", "consecutive frames without a valid direction "
                                "after which the orientation is not valid (no compensation)")
+    bus_address: int = bounded(-1, -1, 253, "", "bus: the source address (0..253) of the "
+                               "hitch angle sensor whose HitchAngle is used; -1 = any sender "
+                               "that claimed an address on the bus (with two sensors, the "
+                               "newest frame wins: set the address)")
+    # 3 cycles of HitchAngle's 20 ms (dbc/hitch_angle.dbc GenMsgCycleTime; the lower bound is
+    # one cycle: tests/unit/test_orientation_bus.py checks both against the DBC), as ISO
+    # 11783-7 receivers treat the 100 ms speed messages as stale after 300 ms
+    bus_timeout_s: float = bounded(0.06, 0.02, 5.0, "s", "bus: a hitch angle older than this "
+                                   "(default 3 cycles of the sensor's 20 ms) is stale: not "
+                                   "valid, no compensation, until a new one arrives")
 
-    def cross_check(self) -> list[str]:
-        if self.source == "bus":
-            return ["source: expected one of none, row_cameras, ground_camera (bus needs a "
-                    "hitch angle message that dbc/ does not define yet), got 'bus'"]
-        return []

@@ -64,6 +64,14 @@ angle beyond ``max_deg`` (until anchored; then such a frame's sideways jerk is l
 motion direction but its rotation counts); after ``hold_frames`` frames without a valid shift the orientation
 is not valid and the offsets are not compensated.  The row angle is relative to the row: a
 row that curves (the simulator's 1.5 cm meander over 8 m turns by up to 0.67 deg) moves it.
+
+**Orientation from the bus** (source ``bus``, :meth:`RowOrientation.observe_bus`): a hitch angle
+sensor on the pivot broadcasts the hitch angle, which on a tool-pivoting hitch is the
+tool-bar's yaw ``theta`` in the convention above (``HitchAngle``, ``dbc/hitch_angle.dbc``,
+every 20 ms; received by :class:`ecu.isobus.hitch_angle.HitchAngleReceiver`).  The newest
+message is the orientation while it is at most ``bus_timeout_s`` old, carries an angle (not
+the sensor's error / not available) and lies within ``max_deg``; else it is not valid until
+a good message comes.  No filter: the sensor measures the angle itself, not its motion.
 """
 
 from __future__ import annotations
@@ -337,14 +345,19 @@ class MotionOrientation:
         return s
 
 
+NO_BUS_MESSAGE = "no hitch angle message (HitchAngle, PGN 65353)"
+
+
 class RowOrientation:
     """The tool-bar orientation of a pivot hitch and the compensation of the row offsets.
 
     ``observe(camera, frame, t_s)`` (``camera`` 'left' or 'right') feeds every row frame
     (source ``row_cameras``); ``observe_heading(heading_deg, valid, t_s)`` the ground tracker's
-    motion heading (source ``ground_camera``).  ``theta_deg()`` is the mean of the valid
-    cameras (one rigid tool-bar), or None; :meth:`correct` is the hook
-    :class:`ecu.vision.rows.RowDetector` applies to each camera's estimate before fusion.
+    motion heading (source ``ground_camera``); ``observe_bus(msg, now)`` the newest hitch angle
+    from the bus at each control step (source ``bus``).  ``theta_deg()`` is the mean of the
+    valid cameras (one rigid tool-bar), the ground camera's or the sensor's angle, or None;
+    :meth:`correct` is the hook :class:`ecu.vision.rows.RowDetector` applies to each camera's
+    estimate before fusion.
     """
 
     def __init__(self, cfg: OrientationConfig, left: RowCameraConfig, right: RowCameraConfig,
@@ -356,6 +369,8 @@ class RowOrientation:
                            for name, c in self.cams.items()}
         self._heading: OrientationSample | None = None
         self._heading_ref: float | None = None
+        self._bus: OrientationSample | None = None
+        self._bus_degraded = False        # the sensor says its angle is less accurate
         self.applied = 0
         self.last_correction_cm: dict[str, float] = {}
         #: sim only (``ecu simulate --orientation truth``): a callable giving the true yaw
@@ -385,10 +400,44 @@ class RowOrientation:
         self._heading = OrientationSample(t_s, th if ok else math.nan, th, math.nan, math.nan,
                                           ok, "" if ok else "no valid ground-camera heading")
 
+    def observe_bus(self, msg: Any, now: float) -> OrientationSample | None:
+        """The newest hitch angle from the bus as of ``now`` (s): ``msg`` an
+        :class:`ecu.isobus.hitch_angle.HitchAngleMsg` (``angle_deg`` None when the sensor sent
+        error / not available, ``reason``, ``t_s`` received, ``degraded``) or None before the
+        first.  Valid while it is at most ``bus_timeout_s`` old, has an angle and that angle is
+        within ``max_deg``; a later good message makes it valid again (source ``bus``; None
+        for the other sources)."""
+        if self.cfg.source != "bus":
+            return None
+        cfg = self.cfg
+        th, why, t = math.nan, "", now
+        self._bus_degraded = False
+        if msg is None:
+            why = NO_BUS_MESSAGE
+        else:
+            t = float(msg.t_s)
+            age = now - t
+            raw = msg.angle_deg
+            th = math.nan if raw is None else float(raw)
+            if age > cfg.bus_timeout_s + 1e-9:
+                why = (f"hitch angle stale (no message for {age:.2f} s, timeout "
+                       f"{cfg.bus_timeout_s:g} s)")
+            elif raw is None or not math.isfinite(th):
+                why = msg.reason or "hitch angle not available"
+            elif abs(th) > cfg.max_deg:
+                why = f"hitch angle {th:+.1f} deg beyond +-{cfg.max_deg:g} deg (max_deg)"
+            else:
+                self._bus_degraded = bool(getattr(msg, "degraded", False))
+        ok = not why
+        self._bus = OrientationSample(t, th if ok else math.nan, th, math.nan, math.nan, ok, why)
+        return self._bus
+
     def samples(self) -> dict[str, OrientationSample | None]:
-        """The newest sample per source ('left', 'right' or 'ground')."""
+        """The newest sample per source ('left', 'right', 'ground' or 'bus')."""
         if self.cfg.source == "ground_camera":
             return {"ground": self._heading}
+        if self.cfg.source == "bus":
+            return {"bus": self._bus}
         return {k: e.last for k, e in self.estimators.items()}
 
     def theta_deg(self) -> float | None:
@@ -401,9 +450,12 @@ class RowOrientation:
     def health(self) -> Health:
         """OK while an orientation is valid; degraded with the reason of each source when not."""
         if self.theta_deg() is not None:
+            if self._bus_degraded and self.cfg.source == "bus":
+                return Health.degraded("hitch angle sensor reports degraded accuracy "
+                                       "(compensating with it)")
             return Health.good()
-        why = sorted({(s.reason if s is not None else "no frames")
-                      for s in self.samples().values()})
+        none = NO_BUS_MESSAGE if self.cfg.source == "bus" else "no frames"
+        why = sorted({(s.reason if s is not None else none) for s in self.samples().values()})
         return Health.degraded("orientation not valid: " + "; ".join(why)
                                + " (row offsets not compensated)")
 

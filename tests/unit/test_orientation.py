@@ -68,8 +68,8 @@ def test_config_defaults_off_and_bounds():
     assert EcuConfig().orientation.source == "none"
     assert make_row_orientation(OrientationConfig(), RowCameraConfig(), RowCameraConfig()) is None
     with pytest.raises(ConfigError, match=r"orientation.source: expected one of none, "
-                                          r"row_cameras, ground_camera"):
-        EcuConfig.from_dict({"orientation": {"source": "bus"}})
+                                          r"row_cameras, ground_camera, bus, got 'gyro'"):
+        EcuConfig.from_dict({"orientation": {"source": "gyro"}})
     with pytest.raises(ConfigError, match=r"rows.left.pivot_forward_cm: expected "
                                           r"-1000..1000 cm, got 5000"):
         EcuConfig.from_dict({"rows": {"left": {"pivot_forward_cm": 5000}}})
