@@ -282,7 +282,8 @@ class RowGuidancePart:
     :param speed: the latest valid optical speed (m/s) or None (the PID's gain schedule).
     :param bus_health: the ``bus`` row of the health table as of the last step, or None.
     :param hitch_angle: the ISOBUS part's hitch angle receiver (``orientation.source`` bus):
-        each control step hands its newest message to the orientation before the detector.
+        each control step hands its messages and the capture time of the row frames it uses
+        to the orientation before the detector.
     """
 
     def __init__(self, cfg: Any, detector: Any, pid: Any, hitch: Any, clock: Callable[[], float],
@@ -377,9 +378,12 @@ class RowGuidancePart:
         return fresh[0], fresh[1]
 
     def _control(self, now: float) -> ControlOutcome:
-        if self.orientation is not None and self.hitch_angle is not None:
-            self.orientation.observe_bus(self.hitch_angle.latest, now)
         lf, rf = self._fresh_row_frames(now)
+        if self.orientation is not None and self.hitch_angle is not None:
+            used = [f.t_s for f in (lf, rf) if f is not None]
+            self.orientation.observe_bus(self.hitch_angle.latest, now,
+                                         at_s=float(np.mean(used)) if used else None,
+                                         recent=self.hitch_angle.recent)
         est = self.detector.estimate(lf.image if lf else None, rf.image if rf else None) \
             if (lf or rf) else None
         self.last_estimate = est

@@ -17,6 +17,7 @@ from __future__ import annotations
 import enum
 import logging
 import math
+from collections import deque
 from dataclasses import dataclass
 from typing import Callable
 
@@ -36,6 +37,9 @@ STATE = "HitchAngleState"
 PGN_HITCH_ANGLE = 65353
 NOT_AVAILABLE = "NotAvailable"
 ERROR = "Error"
+#: messages the receiver keeps (:attr:`HitchAngleReceiver.recent`): 0.64 s at 20 ms, more
+#: than the oldest row frame a control step uses (two control periods + 0.1 s)
+HISTORY = 32
 
 
 class AngleState(enum.IntEnum):
@@ -132,7 +136,8 @@ class HitchAngleReceiver:
         wins.
     :param known_source: ``sa -> bool``; :meth:`attach` sets the node's ``is_known_source``.
 
-    ``latest`` is the newest message (None before the first); ``received`` counts accepted
+    ``latest`` is the newest message (None before the first), ``recent`` the last
+    :data:`HISTORY` messages, oldest first; ``received`` counts accepted
     frames, ``rejected`` the dropped ones by reason (unknown source, other address, wrong
     length).  Never raises on a received frame.
     """
@@ -143,6 +148,9 @@ class HitchAngleReceiver:
         self.address = address
         self.known_source = known_source
         self.latest: HitchAngleMsg | None = None
+        #: the last HISTORY messages, oldest first (the orientation takes the angle at the
+        #: row frames' capture time from them)
+        self.recent: deque[HitchAngleMsg] = deque(maxlen=HISTORY)
         self.received = 0
         self.rejected: dict[str, int] = {}
         self._bits = self.db.message(MESSAGE).get_signal_by_name(ANGLE).length
@@ -177,6 +185,7 @@ class HitchAngleReceiver:
             return
         self.received += 1
         self.latest = self._message(dec.signals, int(raw), sa, now)
+        self.recent.append(self.latest)
 
     def _message(self, signals: dict, raw: int, sa: int, now: float) -> HitchAngleMsg:
         state = AngleState(int(signals[STATE]) & 3)

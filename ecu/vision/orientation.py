@@ -69,9 +69,12 @@ row that curves (the simulator's 1.5 cm meander over 8 m turns by up to 0.67 deg
 sensor on the pivot broadcasts the hitch angle, which on a tool-pivoting hitch is the
 tool-bar's yaw ``theta`` in the convention above (``HitchAngle``, ``dbc/hitch_angle.dbc``,
 every 20 ms; received by :class:`ecu.isobus.hitch_angle.HitchAngleReceiver`).  The newest
-message is the orientation while it is at most ``bus_timeout_s`` old, carries an angle (not
-the sensor's error / not available) and lies within ``max_deg``; else it is not valid until
-a good message comes.  No filter: the sensor measures the angle itself, not its motion.
+message decides validity: at most ``bus_timeout_s`` old, an angle (not the sensor's error /
+not available) within ``max_deg``; else not valid until a good message comes.  The angle used
+is the one at the capture time of the row frames being compensated, linear between the two
+messages received around it (a frame is up to a frame period older than the newest angle:
+on the simulated pivot this halves the orientation error at the frames' time, p95 0.27 ->
+0.16 deg with an ideal sensor).  No filter: the sensor measures the angle itself.
 """
 
 from __future__ import annotations
@@ -348,6 +351,25 @@ class MotionOrientation:
 NO_BUS_MESSAGE = "no hitch angle message (HitchAngle, PGN 65353)"
 
 
+def _angle_at(recent: Any, t_s: float, latest_deg: float) -> float:
+    """The hitch angle at ``t_s`` (s) from ``recent`` messages (oldest first): linear between
+    the two with angles received on either side of it; ``latest_deg`` when ``t_s`` is not
+    between two of them."""
+    prev = None
+    for m in recent:
+        if m.angle_deg is None:
+            continue
+        if m.t_s >= t_s:
+            if m.t_s == t_s or (prev is not None and m.t_s <= prev.t_s):
+                return float(m.angle_deg)
+            if prev is None:            # older than every message kept
+                return latest_deg
+            w = (t_s - prev.t_s) / (m.t_s - prev.t_s)
+            return float(prev.angle_deg + w * (m.angle_deg - prev.angle_deg))
+        prev = m
+    return latest_deg
+
+
 class RowOrientation:
     """The tool-bar orientation of a pivot hitch and the compensation of the row offsets.
 
@@ -400,13 +422,20 @@ class RowOrientation:
         self._heading = OrientationSample(t_s, th if ok else math.nan, th, math.nan, math.nan,
                                           ok, "" if ok else "no valid ground-camera heading")
 
-    def observe_bus(self, msg: Any, now: float) -> OrientationSample | None:
+    def observe_bus(self, msg: Any, now: float, at_s: float | None = None,
+                    recent: Any = ()) -> OrientationSample | None:
         """The newest hitch angle from the bus as of ``now`` (s): ``msg`` an
         :class:`ecu.isobus.hitch_angle.HitchAngleMsg` (``angle_deg`` None when the sensor sent
         error / not available, ``reason``, ``t_s`` received, ``degraded``) or None before the
         first.  Valid while it is at most ``bus_timeout_s`` old, has an angle and that angle is
         within ``max_deg``; a later good message makes it valid again (source ``bus``; None
-        for the other sources)."""
+        for the other sources).
+
+        ``at_s``: the capture time (s) of the row frames this control step compensates, and
+        ``recent`` the last messages (oldest first): the orientation is then the angle at
+        ``at_s``, linear between the two messages received around it (a frame is up to a
+        frame period older than the newest angle, and the hitch swings up to
+        ``pivot_rate_deg_s``), else the newest angle."""
         if self.cfg.source != "bus":
             return None
         cfg = self.cfg
@@ -417,17 +446,19 @@ class RowOrientation:
         else:
             t = float(msg.t_s)
             age = now - t
-            raw = msg.angle_deg
-            th = math.nan if raw is None else float(raw)
+            th = math.nan if msg.angle_deg is None else float(msg.angle_deg)
             if age > cfg.bus_timeout_s + 1e-9:
                 why = (f"hitch angle stale (no message for {age:.2f} s, timeout "
                        f"{cfg.bus_timeout_s:g} s)")
-            elif raw is None or not math.isfinite(th):
+            elif not math.isfinite(th):
                 why = msg.reason or "hitch angle not available"
-            elif abs(th) > cfg.max_deg:
-                why = f"hitch angle {th:+.1f} deg beyond +-{cfg.max_deg:g} deg (max_deg)"
             else:
-                self._bus_degraded = bool(getattr(msg, "degraded", False))
+                if at_s is not None:
+                    th = _angle_at(recent, at_s, th)
+                if abs(th) > cfg.max_deg:
+                    why = f"hitch angle {th:+.1f} deg beyond +-{cfg.max_deg:g} deg (max_deg)"
+                else:
+                    self._bus_degraded = bool(getattr(msg, "degraded", False))
         ok = not why
         self._bus = OrientationSample(t, th if ok else math.nan, th, math.nan, math.nan, ok, why)
         return self._bus

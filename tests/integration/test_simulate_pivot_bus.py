@@ -13,7 +13,6 @@ import pytest
 from ecu.cli import main
 from ecu.config import EcuConfig
 from ecu.errors import InputError
-from ecu.isobus.hitch_angle import cycle_time_s
 from ecu.sim.config import SimConfig
 from ecu.sim.simulator import Fault, Simulation
 
@@ -46,10 +45,12 @@ def test_pivot_run_compensates_with_the_bus_angle_degrades_and_recovers(tmp_path
         assert np.isfinite(est[part]).all()
         assert np.isfinite(corr[part & valid_row]).all() and (corr[part & valid_row] != 0).any()
     assert np.max(np.abs(true[before | after])) > 0.5         # the pivot does turn
-    # what the ECU used is the sensor's reading: the truth + zero error + noise, at most a
-    # cycle and two physics steps old (the cylinder swings at most pivot_rate_deg_s)
-    dt_s = 1.0 / SimConfig().physics_hz
-    lag_deg = imp.pivot_rate_deg_s * (cycle_time_s() + 2 * dt_s)
+    # what the ECU used is the sensor's reading (the truth + zero error + noise) at the
+    # capture time of the row frames it compensated: at most a frame period and two physics
+    # steps before the step the log's true yaw is from (the cylinder swings at most
+    # pivot_rate_deg_s)
+    sim = SimConfig()
+    lag_deg = imp.pivot_rate_deg_s * (1.0 / sim.row_fps + 2.0 / sim.physics_hz)
     err = est[before | after] - true[before | after] - imp.angle_sensor_offset_deg
     assert np.max(np.abs(err)) <= lag_deg + 5 * imp.angle_sensor_noise_deg + 0.001
     # stopped: no angle once the last one is older than bus_timeout_s (a control step later)

@@ -111,6 +111,23 @@ def test_degraded_sensor_still_compensates_but_says_so():
     assert o.health().state is State.OK
 
 
+def test_the_angle_at_the_frames_capture_time_is_interpolated_between_messages():
+    o = _orientation()
+    recent = [_msg(1.0, 1.00), _msg(2.0, 1.02), _msg(None, 1.04, AngleState.ERROR, "x"),
+              _msg(4.0, 1.06)]
+    for at_s, want in ((1.00, 1.0), (1.01, 1.5), (1.02, 2.0), (1.03, 2.5),  # over the error
+                       (1.06, 4.0), (1.07, 4.0), (0.9, 4.0), (None, 4.0)):  # else the newest
+        o.observe_bus(recent[-1], 1.07, at_s=at_s, recent=recent)
+        assert o.theta_deg() == pytest.approx(want), at_s
+    # validity is the newest message's: a stale one is not valid whatever came before it
+    o.observe_bus(recent[-1], 1.2, at_s=1.01, recent=recent)
+    assert o.theta_deg() is None and "stale" in o.health().reason
+    # an interpolated angle beyond max_deg is not valid either
+    o = _orientation(max_deg=5.0)
+    o.observe_bus(_msg(4.0, 1.02), 1.02, at_s=0.99, recent=[_msg(6.0, 0.98), _msg(4.0, 1.02)])
+    assert o.theta_deg() is None and "beyond" in o.health().reason
+
+
 def test_other_sources_ignore_the_bus():
     o = make_row_orientation(OrientationConfig(source="row_cameras"), CAM, CAM)
     assert o.observe_bus(_msg(4.0, 0.0), 0.0) is None and o.theta_deg() is None
@@ -157,8 +174,10 @@ class _Camera:
 
     def __init__(self, seed: int) -> None:
         self.rng, self.seq, self.queue = np.random.default_rng(seed), 0, []
+        self.times: list[float] = []
 
     def capture(self, t: float) -> None:
+        self.times.append(t)
         self.seq += 1
         self.queue.append(CapturedFrame(self.rng.integers(40, 200, (24, 32, 3), np.uint8), t,
                                         self.seq))
@@ -192,13 +211,16 @@ class _Rig:
         self.bus = bus_factory()
         self.ecu = EcuRuntime(cfg, self.bus, left=self.cams[0], right=self.cams[1],
                               detector=self.det, clock=lambda: self.t, rng=random.Random(3))
-        self.angle = 3.0
+        self.angle = 3.0              # deg, or a function of the time
         self.sensor_bus = bus_factory()
         self.runner = BusRunner(self.sensor_bus, clock=lambda: self.t)
-        self.sensor = HitchAngleSensorEmu.on_bus(self.runner.send, lambda: self.angle,
+        self.sensor = HitchAngleSensorEmu.on_bus(self.runner.send, self.true_angle,
                                                  rng=random.Random(4))
         self.runner.add(self.sensor.node)
         self.sensor.node.start(0.0)
+
+    def true_angle(self) -> float:
+        return self.angle(self.t) if callable(self.angle) else self.angle
 
     def run(self, seconds: float) -> None:
         end = self.t + seconds
@@ -230,6 +252,29 @@ def test_runtime_compensates_with_the_sensor_and_degrades_while_it_is_stopped(bu
         r.angle = -4.0
         r.run(0.1)
         assert r.ecu.orientation.theta_deg() == pytest.approx(-4.0, abs=0.001)
+        # a swinging hitch: the angle at the capture time of the frames each step used (the
+        # sensor reads at the end of a 5 ms step, the ECU stamps it when it arrives)
+        o, seen = r.ecu.orientation, []
+        observe = o.observe_bus
+
+        def spy(msg, now, at_s=None, recent=()):
+            out = observe(msg, now, at_s, recent)
+            seen.append((now, at_s, out.theta_deg))
+            return out
+
+        o.observe_bus = spy
+        t0 = r.t
+        r.angle = lambda t: -4.0 + 10.0 * max(0.0, t - t0)
+        r.run(0.5)
+        captured = {t for c in r.cams for t in c.times}
+        assert len(seen) >= 7
+        for now, at_s, th in seen:
+            assert at_s in captured and 0 <= now - at_s <= 0.1
+            assert th == pytest.approx(r.angle(at_s - 0.005), abs=0.003)
+        assert max(abs(th - r.angle(now)) for now, _, th in seen) > 0.1   # not the newest
+        o.observe_bus = observe
+        r.angle = -4.0
+        r.run(0.1)
         r.sensor.stopped = True
         r.run(0.2)
         h = r.orientation_health()
