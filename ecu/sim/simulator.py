@@ -12,7 +12,8 @@ One :class:`Simulation` owns a simulated clock and, on it:
   any interface/channel), the tractor emulator on its own bus object on the same channel, and
   the hitch: for ``pwm`` the real serial link to the firmware emulator through an in-memory
   serial port (the emulator's duty -> volts -> the analog controller), for ``j1939`` / ``canopen``
-  the emulated controllers on the bus.
+  the emulated controllers on the bus; with ``orientation.source = "bus"`` the pivot's hitch
+  angle sensor (:mod:`ecu.sim.hitch_angle_sensor`) on the bus too.
 
 Everything runs as fast as the CPU allows; the simulated clock is what every component sees.
 Faults can be scheduled (:class:`Fault`) to exercise the runtime's health handling.
