@@ -379,11 +379,12 @@ class RowGuidancePart:
 
     def _control(self, now: float) -> ControlOutcome:
         lf, rf = self._fresh_row_frames(now)
-        if self.orientation is not None and self.hitch_angle is not None:
+        if self.orientation is not None:
             used = [f.t_s for f in (lf, rf) if f is not None]
-            self.orientation.observe_bus(self.hitch_angle.latest, now,
-                                         at_s=float(np.mean(used)) if used else None,
-                                         recent=self.hitch_angle.recent)
+            at_s = self.orientation.frames_at_s = float(np.mean(used)) if used else None
+            if self.hitch_angle is not None:
+                self.orientation.observe_bus(self.hitch_angle.latest, now, at_s=at_s,
+                                             recent=self.hitch_angle.recent)
         est = self.detector.estimate(lf.image if lf else None, rf.image if rf else None) \
             if (lf or rf) else None
         self.last_estimate = est

@@ -21,6 +21,7 @@ Faults can be scheduled (:class:`Fault`) to exercise the runtime's health handli
 
 from __future__ import annotations
 
+import collections
 import functools
 import hashlib
 import logging
@@ -344,6 +345,8 @@ class Simulation:
         self.sim = sim or SimConfig()
         self.ecu_cfg = ecu or EcuConfig()
         self.orientation_truth = bool(orientation_truth)
+        #: (capture time s, yaw rad) of the newest row frames, for ``--orientation truth``
+        self._yaw_at: collections.deque[tuple[float, float]] = collections.deque(maxlen=16)
         _check_orientation(self.ecu_cfg.orientation.source, self.orientation_truth, faults)
         if self.ecu_cfg.rows.crop == "generic":
             # the operator tells the ECU which crop it guides in (unless the config says)
@@ -449,7 +452,7 @@ class Simulation:
                           listeners=listeners, rng=random.Random(s.seed))
         self.ecu = EcuRuntime(parts, on_step=self._on_step)
         if self.orientation_truth and self.ecu.orientation is not None:
-            self.ecu.orientation.truth = lambda: math.degrees(self.rig.implement.state.yaw_rad)
+            self.ecu.orientation.truth = self._true_yaw_deg
         self.angle_sensor = self._make_angle_sensor()
         self._barrier = self._make_barrier()
         self.tractor = None
@@ -767,10 +770,18 @@ class Simulation:
                                   -100.0 * self.sim.implement.pivot_distance_m)
         return max(-ROW_CAMERA_LATERAL_RANGE_CM, min(ROW_CAMERA_LATERAL_RANGE_CM, c))
 
+    def _true_yaw_deg(self, at_s: float | None = None) -> float:
+        """The tool-bar's yaw (deg) the row frames captured at ``at_s`` were rendered with (the
+        capture nearest to it; now when None): ``--orientation truth``."""
+        if at_s is None or not self._yaw_at:
+            return math.degrees(self.rig.implement.state.yaw_rad)
+        return math.degrees(min(self._yaw_at, key=lambda ty: abs(ty[0] - at_s))[1])
+
     def _render_rows(self, t: float, speed: float, next_row: float = math.inf) -> None:
         """Both row cameras capture at ``t`` (the next row frames at ``next_row``)."""
         x = self.rig.implement.state.x_m
         yaw = self.rig.implement.state.yaw_rad
+        self._yaw_at.append((t, yaw))
         # a frame the ECU's next control step will not see is read only by its camera checks
         # (every CHECK_SUBSAMPLE-th row and column): only those rows are rendered
         step = CHECK_SUBSAMPLE if self._checks_only(next_row, yaw) else 1

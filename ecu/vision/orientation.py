@@ -402,9 +402,13 @@ class RowOrientation:
         self._bus_degraded = False        # the sensor says its angle is less accurate
         self.applied = 0
         self.last_correction_cm: dict[str, float] = {}
+        #: the capture time (s) of the row frames the present control step compensates (set
+        #: by the row-guidance part before each estimate; None when unknown)
+        self.frames_at_s: float | None = None
         #: sim only (``ecu simulate --orientation truth``): a callable giving the true yaw
-        #: (deg), used instead of the estimate, to measure the ceiling of the compensation
-        self.truth: Callable[[], float] | None = None
+        #: (deg) at a capture time (None: now), used instead of the estimate, to measure the
+        #: ceiling of the compensation
+        self.truth: Callable[[float | None], float] | None = None
 
     def observe(self, camera: str, frame: np.ndarray, t_s: float) -> OrientationSample | None:
         """Feed one row frame of ``camera`` ('left' / 'right'); None when the source is not
@@ -481,7 +485,7 @@ class RowOrientation:
     def theta_deg(self) -> float | None:
         """The tool-bar orientation (deg): the mean of the valid samples, or None."""
         if self.truth is not None:
-            return float(self.truth())
+            return float(self.truth(self.frames_at_s))
         vals = [s.theta_deg for s in self.samples().values() if s is not None and s.valid]
         return float(np.mean(vals)) if vals else None
 

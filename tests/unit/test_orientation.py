@@ -157,6 +157,32 @@ def test_row_orientation_compensates_only_with_a_valid_orientation():
     assert out.offset_cm - 2.0 == pytest.approx(50 * math.sin(th), abs=0.05)
 
 
+def test_truth_orientation_is_the_yaw_when_the_frames_were_taken(monkeypatch):
+    """--orientation truth compensates with the yaw the corrected frames were rendered with,
+    not the yaw at the control step (the hitch swings up to 20 deg/s meanwhile)."""
+    from ecu.sim.config import ImplementConfig, SimConfig
+    from ecu.sim.simulator import Simulation
+
+    seen = []
+    true_yaw = Simulation._true_yaw_deg
+
+    def spy(self, at_s=None):
+        used = true_yaw(self, at_s)
+        rendered = min(self._yaw_at, key=lambda ty: abs(ty[0] - at_s))
+        seen.append((at_s, used, rendered, math.degrees(self.rig.implement.state.yaw_rad)))
+        return used
+
+    monkeypatch.setattr(Simulation, "_true_yaw_deg", spy)
+    cfg = EcuConfig().replace(orientation=OrientationConfig(source="row_cameras"))
+    sim = SimConfig().replace(duration_s=2.0, implement=ImplementConfig(hitch="pivot"))
+    Simulation(sim, cfg, orientation_truth=True).run()      # rendered: the hook corrects
+    assert len(seen) > 20 and all(at is not None for at, *_ in seen)
+    for at, used, (t_frame, yaw), _now in seen:
+        assert t_frame == pytest.approx(at)                  # the frames' own capture
+        assert used == pytest.approx(math.degrees(yaw))
+    assert any(abs(used - now) > 1e-3 for _, used, _, now in seen)
+
+
 def test_analyze_reports_the_orientation_error(tmp_path):
     from ecu.analysis import analyze, format_report, load_trial, scored, write_trial
 
