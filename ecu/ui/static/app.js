@@ -9,6 +9,7 @@ const C = {seq: 0, t: 1, est: 2, left: 3, right: 4, u: 5, cmd: 6, opt: 7, gnss: 
 const KEEP_S = 600;                 // history kept in the page (s)
 const TUNE = [                      // the tuning form: dotted config paths
   ["hitch.pid.kp", "Kp"], ["hitch.pid.ki", "Ki"], ["hitch.pid.kd", "Kd"],
+  ["hitch.pid.ki_hold", "Ki hold (true integral), 1/s"],
   ["hitch.pid.output_limit", "output limit"], ["hitch.pid.integral_limit", "integral limit"],
   ["hitch.pid.n_integral", "N (integral samples)"], ["hitch.pid.m_derivative", "M (derivative samples)"],
   ["hitch.pwm.volts_per_unit", "PWM sensitivity, V/unit"], ["hitch.pwm.centre_voltage", "PWM centre (offset), V"],
