@@ -158,6 +158,8 @@ def _check(cfg) -> list[tuple[str, str, str]]:
     try:
         if cfg.hitch.output != "pwm":
             out.append(_check_can_hitch(cfg, bus, hitch_item))
+        if cfg.orientation.source == "bus":
+            out.append(_check_angle_sensor(cfg, bus, "hitch angle sensor [orientation.source = bus]"))
     finally:
         if bus is not None:
             bus.shutdown()
@@ -195,6 +197,35 @@ def _check_can_hitch(cfg, bus, item: str) -> tuple[str, str, str]:
     why = f"; virtual {b.channel} is {VIRTUAL_BUS}" if b.interface == "virtual" else \
         f" on {b.interface} {b.channel}: is it powered and on this bus?"
     return (item, "FAIL", f"{what} within {PROBE_S:g} s{why}")
+
+
+def _check_angle_sensor(cfg, bus, item: str, wait_s: float = PROBE_S) -> tuple[str, str, str]:
+    """Listen for the pivot's hitch angle sensor (``HitchAngle``, ``dbc/hitch_angle.dbc``) from
+    ``orientation.bus_address`` (-1: any sender) for ``wait_s``; the check line."""
+    from ecu.isobus.hitch_angle import PGN_HITCH_ANGLE, HitchAngleReceiver
+
+    b = cfg.isobus.bus
+    if bus is None:
+        return (item, "--", "not tried: its CAN bus did not open")
+    addr = cfg.orientation.bus_address
+    # no address claims are heard in a second: any sender below the null address counts
+    rx = HitchAngleReceiver(address=None if addr < 0 else addr, known_source=lambda sa: True)
+    end = time.monotonic() + wait_s
+    while rx.latest is None and (left := end - time.monotonic()) > 0:
+        m = bus.recv(left)
+        if m is not None:
+            rx.on_frame(m, time.monotonic())
+    msg = rx.latest
+    if msg is None:
+        who = "any sender" if addr < 0 else f"address {addr} (orientation.bus_address)"
+        why = f"; virtual {b.channel} is {VIRTUAL_BUS}" if b.interface == "virtual" else \
+            f" on {b.interface} {b.channel}: is it powered and on this bus?"
+        return (item, "FAIL", f"no HitchAngle (PGN {PGN_HITCH_ANGLE}) from {who} within "
+                              f"{wait_s:g} s{why}")
+    if msg.angle_deg is None:
+        return (item, "FAIL", f"HitchAngle from address {msg.source}: {msg.reason}")
+    note = " (the sensor says degraded)" if msg.degraded else ""
+    return (item, "ok", f"HitchAngle from address {msg.source}: {msg.angle_deg:+.2f} deg{note}")
 
 
 def probe_hitch(bus, hitch, wait_s: float = PROBE_S) -> str | None:

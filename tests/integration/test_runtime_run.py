@@ -121,6 +121,52 @@ def test_check_asks_the_can_hitch_device(tmp_path, capsys, device):
     assert want in out and "check passed with 1 warning(s)" in out
 
 
+@pytest.mark.parametrize("sensor", [None, 0x55, "error"])
+def test_check_listens_for_the_hitch_angle_sensor(tmp_path, capsys, sensor):
+    """With orientation.source bus, --check listens for the pivot's HitchAngle: it names the
+    sender and its angle, the sensor's own error, or that none was heard."""
+    import threading
+    import time
+    import uuid
+
+    import can
+
+    from ecu.isobus.hitch_angle import AngleState, build_hitch_angle, hitch_angle_db
+
+    channel = f"angle-{uuid.uuid4().hex[:8]}"
+    bus = can.Bus(interface="virtual", channel=channel)
+    db = hitch_angle_db()
+    stop = threading.Event()
+
+    def loop() -> None:
+        while not stop.is_set():
+            state = AngleState.ERROR if sensor == "error" else AngleState.FULLY_FUNCTIONAL
+            bus.send(build_hitch_angle(db, 2.5, state, 0x56 if sensor == "error" else sensor))
+            time.sleep(0.02)
+    th = threading.Thread(target=loop, daemon=True)
+    if sensor is not None:
+        th.start()
+    try:
+        p = tmp_path / "c.toml"
+        p.write_text(f'[isobus.bus]\ninterface = "virtual"\nchannel = "{channel}"\n'
+                     '[hitch]\noutput = "j1939"\n[orientation]\nsource = "bus"\n')
+        main(["run", "--config", str(p), "--check"])
+    finally:
+        stop.set()
+        if sensor is not None:
+            th.join(2.0)
+        bus.shutdown()
+    lines = {item: (st, why) for st, item, why in _check_lines(capsys.readouterr().out)}
+    st, why = lines["hitch angle sensor [orientation.source = bus]"]
+    if sensor is None:
+        assert st == "FAIL" and why.startswith("no HitchAngle (PGN 65353) from any sender "
+                                               "within 1 s; virtual")
+    elif sensor == "error":
+        assert (st, why) == ("FAIL", "HitchAngle from address 86: hitch angle sensor error")
+    else:
+        assert (st, why) == ("ok", "HitchAngle from address 85: +2.50 deg")
+
+
 @pytest.mark.skipif(sys.platform != "linux", reason="pseudo terminals need Linux")
 def test_check_does_the_firmware_handshake(tmp_path, capsys):
     from ecu.sim.firmware_emu import PtyFirmware
