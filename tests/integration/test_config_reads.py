@@ -39,10 +39,7 @@ NOT_REACHED: dict[str, str] = {
     "ground.ground_coast_frames": "coasting over bad ground frames (issue 11)",
     "ground.standstill_hold": "the standstill detector holding 0 (issue 11)",
     "orientation.filter_gain": "orientation estimator on a pivot run with rows (issue 15)",
-    "orientation.max_deg": "orientation estimator on a pivot run with rows (issue 15; the "
-                           "non-default rows config's frames give no valid ground shift)",
     "orientation.row_angle_gain": "orientation estimator on a pivot run with rows (issue 15)",
-    "orientation.tool_forward_cm": "orientation estimator on a pivot run with rows (issue 15)",
 }
 
 
@@ -106,15 +103,18 @@ def nondefault_config(**hitch: Any) -> EcuConfig:
     return EcuConfig.from_dict(data)
 
 
-def _simulate(output: str, implement: str, faults: tuple = ()) -> Callable[[EcuConfig], None]:
+def _simulate(output: str, implement: str, faults: tuple = (), orientation: str | None = None,
+              vision: str = "render") -> Callable[[EcuConfig], None]:
     def run(cfg: EcuConfig) -> None:
         from ecu.sim.simulator import Simulation
 
         cfg = cfg.replace(hitch=cfg.hitch.replace(output=output))
+        if orientation is not None:
+            cfg = cfg.replace(orientation=cfg.orientation.replace(source=orientation))
         sim = cfg.sim.replace(implement=cfg.sim.implement.replace(hitch=implement))
         if output != "pwm":     # guiding rods drive the analog (pwm) controller only
             sim = sim.replace(row_sensor="vision")
-        Simulation(sim, cfg, vision="render", faults=faults).run()
+        Simulation(sim, cfg, vision=vision, faults=faults).run()
     return run
 
 
@@ -188,6 +188,8 @@ def scenarios(tmp: Path) -> list[tuple[str, Callable[[EcuConfig], None]]]:
     return [("simulate pwm stabilizer", _simulate("pwm", "stabilizer", unplug)),
             ("simulate j1939 pivot", _simulate("j1939", "pivot")),
             ("simulate canopen sideshift", _simulate("canopen", "sideshift")),
+            ("simulate pwm pivot, angle sensor", _simulate("pwm", "pivot", orientation="bus")),
+            ("simulate truth-based sensors", _simulate("pwm", "stabilizer", vision="truth")),
             ("pwm silent board", _pwm_silent_board),
             ("run --check", _run_check), ("run", _run(tmp))]
 

@@ -73,14 +73,19 @@ def test_nothing_grows_without_a_bound_in_a_long_run_with_every_fault(monkeypatc
     monkeypatch.setattr(ecu.runtime, "EVENTS_KEPT", 8)
     monkeypatch.setattr(ecu.sim.tractor, "RECENT_RECORDS", 20)
     monkeypatch.setattr(ecu.sim.serial_port, "WRITTEN_KEEP_BYTES", 512)
-    # every fault kind in turn, twice: 2-16 s (before the first count) and 18-32 s
+    # every fault kind in turn, twice: 2-17.8 s (before the first count) and 18-33.8 s; a pivot
+    # hitch with its angle sensor on the bus, so the sensor's faults apply too
     faults = tuple(Fault(k, t0 + 1.5 * i, t0 + 0.8 + 1.5 * i, "both" if "frame" in k else "left")
                    for t0 in (2.0, 18.0) for i, k in enumerate(FAULT_KINDS))
+    assert faults[len(FAULT_KINDS) - 1].end_s <= 18.0
     snaps: dict[float, dict[str, int]] = {}
     cfg = EcuConfig()
-    cfg = cfg.replace(hitch=cfg.hitch.replace(output=output))
-    sim = Simulation(SimConfig(duration_s=34.0, seed=2), cfg, channel=channel,
-                     vision="truth", faults=faults, keep_trial=False)   # as ecu simulate
+    cfg = cfg.replace(hitch=cfg.hitch.replace(output=output),
+                      orientation=cfg.orientation.replace(source="bus"))
+    sim = SimConfig(duration_s=34.0, seed=2)
+    sim = Simulation(sim.replace(implement=sim.implement.replace(hitch="pivot")), cfg,
+                     channel=channel, vision="truth", faults=faults,
+                     keep_trial=False)   # as ecu simulate
 
     def progress(frac: float) -> None:
         t = round(frac * 34.0)

@@ -83,5 +83,9 @@ def test_truth_orientation_feeds_the_true_yaw_to_the_compensation():
     r = Simulation(sim, cfg, orientation_truth=True).run()
     rows = [x for x in r.trial if x["t_s"] >= 0.5]
     assert max(abs(x["true_yaw_deg"]) for x in rows) > 0.1
-    assert all(x["est_yaw_deg"] == pytest.approx(x["true_yaw_deg"], abs=1e-3) for x in rows)
+    # the yaw the frames were taken at (tests/unit/test_orientation.py checks it exactly): the
+    # yaw of the step within what the hitch swings in a frame's age (2 control periods + 0.1 s)
+    swing = sim.implement.pivot_rate_deg_s * (2 / cfg.hitch.pid.rate_hz + 0.1)
+    diff = [abs(x["est_yaw_deg"] - x["true_yaw_deg"]) for x in rows]
+    assert max(diff) <= swing and sum(diff) / len(diff) < 0.2
     assert any(x["yaw_correction_cm"] for x in rows)
