@@ -45,8 +45,10 @@ textbook PID, integral time ``Kp / ki_hold``.
 The window also costs phase where it matters: a mean over the last second lags by half a second,
 108 deg at 0.6 Hz, the frequency at which the row loop rings at 12 km/h, and passes half its
 gain there (2 units per cm with Ki 4); a true integral lags 90 deg at every frequency and its
-gain falls as 1 / f (0.53 units per cm at 0.6 Hz with ki_hold 2).  The pivot-hitch profile
-(``examples/pivot-hitch.toml``) therefore replaces the window by the integral.
+gain falls as 1 / f (0.2 units per cm at 0.6 Hz with ki_hold 0.75).  The pivot-hitch profile
+(``examples/pivot-hitch.toml``) therefore adds the integral and lowers the window's Ki (4 -> 3);
+doing without the window (Ki 0, ki_hold 2) was worse on the rendered runs
+(``docs/campaigns/pivot-gains/``).
 
 Gain scheduling
 ---------------
