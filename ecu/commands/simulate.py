@@ -248,6 +248,10 @@ def run(args: argparse.Namespace) -> int:
         print(summary_text(r))
         if stop.signum is not None:
             print(f"  stopped by {stop.name} at {r.duration_s:.3f} s")
+    if sim.implement.hitch == "pivot" and cfg.hitch.pid == type(cfg.hitch.pid)():
+        print("ecu simulate: note: the PID gains are the thesis's, tuned on the stabilizer "
+              "rig; examples/pivot-hitch.toml is the pivot hitch's profile (README, "
+              "\"Pivot hitch\")", file=sys.stderr)
     if args.external_tractor and r.gnss_speed_p95_mps is None:
         print(f"ecu simulate: warning: --external-tractor: no tractor was heard on "
               f"{args.interface} {simulation.channel} (no GNSS speed reached the ECU); start "

@@ -47,3 +47,15 @@ def test_profile_holds_the_hitch_angle_with_less_standing_error(seed):
     thesis = _standing_error_cm(EcuConfig(), seed)
     profile = _standing_error_cm(load_config(PROFILE), seed)
     assert profile < 0.85 * thesis, (profile, thesis)
+
+
+def test_simulating_a_pivot_on_the_thesis_gains_points_to_the_profile(capsys):
+    from ecu.cli import main
+
+    base = ["simulate", "--vision", "truth", "--duration", "1", "--json", "--no-progress"]
+    assert main(base + ["--implement", "pivot"]) == 0
+    assert "examples/pivot-hitch.toml is the pivot hitch's profile" in capsys.readouterr().err
+    assert main(base + ["--config", str(PROFILE)]) == 0
+    assert "pivot-hitch.toml" not in capsys.readouterr().err
+    assert main(base + ["--implement", "stabilizer"]) == 0
+    assert "pivot-hitch.toml" not in capsys.readouterr().err
