@@ -182,3 +182,45 @@ def raw_value(db: J1939Db, name: str, signal: str, frame: can.Message) -> int:
         return msg.decode(bytes(frame.data), decode_choices=False, scaling=False)[signal]
     except Exception as e:  # cantools raises several types
         raise ProtocolError(f"{name}.{signal}: cannot decode {bytes(frame.data).hex()}: {e}") from None
+
+
+# ------------------------------------------------------------ our messages' counter + checksum
+def frame_checksum(data: bytes, source: int) -> int:
+    """Our messages' checksum rule (hitch.dbc, hitch_angle.dbc): payload bytes 0..6 and the
+    sender's source address, summed mod 256."""
+    if len(data) != 8:
+        raise ProtocolError(f"checksum: expected 8 data bytes, got {len(data)}")
+    return (sum(data[:7]) + source) & 0xFF
+
+
+def _checksum_byte(db: J1939Db, name: str, checksum_signal: str) -> int:
+    """Index of the checksum's byte (the DBC puts it in a whole byte of its own)."""
+    sig = db.message(name).get_signal_by_name(checksum_signal)
+    if sig.start % 8 or sig.length != 8:
+        raise ProtocolError(f"{name}.{checksum_signal}: expected a whole byte, got start bit "
+                            f"{sig.start}, {sig.length} bits")
+    return sig.start // 8
+
+
+def encode_checked(db: J1939Db, name: str, signals: dict[str, Any], checksum_signal: str,
+                   source: int, destination: int = GLOBAL_ADDRESS) -> can.Message:
+    """A frame of ``name`` with its checksum: encode once (checksum 0), then patch the
+    checksum byte in (one cantools encode)."""
+    data = bytearray(db.encode_data(name, {**signals, checksum_signal: 0}))
+    data[_checksum_byte(db, name, checksum_signal)] = frame_checksum(bytes(data), source)
+    return can.Message(arbitration_id=db.frame_id(name, source, destination=destination),
+                       is_extended_id=True, data=data)
+
+
+def decode_checked(db: J1939Db, frame: can.Message, name: str,
+                   checksum_signal: str) -> "Decoded | None":
+    """Decode ``frame`` as ``name`` and verify its checksum (None for other messages;
+    ProtocolError when corrupt)."""
+    d = db.decode(frame)
+    if d is None or d.name != name:
+        return None
+    want = frame_checksum(bytes(frame.data), d.source)
+    if int(d.signals[checksum_signal]) != want:
+        raise ProtocolError(f"{name}: checksum {int(d.signals[checksum_signal])} from "
+                            f"address {d.source}, expected {want}")
+    return d

@@ -38,7 +38,7 @@ import can
 from ecu import dbc as dbcmod
 from ecu.control.config import HitchConfig
 from ecu.control.hitch import HitchOutput, OutputCommand
-from ecu.dbc import GLOBAL_ADDRESS, J1939Db
+from ecu.dbc import J1939Db, decode_checked, encode_checked
 from ecu.errors import ConfigError, ProtocolError
 from ecu.health import Health
 
@@ -67,35 +67,10 @@ def hitch_db() -> J1939Db:
     return dbcmod.load("hitch")
 
 
-def frame_checksum(data: bytes, source: int) -> int:
-    """The hitch.dbc checksum rule over a payload's bytes 0..6 and the sender's address."""
-    if len(data) != 8:
-        raise ProtocolError(f"hitch checksum: expected 8 data bytes, got {len(data)}")
-    return (sum(data[:7]) + source) & 0xFF
-
-
-def _checksum_byte(db: J1939Db, name: str, checksum_signal: str) -> int:
-    """Index of the checksum's byte (the DBC puts it in a whole byte of its own)."""
-    sig = db.message(name).get_signal_by_name(checksum_signal)
-    if sig.start % 8 or sig.length != 8:
-        raise ProtocolError(f"{name}.{checksum_signal}: expected a whole byte, got start bit "
-                            f"{sig.start}, {sig.length} bits")
-    return sig.start // 8
-
-
-def _build(db: J1939Db, name: str, signals: dict[str, Any], checksum_signal: str, source: int,
-           destination: int = GLOBAL_ADDRESS) -> can.Message:
-    """Encode once (checksum 0), then patch the checksum byte in: one cantools encode."""
-    data = bytearray(db.encode_data(name, {**signals, checksum_signal: 0}))
-    data[_checksum_byte(db, name, checksum_signal)] = frame_checksum(bytes(data), source)
-    return can.Message(arbitration_id=db.frame_id(name, source, destination=destination),
-                       is_extended_id=True, data=data)
-
-
 def build_hitch_command(db: J1939Db, setpoint_pct: float, mode: HitchMode, counter: int,
                         source: int, destination: int) -> can.Message:
     """A HitchCommand frame from ``source`` to the controller at ``destination``."""
-    return _build(db, COMMAND, {"HitchSetpoint": round(setpoint_pct, 2),
+    return encode_checked(db, COMMAND, {"HitchSetpoint": round(setpoint_pct, 2),
                                 "HitchCommandMode": int(mode),
                                 "HitchCommandCounter": counter & 0xF},
                   "HitchCommandChecksum", source, destination)
@@ -104,7 +79,7 @@ def build_hitch_command(db: J1939Db, setpoint_pct: float, mode: HitchMode, count
 def build_hitch_status(db: J1939Db, position_pct: float, mode: HitchMode, fault: HitchFault,
                        valve_pct: float, counter: int, source: int) -> can.Message:
     """A HitchStatus frame (broadcast) from the controller at ``source``."""
-    return _build(db, STATUS, {"HitchPosition": round(position_pct, 2),
+    return encode_checked(db, STATUS, {"HitchPosition": round(position_pct, 2),
                                "HitchStatusMode": int(mode), "HitchFault": int(fault),
                                "HitchValve": round(valve_pct, 2),
                                "HitchStatusCounter": counter & 0xF},
@@ -130,17 +105,6 @@ class HitchStatusMsg:
     source: int
 
 
-def _checked(db: J1939Db, frame: can.Message, name: str, checksum_signal: str):
-    d = db.decode(frame)
-    if d is None or d.name != name:
-        return None
-    want = frame_checksum(bytes(frame.data), d.source)
-    if int(d.signals[checksum_signal]) != want:
-        raise ProtocolError(f"{name}: checksum {int(d.signals[checksum_signal])} from "
-                            f"address {d.source}, expected {want}")
-    return d
-
-
 def _enum(cls, v: Any):
     try:
         return cls(int(v))
@@ -150,7 +114,7 @@ def _enum(cls, v: Any):
 
 def parse_hitch_command(db: J1939Db, frame: can.Message) -> HitchCommandMsg | None:
     """Decode and verify a HitchCommand (None for other PGNs; ProtocolError if corrupt)."""
-    d = _checked(db, frame, COMMAND, "HitchCommandChecksum")
+    d = decode_checked(db, frame, COMMAND, "HitchCommandChecksum")
     if d is None:
         return None
     s = d.signals
@@ -160,7 +124,7 @@ def parse_hitch_command(db: J1939Db, frame: can.Message) -> HitchCommandMsg | No
 
 def parse_hitch_status(db: J1939Db, frame: can.Message) -> HitchStatusMsg | None:
     """Decode and verify a HitchStatus (None for other PGNs; ProtocolError if corrupt)."""
-    d = _checked(db, frame, STATUS, "HitchStatusChecksum")
+    d = decode_checked(db, frame, STATUS, "HitchStatusChecksum")
     if d is None:
         return None
     s = d.signals

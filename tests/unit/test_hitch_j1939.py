@@ -7,8 +7,9 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from ecu.control.j1939_hitch import (HitchFault, HitchMode, build_hitch_command,
-                                     build_hitch_status, frame_checksum, hitch_db,
-                                     parse_hitch_command, parse_hitch_status)
+                                     build_hitch_status, hitch_db, parse_hitch_command,
+                                     parse_hitch_status)
+from ecu.dbc import frame_checksum
 from ecu.errors import ProtocolError
 
 DB = hitch_db()
