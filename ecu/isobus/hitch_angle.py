@@ -34,6 +34,8 @@ log = logging.getLogger(__name__)
 MESSAGE = "HitchAngle"
 ANGLE = "HitchAngle"
 STATE = "HitchAngleState"
+COUNTER = "HitchAngleCounter"
+CHECKSUM = "HitchAngleChecksum"
 PGN_HITCH_ANGLE = 65353
 NOT_AVAILABLE = "NotAvailable"
 ERROR = "Error"
@@ -89,9 +91,10 @@ def angle_signal(angle_deg: float | None, fault: bool = False,
 
 
 def build_hitch_angle(db: J1939Db, angle_deg: float | None, state: AngleState,
-                      source: int) -> can.Message:
-    """A HitchAngle frame from ``source``.  The angle as :func:`angle_signal` maps it; a state
-    of error or not available sends the angle as error / not available too."""
+                      source: int, counter: int = 0) -> can.Message:
+    """A HitchAngle frame from ``source`` with rolling ``counter`` (mod 16) and its checksum.
+    The angle as :func:`angle_signal` maps it; a state of error or not available sends the
+    angle as error / not available too."""
     state = AngleState(state)
     if state is AngleState.ERROR:
         value: float | str = ERROR
@@ -103,7 +106,8 @@ def build_hitch_angle(db: J1939Db, angle_deg: float | None, state: AngleState,
             state = AngleState.ERROR
         elif value == NOT_AVAILABLE:
             state = AngleState.NOT_AVAILABLE
-    return db.encode(MESSAGE, {ANGLE: value, STATE: int(state)}, source=source)
+    return dbcmod.encode_checked(db, MESSAGE, {ANGLE: value, STATE: int(state),
+                                               COUNTER: counter & 0xF}, CHECKSUM, source)
 
 
 @dataclass(frozen=True)
@@ -139,7 +143,8 @@ class HitchAngleReceiver:
     ``latest`` is the newest message (None before the first), ``recent`` the last
     :data:`HISTORY` messages, oldest first; ``received`` counts accepted
     frames, ``rejected`` the dropped ones by reason (unknown source, other address, wrong
-    length).  Never raises on a received frame.
+    length, bad checksum, a repeated rolling counter: a sender stuck on one frame, whose angle
+    then goes stale rather than frozen).  Never raises on a received frame.
     """
 
     def __init__(self, db: J1939Db | None = None, address: int | None = None,
@@ -153,6 +158,7 @@ class HitchAngleReceiver:
         self.recent: deque[HitchAngleMsg] = deque(maxlen=HISTORY)
         self.received = 0
         self.rejected: dict[str, int] = {}
+        self._counters: dict[int, int] = {}     # the last rolling counter of each sender
         self._bits = self.db.message(MESSAGE).get_signal_by_name(ANGLE).length
 
     def attach(self, node: Node) -> None:
@@ -176,13 +182,18 @@ class HitchAngleReceiver:
             self._reject("unknown source")
             return
         try:
-            dec = self.db.decode(frame)
+            dec = dbcmod.decode_checked(self.db, frame, MESSAGE, CHECKSUM)
             raw = dbcmod.raw_value(self.db, MESSAGE, ANGLE, frame)
-        except ProtocolError:
-            self._reject("wrong length")
+        except ProtocolError as e:
+            self._reject("bad checksum" if "checksum" in str(e) else "wrong length")
             return
         if dec is None:
             return
+        counter = int(dec.signals[COUNTER])
+        if self._counters.get(sa) == counter:
+            self._reject("repeated counter")      # a sender stuck on one frame: no news
+            return
+        self._counters[sa] = counter
         self.received += 1
         self.latest = self._message(dec.signals, int(raw), sa, now)
         self.recent.append(self.latest)

@@ -61,6 +61,7 @@ class HitchAngleSensorEmu(PeriodicSender):
         self.stopped = False
         self.error = False
         self.last_deg: float | None = None   # the last reading sent (None: error / nothing)
+        self.counter = 0                     # the rolling counter of the last frame sent
         node.add_app(self)
 
     @classmethod
@@ -82,8 +83,10 @@ class HitchAngleSensorEmu(PeriodicSender):
         addr = self.node.address
         if self.stopped or addr is None:
             return None
+        self.counter = (self.counter + 1) & 0xF
         if self.error:
             self.last_deg = None
-            return build_hitch_angle(self.db, None, AngleState.ERROR, addr)
+            return build_hitch_angle(self.db, None, AngleState.ERROR, addr, self.counter)
         self.last_deg = self.reading_deg()
-        return build_hitch_angle(self.db, self.last_deg, AngleState.FULLY_FUNCTIONAL, addr)
+        return build_hitch_angle(self.db, self.last_deg, AngleState.FULLY_FUNCTIONAL, addr,
+                                 self.counter)

@@ -139,9 +139,12 @@ def test_check_listens_for_the_hitch_angle_sensor(tmp_path, capsys, sensor):
     stop = threading.Event()
 
     def loop() -> None:
+        k = 0
         while not stop.is_set():
             state = AngleState.ERROR if sensor == "error" else AngleState.FULLY_FUNCTIONAL
-            bus.send(build_hitch_angle(db, 2.5, state, 0x56 if sensor == "error" else sensor))
+            k += 1
+            bus.send(build_hitch_angle(db, 2.5, state, 0x56 if sensor == "error" else sensor,
+                                       counter=k))
             time.sleep(0.02)
     th = threading.Thread(target=loop, daemon=True)
     if sensor is not None:

@@ -25,29 +25,50 @@ def _frame(data: bytes, source: int = 0x91, priority: int = 3) -> can.Message:
                        is_extended_id=True, data=data)
 
 
-# (angle or choice, state, source, frame id, payload): raw = (angle + 64) / 0.002, little
-# endian; byte 2 bits 0-1 the state, every other bit reserved = 1
+# (angle or choice, state, source, counter, frame id, payload): raw = (angle + 64) / 0.002,
+# little endian; byte 2 bits 0-1 the state, byte 6 bits 0-3 the rolling counter, byte 7 the
+# checksum (bytes 0..6 + source address) mod 256; every other bit reserved = 1
 VECTORS = [
-    (0.0, 0, 0x91, 0x0CFF4991, "007dfcffffffffff"),            # raw 32000 = 0x7D00
-    (5.0, 0, 0x91, 0x0CFF4991, "c486fcffffffffff"),            # 34500 = 0x86C4
-    (-5.0, 1, 0x80, 0x0CFF4980, "3c73fdffffffffff"),           # 29500 = 0x733C, degraded
-    (-64.0, 0, 0x91, 0x0CFF4991, "0000fcffffffffff"),          # raw 0
-    (64.51, 0, 0x91, 0x0CFF4991, "fffafcffffffffff"),          # raw 0xFAFF, the largest valid
-    ("Error", 2, 0x91, 0x0CFF4991, "00fefeffffffffff"),
-    ("NotAvailable", 3, 0x91, 0x0CFF4991, "ffffffffffffffff"),
+    (0.0, 0, 0x91, 0, 0x0CFF4991, "007dfcfffffff0f7"),         # raw 32000 = 0x7D00
+    (5.0, 0, 0x91, 1, 0x0CFF4991, "c486fcfffffff1c5"),         # 34500 = 0x86C4
+    (-5.0, 1, 0x80, 7, 0x0CFF4980, "3c73fdfffffff720"),        # 29500 = 0x733C, degraded
+    (-64.0, 0, 0x91, 15, 0x0CFF4991, "0000fcffffffff89"),      # raw 0
+    (64.51, 0, 0x91, 3, 0x0CFF4991, "fffafcfffffff376"),       # raw 0xFAFF, the largest valid
+    ("Error", 2, 0x91, 9, 0x0CFF4991, "00fefefffffff983"),
+    ("NotAvailable", 3, 0x91, 0, 0x0CFF4991, "fffffffffffff07b"),
 ]
 
 
-@pytest.mark.parametrize("angle,state,source,frame_id,payload", VECTORS)
-def test_encode_vectors_and_decode_back(angle, state, source, frame_id, payload):
-    frame = DB.encode("HitchAngle", {"HitchAngle": angle, "HitchAngleState": state},
-                      source=source)
+@pytest.mark.parametrize("angle,state,source,counter,frame_id,payload", VECTORS)
+def test_encode_vectors_and_decode_back(angle, state, source, counter, frame_id, payload):
+    value = None if angle == "NotAvailable" else (angle if not isinstance(angle, str) else 0.0)
+    frame = build_hitch_angle(DB, value, AngleState(state), source, counter)
     assert (frame.arbitration_id, bytes(frame.data).hex()) == (frame_id, payload)
     dec = DB.decode(frame)
     assert (dec.name, dec.pgn, dec.source, dec.priority) == ("HitchAngle", 0xFF49, source, 3)
     assert dec.signals["HitchAngleState"] == state
+    assert dec.signals["HitchAngleCounter"] == counter
     if not isinstance(angle, str):
         assert dec.signals["HitchAngle"] == pytest.approx(angle, abs=1e-9)
+
+
+def test_receiver_drops_a_bad_checksum_and_a_repeated_counter():
+    rx = HitchAngleReceiver()
+    f1 = build_hitch_angle(DB, 2.0, AngleState.FULLY_FUNCTIONAL, 0x91, counter=4)
+    bad = bytearray(f1.data)
+    bad[0] ^= 0x01                                   # one bit flipped on the wire
+    rx.on_frame(_frame(bytes(bad)), 0.0)
+    assert rx.latest is None and rx.rejected == {"bad checksum": 1}
+    rx.on_frame(f1, 0.02)
+    rx.on_frame(build_hitch_angle(DB, 2.5, AngleState.FULLY_FUNCTIONAL, 0x91, counter=4), 0.04)
+    # the second frame repeats the sender's counter: a transmitter stuck on one frame
+    assert rx.latest.t_s == 0.02 and rx.latest.angle_deg == pytest.approx(2.0)
+    assert rx.rejected == {"bad checksum": 1, "repeated counter": 1} and rx.received == 1
+    rx.on_frame(build_hitch_angle(DB, 2.5, AngleState.FULLY_FUNCTIONAL, 0x91, counter=5), 0.06)
+    assert rx.latest.t_s == 0.06 and rx.latest.angle_deg == pytest.approx(2.5)
+    # counters are per sender
+    rx.on_frame(build_hitch_angle(DB, 1.0, AngleState.FULLY_FUNCTIONAL, 0x92, counter=5), 0.08)
+    assert rx.latest.source == 0x92 and rx.received == 3
 
 
 def test_message_is_proprietary_b_with_its_cycle_time_and_comments():
@@ -89,7 +110,8 @@ def test_angle_signal_at_the_edges_of_the_range(angle, expect):
     (32000, 3, AngleState.NOT_AVAILABLE, "not available"),
 ])
 def test_receiver_turns_error_and_not_available_into_no_angle(raw, state, want_state, reason):
-    data = bytes([raw & 0xFF, raw >> 8, 0xFC | state, 0xFF, 0xFF, 0xFF, 0xFF, 0xFF])
+    data = bytes([raw & 0xFF, raw >> 8, 0xFC | state, 0xFF, 0xFF, 0xFF, 0xF0])
+    data += bytes([dbc.frame_checksum(data + b"\0", 0x91)])
     rx = HitchAngleReceiver()
     rx.on_frame(_frame(data), 2.5)
     m = rx.latest
