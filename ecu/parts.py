@@ -379,9 +379,9 @@ class RowGuidancePart:
 
     def _control(self, now: float) -> ControlOutcome:
         lf, rf = self._fresh_row_frames(now)
+        used = [f.t_s for f in (lf, rf) if f is not None]     # the frames' capture times
         if self.orientation is not None:
-            used = [f.t_s for f in (lf, rf) if f is not None]
-            at_s = self.orientation.frames_at_s = float(np.mean(used)) if used else None
+            at_s = self.orientation.frames_at_s = sum(used) / len(used) if used else None
             if self.hitch_angle is not None:
                 self.orientation.observe_bus(self.hitch_angle.latest, now, at_s=at_s,
                                              recent=self.hitch_angle.recent)
@@ -393,8 +393,7 @@ class RowGuidancePart:
         self.last_control = now
         must_neutral = self.neutral_reason(now) if self.hitch is not None else ""
         valid, u = self._guide(est, bool(lf or rf), now, dt, speed, bool(must_neutral))
-        command, latency = self._drive_hitch(u, [f.t_s for f in (lf, rf) if f is not None],
-                                             now, must_neutral)
+        command, latency = self._drive_hitch(u, used, now, must_neutral)
         return ControlOutcome(est, valid, u, command, latency, speed)
 
     def _guide(self, est: Any, any_frame: bool, now: float, dt: float, speed: float | None,

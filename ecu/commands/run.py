@@ -6,6 +6,7 @@ import argparse
 import logging
 import sys
 import time
+from typing import Any, Callable
 
 from ecu.cli import add_config_option, config_from_args, positive
 from ecu.commands._ui import add_ui_options, start_ui, ui_wanted
@@ -194,9 +195,23 @@ def _check_can_hitch(cfg, bus, item: str) -> tuple[str, str, str]:
             if cfg.hitch.output == "j1939" else
             f"no CANopen valve at node {cfg.hitch.canopen_node_id} (hitch.canopen_node_id) "
             f"answered an SDO upload of 0x1000")
-    why = f"; virtual {b.channel} is {VIRTUAL_BUS}" if b.interface == "virtual" else \
+    return (item, "FAIL", f"{what} within {PROBE_S:g} s{_unheard(b)}")
+
+
+def _unheard(b) -> str:
+    """Why a device on bus config ``b`` may not have answered (the end of a FAIL line)."""
+    return f"; virtual {b.channel} is {VIRTUAL_BUS}" if b.interface == "virtual" else \
         f" on {b.interface} {b.channel}: is it powered and on this bus?"
-    return (item, "FAIL", f"{what} within {PROBE_S:g} s{why}")
+
+
+def _listen(bus, wait_s: float, answer: Callable[[Any], Any]) -> Any:
+    """The first non-None ``answer(frame)`` of the frames received within ``wait_s``, or None."""
+    end = time.monotonic() + wait_s
+    while (left := end - time.monotonic()) > 0:
+        m = bus.recv(left)
+        if m is not None and (found := answer(m)) is not None:
+            return found
+    return None
 
 
 def _check_angle_sensor(cfg, bus, item: str, wait_s: float = PROBE_S) -> tuple[str, str, str]:
@@ -210,18 +225,15 @@ def _check_angle_sensor(cfg, bus, item: str, wait_s: float = PROBE_S) -> tuple[s
     addr = cfg.orientation.bus_address
     # no address claims are heard in a second: any sender below the null address counts
     rx = HitchAngleReceiver(address=None if addr < 0 else addr, known_source=lambda sa: True)
-    end = time.monotonic() + wait_s
-    while rx.latest is None and (left := end - time.monotonic()) > 0:
-        m = bus.recv(left)
-        if m is not None:
-            rx.on_frame(m, time.monotonic())
-    msg = rx.latest
+
+    def answer(m):
+        rx.on_frame(m, time.monotonic())
+        return rx.latest
+    msg = _listen(bus, wait_s, answer)
     if msg is None:
         who = "any sender" if addr < 0 else f"address {addr} (orientation.bus_address)"
-        why = f"; virtual {b.channel} is {VIRTUAL_BUS}" if b.interface == "virtual" else \
-            f" on {b.interface} {b.channel}: is it powered and on this bus?"
         return (item, "FAIL", f"no HitchAngle (PGN {PGN_HITCH_ANGLE}) from {who} within "
-                              f"{wait_s:g} s{why}")
+                              f"{wait_s:g} s{_unheard(b)}")
     if msg.angle_deg is None:
         return (item, "FAIL", f"HitchAngle from address {msg.source}: {msg.reason}")
     note = " (the sensor says degraded)" if msg.degraded else ""
@@ -263,12 +275,7 @@ def probe_hitch(bus, hitch, wait_s: float = PROBE_S) -> str | None:
                 return (f"CANopen valve node {node} answered (device type "
                         f"0x{int.from_bytes(bytes(m.data[4:8]), 'little'):08X})")
             return None
-    end = time.monotonic() + wait_s
-    while (left := end - time.monotonic()) > 0:
-        m = bus.recv(left)
-        if m is not None and (found := answer(m)):
-            return found
-    return None
+    return _listen(bus, wait_s, answer)
 
 
 def _print_check(lines: list[tuple[str, str, str]]) -> int:

@@ -492,7 +492,7 @@ class RowOrientation:
     def health(self) -> Health:
         """OK while an orientation is valid; degraded with the reason of each source when not."""
         if self.theta_deg() is not None:
-            if self._bus_degraded and self.cfg.source == "bus":
+            if self._bus_degraded:              # set by observe_bus (source bus) only
                 return Health.degraded("hitch angle sensor reports degraded accuracy "
                                        "(compensating with it)")
             return Health.good()
